@@ -1,0 +1,133 @@
+"""`drivever` command line: one subcommand per stage; each handler imports its stage lazily."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is not WxH, e.g. 640x360") from None
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is too small (at least 16x16)")
+    return w, h
+
+
+def _positive_int(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return v
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from scenes.world.generate import generate_split
+    from scoring.pdm_closed import add_pdm_closed_reference
+
+    summary = generate_split(
+        args.out,
+        args.split,
+        num_logs=args.logs,
+        seed=args.seed,
+        image_size=args.image_size,
+        workers=args.workers,
+        progress=not args.quiet,
+        finalize_cache=add_pdm_closed_reference,
+    )
+    for k, v in summary.items():
+        print(f"{k}: {v}")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from scenes.visualize import show_scene
+
+    out = show_scene(args.data, args.split, args.token, args.out)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from scoring.split_scoring import score_split_command
+
+    return score_split_command(args.data, args.split, args.trajectories, args.metric, args.out,
+                               workers=args.workers, progress=not args.quiet)
+
+
+def cmd_parity(args: argparse.Namespace) -> int:
+    from scoring.parity import run_parity
+
+    report = run_parity(args.golden)
+    print(report.to_text())
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(report.to_markdown(command=" ".join(["drivever", "parity"] + sys.argv[2:])))
+        tmp.replace(out)
+        print(f"wrote {out}")
+    return 0 if report.ok else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="drivever",
+        description="DriveVer: a test-time verifier for end-to-end driving planners. "
+        "Stages: build a synthetic NAVSIM-format world, look at it, score trajectories with NAVSIM's PDM score, "
+        "and check the scorer against official NAVSIM results.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    w = sub.add_parser("world", help="write a synthetic split in the NAVSIM format (logs, camera JPEGs, metric cache)")
+    w.add_argument("--out", required=True, type=Path, help="data root; gets navsim_logs/, sensor_blobs/, metric_cache/, maps/")
+    w.add_argument("--split", required=True, help="split name, e.g. navtrain or navtest")
+    w.add_argument("--logs", required=True, type=_positive_int, help="number of logs (episodes) to simulate")
+    w.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same bytes (default 0)")
+    w.add_argument("--image-size", type=_image_size, default=(640, 360), help="camera image WxH (default 640x360)")
+    w.add_argument("--workers", type=_positive_int, default=1, help="parallel processes over logs (default 1)")
+    w.add_argument("--quiet", action="store_true", help="no progress bar")
+    w.set_defaults(func=cmd_world)
+
+    s = sub.add_parser("show", help="draw the four cameras and a bird's-eye view of one scene into a PNG")
+    s.add_argument("--data", required=True, type=Path, help="data root written by `drivever world`")
+    s.add_argument("--split", required=True, help="split name")
+    s.add_argument("--token", default=None, help="scene token (default: the split's first scene)")
+    s.add_argument("--out", required=True, type=Path, help="output PNG file")
+    s.set_defaults(func=cmd_show)
+
+    sc = sub.add_parser("score", help="score trajectories of every scene of a split with PDMS (v1.1) or EPDMS (v2)")
+    sc.add_argument("--data", required=True, type=Path, help="data root with navsim_logs/ and metric_cache/")
+    sc.add_argument("--split", required=True, help="split name")
+    sc.add_argument(
+        "--trajectories",
+        required=True,
+        help="an .npz with `tokens` (S,) and `trajectories` (S, N, 8, 3), or a built-in agent: "
+        "human, constant-velocity, pdm-closed",
+    )
+    sc.add_argument("--metric", choices=("pdms", "epdms"), default="pdms", help="pdms = NAVSIM v1.1, epdms = NAVSIM v2")
+    sc.add_argument("--out", required=True, type=Path, help="CSV with one row per (token, candidate)")
+    sc.add_argument("--workers", type=_positive_int, default=1, help="parallel processes over scenes (default 1)")
+    sc.add_argument("--quiet", action="store_true", help="no progress bar")
+    sc.set_defaults(func=cmd_score)
+
+    pa = sub.add_parser("parity", help="score golden scenes from the official NAVSIM code and compare, case by case")
+    pa.add_argument("--golden", required=True, nargs="+", type=Path, help="golden folder(s), e.g. ../shared/golden/pdms-v1.1")
+    pa.add_argument("--out", type=Path, default=None, help="write the Markdown parity report here")
+    pa.set_defaults(func=cmd_parity)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"drivever {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""`drivever score`: score candidates (or a built-in agent) in every scene of a split, write a CSV, summarise.
+
+Aggregation follows NAVSIM (navsim-reference.md 2.11): the split score is the mean of per-scene scores; a scene
+that cannot be scored becomes a NaN row that is excluded from the mean and counted. For EPDMS, each scene's
+two-frame extended comfort (EC) compares its plan with the plan of the log's previous scene when that scene is
+scored too (one-stage protocol, 3.4); otherwise EC is NaN and dropped from the weights.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scenes.dataclasses import global_to_local
+from scenes.metric_cache import MetricCache, cache_path, load_metric_cache
+from scenes.vehicle import StateIndex
+from scoring.config import METRIC_V1, METRIC_V2
+
+BUILTIN_AGENTS = ("human", "constant-velocity", "pdm-closed")
+METRIC_NAMES = {"pdms": METRIC_V1, "epdms": METRIC_V2}
+
+
+def constant_velocity_trajectory(cache: MetricCache) -> np.ndarray:
+    """NAVSIM's constant-velocity agent: straight ahead at the current speed, 8 poses at 0.5 s."""
+    speed = float(np.hypot(cache.ego_state[StateIndex.VELOCITY_X], cache.ego_state[StateIndex.VELOCITY_Y]))
+    t = 0.5 * np.arange(1, 9)
+    return np.stack([speed * t, np.zeros(8), np.zeros(8)], axis=-1)
+
+
+def agent_trajectory(cache: MetricCache, agent: str) -> np.ndarray:
+    """(1, 8, 3) local trajectory of a built-in agent."""
+    if agent == "human":
+        if cache.human_trajectory is None:
+            raise ValueError(f"scene {cache.token} has no human trajectory")
+        return cache.human_trajectory[None]
+    if agent == "constant-velocity":
+        return constant_velocity_trajectory(cache)[None]
+    if agent == "pdm-closed":
+        if cache.pdm_closed_trajectory is None:
+            raise ValueError(f"scene {cache.token} has no PDM-Closed trajectory")
+        return global_to_local(cache.pdm_closed_trajectory[5:41:5], cache.ego_state[:3])[None]
+    raise ValueError(f"unknown agent {agent!r}, expected one of {BUILTIN_AGENTS} or an .npz file")
+
+
+def load_trajectory_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """token -> (N, 8, 3) from an .npz with `tokens` (S,) and `trajectories` (S, N, 8, 3)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"trajectory file not found: {path}")
+    with np.load(path, allow_pickle=False) as z:
+        missing = [k for k in ("tokens", "trajectories") if k not in z.files]
+        if missing:
+            raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` (S, N, 8, 3)")
+        tokens, traj = z["tokens"], z["trajectories"]
+    if traj.ndim != 4 or traj.shape[2:] != (8, 3) or len(traj) != len(tokens):
+        raise ValueError(f"{path}: trajectories have shape {traj.shape} for {len(tokens)} tokens, expected (S, N, 8, 3)")
+    if not np.all(np.isfinite(traj)):
+        raise ValueError(f"{path}: trajectories contain non-finite values")
+    return {str(t): traj[i].astype(np.float64) for i, t in enumerate(tokens)}
+
+
+@dataclass(frozen=True)
+class _Job:
+    data_root: str
+    log_name: str
+    tokens: tuple[str, ...]
+    metric: str
+    agent: str | None
+    trajectories: dict | None
+
+
+def _score_log(job: _Job) -> list[dict]:
+    """Score the scenes of one log in time order (so EC can see the previous scene's plan)."""
+    from scoring.pdm_score import score_candidates
+
+    caches = []
+    for token in job.tokens:
+        try:
+            caches.append(load_metric_cache(cache_path(job.data_root, job.log_name, token)))
+        except (ValueError, FileNotFoundError) as e:
+            caches.append(e)
+    order = sorted(range(len(caches)), key=lambda i: caches[i].t0_us if isinstance(caches[i], MetricCache) else 0)
+    plans: dict[str, tuple[int, np.ndarray]] = {}  # token -> (t0_us, simulated candidate states)
+    rows = []
+    for i in order:
+        token, cache = job.tokens[i], caches[i]
+        try:
+            if isinstance(cache, Exception):
+                raise cache
+            cand = agent_trajectory(cache, job.agent) if job.agent else job.trajectories[token]
+            prev = None
+            gap = 0.5
+            if job.metric == METRIC_V2 and cache.previous_token in plans:
+                t_prev, prev_states = plans[cache.previous_token]
+                gap = (cache.t0_us - t_prev) * 1e-6
+                prev = prev_states if len(prev_states) == len(cand) and 0 < gap < 0.55 else None
+            result = score_candidates(cache, cand, job.metric, previous_states=prev, previous_gap_s=gap,
+                                      keep_states=job.metric == METRIC_V2)
+            if result.candidate_states is not None:
+                plans[token] = (cache.t0_us, result.candidate_states)
+            for row in result.to_rows(token=token):
+                row["log_name"] = job.log_name
+                row["error"] = ""
+                rows.append(row)
+        except (ValueError, FileNotFoundError) as e:
+            rows.append({"metric": job.metric, "token": token, "log_name": job.log_name, "candidate": "",
+                         "score": math.nan, "error": f"{type(e).__name__}: {e}"})
+    return rows
+
+
+def score_split(data_root: str | os.PathLike, split: str, trajectories: str, metric: str = "pdms",
+                workers: int = 1, progress: bool = True) -> list[dict]:
+    """One row per (token, candidate) for every scene of the split that has a metric cache."""
+    from scenes.loader import SceneLoader
+
+    if metric not in METRIC_NAMES:
+        raise ValueError(f"metric {metric!r} is not one of {tuple(METRIC_NAMES)}")
+    loader = SceneLoader(data_root, split)
+    if trajectories in BUILTIN_AGENTS:
+        agent, table = trajectories, None
+        tokens = loader.tokens
+    else:
+        agent, table = None, load_trajectory_file(trajectories)
+        unknown = sorted(set(table) - set(loader.tokens))
+        if unknown:
+            raise ValueError(f"{len(unknown)} tokens of {trajectories} are not scenes of {split}, e.g. {unknown[:3]}")
+        tokens = list(table)
+    by_log: dict[str, list[str]] = defaultdict(list)
+    for t in tokens:
+        by_log[loader.log_name(t)].append(t)
+    jobs = [
+        _Job(str(data_root), log, tuple(ts), METRIC_NAMES[metric], agent,
+             {t: table[t] for t in ts} if table is not None else None)
+        for log, ts in sorted(by_log.items())
+    ]
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tokens), desc=f"score {split} ({metric})", unit="scene", disable=not progress)
+    rows: list[dict] = []
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            for job, r in zip(jobs, pool.map(_score_log, jobs)):
+                rows.extend(r)
+                bar.update(len(job.tokens))
+    else:
+        for job in jobs:
+            rows.extend(_score_log(job))
+            bar.update(len(job.tokens))
+    bar.close()
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Mean of per-scene values of every numeric column; failed scenes excluded and counted."""
+    ok = [r for r in rows if not r.get("error")]
+    failed_tokens = {r["token"] for r in rows if r.get("error")}
+    per_scene: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    skip = {"metric", "token", "candidate", "log_name", "error", "overridden"}
+    for r in ok:
+        for k, v in r.items():
+            if k not in skip and isinstance(v, (int, float)) and not k.endswith("_step"):
+                per_scene[r["token"]][k].append(float(v))
+    columns = sorted({k for s in per_scene.values() for k in s})
+    means = {}
+    for k in columns:
+        vals = [np.mean(s[k]) for s in per_scene.values() if k in s and not np.all(np.isnan(s[k]))]
+        means[k] = float(np.mean(vals)) if vals else math.nan
+    return {"scenes": len(per_scene), "failed": len(failed_tokens), "rows": len(ok), "mean": means}
+
+
+def write_csv(rows: list[dict], out: str | os.PathLike) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fields: list[str] = []
+    for r in rows:
+        fields.extend(k for k in r if k not in fields)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return out
+
+
+def format_summary(summary: dict, metric: str) -> str:
+    order = ["NC", "DAC", "DDC", "TLC", "TTC", "EP", "C", "LK", "HC", "EC", "score"]
+    cols = [c for c in order if c in summary["mean"]]
+    head = " ".join(f"{c:>7}" for c in cols)
+    vals = " ".join(f"{100 * summary['mean'][c]:7.2f}" for c in cols)
+    label = "PDMS" if metric == "pdms" else "EPDMS"
+    return (f"{METRIC_NAMES[metric]}: {summary['scenes']} scenes scored, {summary['failed']} failed (excluded)\n"
+            f"{head.replace('  score', label.rjust(7))}\n{vals}")
+
+
+def score_split_command(data_root, split, trajectories, metric, out, workers=1, progress=True) -> int:
+    rows = score_split(data_root, split, str(trajectories), metric, workers, progress)
+    write_csv(rows, out)
+    summary = summarise(rows)
+    print(format_summary(summary, metric))
+    print(f"wrote {out} ({len(rows)} rows)")
+    return 0 if summary["scenes"] > 0 else 1

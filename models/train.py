@@ -1,0 +1,220 @@
+"""Train DriveVer's heads on cached scene tokens: one process, AdamW + cosine schedule, atomic resumable checkpoints.
+
+Data: an .npz (or a torch file of tensors) with
+  scene_tokens (S, 64, d) float, candidates (S, K, 8, 3), ego_status (S, 4), command (S,) int 0..3,
+  p_gt (S, K) in {0, 1}, target (S, K, 8, 3) (u_gt for "direction", tau_gt - tau for "residual"),
+  target_mask (S, K) bool (false where the target is undefined); optional valid (S, K) bool (padding).
+The encoder stays frozen; the tokens must come from the same encoder weights as the model's (pass --init).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from models.checkpoint import load_checkpoint, save_checkpoint
+from models.config import PRESETS
+from models.const import DEFAULT_LOSS_LAMBDA
+from models.losses import verifier_loss
+from models.verifier import DriveVer
+
+DATA_KEYS = ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target", "target_mask")
+CHECKPOINT_NAME = "last.pt"
+METRICS_NAME = "metrics.csv"
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    epochs: int = 30
+    batch_size: int = 32  # scenes per step (each with its K candidates)
+    lr: float = 1e-4  # AdamW peak learning rate; cosine to 0 over all steps
+    weight_decay: float = 0.01
+    lam: float = DEFAULT_LOSS_LAMBDA  # L = lam * L_dir + (1 - lam) * L_conf
+    seed: int = 0  # shuffling; epoch e uses seed + e, so a resumed run sees the same order
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}")
+        if not self.lr > 0 or self.weight_decay < 0 or not 0.0 <= self.lam <= 1.0:
+            raise ValueError(f"need lr > 0, weight_decay >= 0, lam in [0, 1]; got {self.lr}, {self.weight_decay}, "
+                             f"{self.lam}")
+
+
+@dataclass
+class TrainData:
+    scene_tokens: torch.Tensor
+    candidates: torch.Tensor
+    ego_status: torch.Tensor
+    command: torch.Tensor
+    p_gt: torch.Tensor
+    target: torch.Tensor
+    target_mask: torch.Tensor
+    valid: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        s, k = self.p_gt.shape
+        want = {"scene_tokens": (s, None, None), "candidates": (s, k, 8, 3), "ego_status": (s, 4), "command": (s,),
+                "target": (s, k, 8, 3), "target_mask": (s, k), "valid": (s, k)}
+        for name, shape in want.items():
+            t = getattr(self, name)
+            if t is None:
+                continue
+            if t.dim() != len(shape) or any(w is not None and w != g for w, g in zip(shape, t.shape)):
+                raise ValueError(f"{name} has shape {tuple(t.shape)}, expected {shape} (None = any)")
+
+    def __len__(self) -> int:
+        return self.p_gt.shape[0]
+
+    def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {k: None if v is None else v[idx] for k, v in out.items()}
+
+
+def load_train_data(path: str | os.PathLike) -> TrainData:
+    """Read the arrays named in DATA_KEYS (+ optional `valid`); a missing one is a ValueError naming it."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            raw = {k: torch.from_numpy(z[k]) for k in z.files}
+    else:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    missing = [k for k in DATA_KEYS if k not in raw]
+    if missing:
+        raise ValueError(f"{path}: missing arrays {missing}; expected {list(DATA_KEYS)} (+ optional 'valid')")
+    f32 = ("scene_tokens", "candidates", "ego_status", "p_gt", "target")
+    return TrainData(**{k: raw[k].float() if k in f32 else raw[k] for k in DATA_KEYS},
+                     valid=raw["valid"].bool() if "valid" in raw else None)
+
+
+def cosine_lr(step: int, total: int, peak: float) -> float:
+    """peak * 0.5 * (1 + cos(pi * step / total)), from peak at step 0 to 0 at step total."""
+    return peak * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
+
+
+def _loss(model: DriveVer, b: dict, lam: float):
+    out = model(b["scene_tokens"], b["candidates"], b["ego_status"], b["command"])
+    terms = verifier_loss(out.logit, out.u, b["p_gt"], b["target"], b["target_mask"].bool(), b["valid"], lam=lam,
+                          refine_target=model.cfg.refine_target, scale=model.trajectory_encoder.traj_scale)
+    return out, terms
+
+
+@torch.no_grad()
+def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float) -> dict[str, float]:
+    """Mean losses, confidence accuracy at 0.5 and mean cosine to the target, weighted by scenes."""
+    model.eval()
+    sums = {"loss": 0.0, "refine": 0.0, "conf": 0.0, "acc": 0.0, "cos": 0.0}
+    for start in range(0, len(data), batch_size):
+        b = data.batch(torch.arange(start, min(start + batch_size, len(data))))
+        out, terms = _loss(model, b, lam)
+        n = b["p_gt"].shape[0]
+        valid = torch.ones_like(b["p_gt"], dtype=torch.bool) if b["valid"] is None else b["valid"]
+        mask = b["target_mask"].bool() & valid
+        cos = torch.nn.functional.cosine_similarity(out.u.flatten(-2), b["target"].flatten(-2).nan_to_num(), dim=-1)
+        sums["loss"] += terms.total.item() * n
+        sums["refine"] += terms.refine.item() * n
+        sums["conf"] += terms.conf.item() * n
+        sums["acc"] += ((out.p > 0.5) == (b["p_gt"] > 0.5))[valid].float().mean().item() * n
+        sums["cos"] += (cos[mask].mean().item() if mask.any() else 0.0) * n
+    return {k: v / len(data) for k, v in sums.items()}
+
+
+def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike, options: TrainOptions = TrainOptions(),
+          val_data: TrainData | None = None, resume: bool = False, stop_after: int | None = None,
+          log=print) -> list[dict]:
+    """Train the non-frozen parameters; write out_dir/last.pt every epoch and out_dir/metrics.csv.
+
+    With resume=True, continue from out_dir/last.pt (its model, optimiser, RNG and epoch replace `model`'s).
+    stop_after: run at most this many epochs in this call (a time-limited job), then return; resume later.
+    Returns the metric rows of every epoch so far.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / CHECKPOINT_NAME
+    start_epoch, rows = 0, []
+    state = None
+    if resume:
+        ck = load_checkpoint(ckpt_path)
+        if ck.config != model.cfg:
+            raise ValueError(f"{ckpt_path} holds a different model config than the one requested")
+        if ck.extra.get("options") != asdict(options):
+            raise ValueError(f"{ckpt_path} was trained with options {ck.extra.get('options')}, not {asdict(options)}")
+        model.load_state_dict(ck.model.state_dict())
+        start_epoch, rows, state = ck.extra["epoch"] + 1, list(ck.extra["metrics"]), ck.extra["optimizer"]
+        torch.set_rng_state(ck.extra["rng"])  # dropout continues exactly where it stopped
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=options.lr, weight_decay=options.weight_decay)
+    if state is not None:
+        opt.load_state_dict(state)
+    steps_per_epoch = math.ceil(len(data) / options.batch_size)
+    total = options.epochs * steps_per_epoch
+    end_epoch = options.epochs if stop_after is None else min(options.epochs, start_epoch + stop_after)
+    for epoch in range(start_epoch, end_epoch):
+        model.train()
+        t0 = time.time()
+        order = torch.randperm(len(data), generator=torch.Generator().manual_seed(options.seed + epoch))
+        sums = {"loss": 0.0, "refine": 0.0, "conf": 0.0}
+        for i in range(steps_per_epoch):
+            lr = cosine_lr(epoch * steps_per_epoch + i, total, options.lr)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            b = data.batch(order[i * options.batch_size:(i + 1) * options.batch_size])
+            _, terms = _loss(model, b, options.lam)
+            if not torch.isfinite(terms.total):
+                raise FloatingPointError(f"non-finite loss at epoch {epoch} step {i}")
+            opt.zero_grad(set_to_none=True)
+            terms.total.backward()
+            opt.step()
+            n = b["p_gt"].shape[0]
+            for k, v in (("loss", terms.total), ("refine", terms.refine), ("conf", terms.conf)):
+                sums[k] += v.item() * n
+        row = {"epoch": epoch, "lr": lr, **{f"train_{k}": v / len(data) for k, v in sums.items()}}
+        if val_data is not None:
+            row.update({f"val_{k}": v for k, v in evaluate(model, val_data, options.batch_size, options.lam).items()})
+        row["seconds"] = time.time() - t0
+        rows.append(row)
+        save_checkpoint(ckpt_path, model, optimizer=opt.state_dict(), epoch=epoch, metrics=rows,
+                        options=asdict(options), rng=torch.get_rng_state())
+        _write_csv(out_dir / METRICS_NAME, rows)
+        log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    with os.fdopen(fd, "w", newline="") as f:
+        f.write(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="training arrays (.npz or torch file), see the module docstring")
+    ap.add_argument("--val", help="validation arrays, same format")
+    ap.add_argument("--out", required=True, help="output folder: last.pt, metrics.csv")
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--init", help="a DriveVer checkpoint whose encoder produced the tokens")
+    src.add_argument("--preset", choices=sorted(PRESETS), help="a fresh model (random encoder: tests only)")
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    for f in fields(TrainOptions):
+        ap.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+    a = ap.parse_args(argv)
+    model = load_checkpoint(a.init).model if a.init else DriveVer(PRESETS[a.preset]())
+    options = TrainOptions(**{f.name: getattr(a, f.name) for f in fields(TrainOptions)})
+    train(model, load_train_data(a.data), a.out, options, load_train_data(a.val) if a.val else None, a.resume)
+
+
+if __name__ == "__main__":
+    main()

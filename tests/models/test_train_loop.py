@@ -1,0 +1,78 @@
+"""The single-process training loop: metrics, atomic checkpoints, exact resume, data validation."""
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from models.config import tiny
+from models.train import TrainData, TrainOptions, cosine_lr, load_train_data, main, train
+from models.verifier import DriveVer
+
+CFG = replace(tiny(), n_layers=1, embed_hidden=64, head_hidden=64)
+
+
+def _data(s=6, k=3, seed=0) -> TrainData:
+    g = torch.Generator().manual_seed(seed)
+    u = torch.nn.functional.normalize(torch.randn(s, k, 24, generator=g), dim=-1).reshape(s, k, 8, 3)
+    mask = torch.ones(s, k, dtype=torch.bool)
+    mask[:, 0] = False
+    return TrainData(scene_tokens=torch.randn(s, 64, CFG.d_model, generator=g),
+                     candidates=torch.randn(s, k, 8, 3, generator=g), ego_status=torch.randn(s, 4, generator=g),
+                     command=torch.randint(0, 4, (s,), generator=g), p_gt=(torch.rand(s, k, generator=g) > 0.5).float(),
+                     target=u, target_mask=mask)
+
+
+def _model():
+    torch.manual_seed(0)
+    return DriveVer(CFG)
+
+
+def test_cosine_lr():
+    assert cosine_lr(0, 10, 1e-4) == pytest.approx(1e-4)
+    assert cosine_lr(5, 10, 1e-4) == pytest.approx(5e-5)
+    assert cosine_lr(10, 10, 1e-4) == pytest.approx(0.0)
+
+
+def test_train_writes_metrics_and_resumes_exactly(tmp_path):
+    opts = TrainOptions(epochs=2, batch_size=4, lr=1e-3)
+    data = _data()
+    rows = train(_model(), data, tmp_path / "a", opts, val_data=_data(seed=1), log=lambda s: None)
+    assert [r["epoch"] for r in rows] == [0, 1]
+    with open(tmp_path / "a" / "metrics.csv") as f:
+        got = list(csv.DictReader(f))
+    assert [int(r["epoch"]) for r in got] == [0, 1] and "val_cos" in got[0]
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["last.pt", "metrics.csv"]
+    # one epoch, then resume for the second: same weights as two epochs straight
+    assert len(train(_model(), data, tmp_path / "b", opts, stop_after=1, log=lambda s: None)) == 1
+    with pytest.raises(ValueError, match="options"):
+        train(_model(), data, tmp_path / "b", replace(opts, lr=5e-4), resume=True, log=lambda s: None)
+    train(_model(), data, tmp_path / "b", opts, resume=True, log=lambda s: None)
+    a = torch.load(tmp_path / "a" / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+
+
+def test_cli_on_npz(tmp_path):
+    d = _data()
+    np.savez(tmp_path / "d.npz", **{k: getattr(d, k).numpy() for k in
+                                     ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target",
+                                      "target_mask")})
+    assert len(load_train_data(tmp_path / "d.npz")) == 6
+    # a fresh tiny model has d_model 128 = CFG's, so the preset path runs on the same arrays
+    main(["--data", str(tmp_path / "d.npz"), "--out", str(tmp_path / "o"), "--preset", "tiny", "--epochs", "1",
+          "--batch-size", "6"])
+    assert (tmp_path / "o" / "last.pt").is_file()
+    np.savez(tmp_path / "bad.npz", scene_tokens=np.zeros((1, 64, 128)))
+    with pytest.raises(ValueError, match="missing arrays"):
+        load_train_data(tmp_path / "bad.npz")
+
+
+def test_data_shapes_are_checked():
+    d = _data()
+    with pytest.raises(ValueError, match="candidates"):
+        replace(d, candidates=torch.zeros(6, 3, 8, 2))

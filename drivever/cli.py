@@ -60,7 +60,7 @@ def cmd_score(args: argparse.Namespace) -> int:
 def cmd_parity(args: argparse.Namespace) -> int:
     from scoring.parity import run_parity
 
-    report = run_parity(args.golden)
+    report = run_parity(*args.golden)
     print(report.to_text())
     if args.out:
         out = Path(args.out)

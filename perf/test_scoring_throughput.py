@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scoring.golden import load_golden
+from scoring.golden import default_golden_root, load_golden
 from scoring.pdm_score import score_candidates
 
-GOLDEN = Path(os.environ.get("DRIVEVER_GOLDEN_DIR", Path(__file__).resolve().parents[2] / "shared" / "golden"))
+GOLDEN = default_golden_root()
 
 
 SCENES = {"pdms-v1.1": "pdms-v1.1/A1_stopped_car_3lane.json", "epdms-v2": "epdms-v2/F1_human_overtakes_parked_car.json"}

@@ -8,6 +8,7 @@ fields (``scene_type``, ``traffic_lights``).
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +19,22 @@ from scenes.vehicle import STATE_DIM, StateIndex
 from scoring.config import METRIC_V1, METRIC_V2
 
 V1_FORMAT = "pdms-v1.1-golden/1"
+GOLDEN_DIR_ENV = "DRIVEVER_GOLDEN_DIR"
+
+
+def default_golden_root() -> Path:
+    """`$DRIVEVER_GOLDEN_DIR`, else `shared/golden` beside the checkout (where the project keeps it)."""
+    if GOLDEN_DIR_ENV in os.environ:
+        return Path(os.environ[GOLDEN_DIR_ENV])
+    return Path(__file__).resolve().parents[2] / "shared" / "golden"
+
+
+def require_golden_dir(name: str) -> Path:
+    """The named shared golden set; a missing set is an error, so tests can never pass without it."""
+    path = default_golden_root() / name
+    if not any(path.glob("*.json")):
+        raise FileNotFoundError(f"golden set {name!r} not found at {path} (set ${GOLDEN_DIR_ENV} to its parent)")
+    return path
 OBSERVATION_STEPS = {METRIC_V1: 51, METRIC_V2: 41}  # v1.1: 0..5 s; v2: 0..4 s (extend_observation_for_ttc=False)
 
 

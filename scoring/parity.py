@@ -73,8 +73,11 @@ class ParityReport:
             f"mode: {self.mode} ({'official simulated states' if self.mode == 'golden-states' else 'our simulator'})",
         ]
 
-    def to_markdown(self) -> str:
+    def to_markdown(self, command: str | None = None) -> str:
+        """The report as Markdown; `command` (the command line that produced it) is recorded at the top."""
         lines = ["# PDM score parity with the official NAVSIM results", ""]
+        if command:
+            lines += [f"Produced by `{command}` (run from the repository root).", ""]
         lines += [f"- {h}" for h in self._header()]
         for metric, stats in self.sets.items():
             lines += ["", f"## {metric}: {NAVSIM_VERSIONS[metric]}", "",

@@ -3,13 +3,10 @@ from pathlib import Path
 
 import pytest
 
+from scoring.golden import require_golden_dir
 from scoring.parity import run_parity
 
-GOLDEN = Path(__file__).resolve().parents[2].parent / "shared" / "golden"
-V1_DIR, V2_DIR = GOLDEN / "pdms-v1.1", GOLDEN / "epdms-v2"
-
-pytestmark = pytest.mark.skipif(not (V1_DIR.is_dir() and V2_DIR.is_dir()),
-                                reason=f"golden sets not found under {GOLDEN}")
+V1_DIR, V2_DIR = require_golden_dir("pdms-v1.1"), require_golden_dir("epdms-v2")
 
 
 @pytest.fixture(scope="module")

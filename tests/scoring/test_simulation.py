@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from scenes.vehicle import PACIFICA, STATE_DIM, StateIndex
+from scoring.golden import require_golden_dir
 from scoring.simulation import DEFAULT_TRACKER, fit_reference_profiles, simulate
 from scoring.trajectory import (
     candidate_input_states,
@@ -28,18 +29,8 @@ INPUT_TOLERANCE = 1e-9
 STATE_TOLERANCE = 1e-6
 
 
-def _golden_root() -> Path:
-    """`$DRIVEVER_GOLDEN_DIR`, else `shared/golden` in the checkout, else `/work/shared/golden`."""
-    if "DRIVEVER_GOLDEN_DIR" in os.environ:
-        return Path(os.environ["DRIVEVER_GOLDEN_DIR"])
-    local = Path(__file__).resolve().parents[2] / "shared" / "golden"
-    return local if local.is_dir() else Path("/work/shared/golden")
-
-
-V1_FILES = sorted((_golden_root() / "pdms-v1.1").glob("*.json"))
-V2_FILES = sorted((_golden_root() / "epdms-v2").glob("*.json"))
-needs_v1 = pytest.mark.skipif(not V1_FILES, reason="pdms-v1.1 golden set not found")
-needs_v2 = pytest.mark.skipif(not V2_FILES, reason="epdms-v2 golden set not found")
+V1_FILES = sorted(require_golden_dir("pdms-v1.1").glob("*.json"))
+V2_FILES = sorted(require_golden_dir("epdms-v2").glob("*.json"))
 
 
 @lru_cache(maxsize=None)
@@ -76,7 +67,6 @@ def _ids(files: list[Path]) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------- golden v1.1
-@needs_v1
 @pytest.mark.parametrize("path", V1_FILES, ids=_ids(V1_FILES))
 def test_v11_timing(path: Path) -> None:
     data = _load(path)
@@ -85,7 +75,6 @@ def test_v11_timing(path: Path) -> None:
     assert candidate_knot_times_us(t0).tolist() == data["timing"]["candidate_knot_times_us"]
 
 
-@needs_v1
 @pytest.mark.parametrize("path", V1_FILES, ids=_ids(V1_FILES))
 def test_v11_candidate_input_states(path: Path) -> None:
     data = _load(path)
@@ -96,7 +85,6 @@ def test_v11_candidate_input_states(path: Path) -> None:
         assert error <= INPUT_TOLERANCE, f"{name}: {error}"
 
 
-@needs_v1
 @pytest.mark.parametrize("path", V1_FILES, ids=_ids(V1_FILES))
 def test_v11_reference_input_states(path: Path) -> None:
     data = _load(path)
@@ -116,7 +104,6 @@ def test_v11_reference_input_states(path: Path) -> None:
     assert _max_error(poses_only[:, :3], expected[:, :3]) <= INPUT_TOLERANCE
 
 
-@needs_v1
 @pytest.mark.parametrize("path", V1_FILES, ids=_ids(V1_FILES))
 def test_v11_simulated_states_from_our_interpolation(path: Path) -> None:
     data = _load(path)
@@ -134,7 +121,6 @@ def test_v11_simulated_states_from_our_interpolation(path: Path) -> None:
         assert error <= STATE_TOLERANCE, f"reference in pair with {name}: {error}"
 
 
-@needs_v1
 @pytest.mark.parametrize("path", V1_FILES, ids=_ids(V1_FILES))
 def test_v11_simulated_states_from_golden_inputs(path: Path) -> None:
     """The simulator in isolation: fed the official input_states (README 'Recommended comparison tolerances')."""
@@ -152,7 +138,6 @@ def test_v11_simulated_states_from_golden_inputs(path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------------------------- golden v2
-@needs_v2
 @pytest.mark.parametrize("path", V2_FILES, ids=_ids(V2_FILES))
 def test_v2_simulated_states(path: Path) -> None:
     data = _load(path)
@@ -179,7 +164,6 @@ def test_v2_simulated_states(path: Path) -> None:
             assert error <= STATE_TOLERANCE, f"human with {name}: {error}"
 
 
-@needs_v2
 def test_v2_set_has_human_cases() -> None:
     """Guard against the human comparison silently never running."""
     with_human = [

@@ -7,10 +7,9 @@ import pytest
 
 from scenes.metric_cache import MapPolygon, MetricCache, Observation
 from scenes.vehicle import STATE_DIM, StateIndex
-from scoring.golden import load_golden_dir
+from scoring.golden import load_golden_dir, require_golden_dir
 from scoring.pdm_score import score_candidates
 
-GOLDEN = Path(__file__).resolve().parents[2].parent / "shared" / "golden"
 
 
 def _road_scene(steps: int = 51) -> MetricCache:
@@ -77,10 +76,9 @@ def test_ep_is_per_pair_not_across_candidates():
     assert r.ep_max_progress_m[0] == pytest.approx(ref) and r.ep_max_progress_m[1] == pytest.approx(r.progress_m[1])
 
 
-@pytest.mark.skipif(not GOLDEN.is_dir(), reason="golden sets not found")
 @pytest.mark.parametrize("name", ["pdms-v1.1", "epdms-v2"])
 def test_golden_scenes_batch_equals_one_by_one(name):
-    for g in load_golden_dir(GOLDEN / name):
+    for g in load_golden_dir(require_golden_dir(name)):
         cands = g.candidate_array()
         batch = score_candidates(g.cache, cands, g.metric)
         for i in range(len(cands)):

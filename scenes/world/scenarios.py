@@ -1,0 +1,383 @@
+"""Episode set-ups: which layout, where the ego starts, its route, the traffic and the one event that makes the
+log interesting for a verifier (a curve, a turn, a red light, a stopped car, a blocked lane, a hard brake).
+
+Every set-up is drawn from the log's own random generator, so a (seed, log index) pair always gives the same
+episode. `SCENARIOS` lists the labels with their sampling weights.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scenes.world.actors import (
+    TokenSource,
+    lane_vehicle,
+    parked_box,
+    pedestrian,
+    static_object,
+)
+from scenes.world.expert import DriverStyle, HumanDriver
+from scenes.world.geometry import headings_of, offset_polyline
+from scenes.world.lane_path import LanePath, random_lane_walk
+from scenes.world.layouts import Layout, build_layout
+from scenes.world.road_map import RoadMap
+from scenes.world.route import dedupe
+from scenes.world.traffic import Actor, LaneFollower, SignalController
+
+# label -> (sampling weight, layouts it may use)
+SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
+    "free_flow": (0.07, ("straight", "curve", "carpark")),
+    "following": (0.09, ("straight", "curve", "cross", "tee")),
+    "curve": (0.13, ("curve",)),
+    "turn_left": (0.10, ("cross", "tee")),
+    "turn_right": (0.08, ("cross", "tee")),
+    "straight_through": (0.06, ("cross",)),
+    "red_light_stop": (0.13, ("cross", "tee")),
+    "stopped_leader": (0.10, ("straight", "curve", "carpark")),
+    "parked_in_lane": (0.08, ("straight", "carpark")),
+    "construction": (0.04, ("straight", "curve")),
+    "hard_brake": (0.08, ("straight", "curve", "carpark")),
+    "carpark": (0.04, ("carpark",)),
+}
+
+
+@dataclass
+class EpisodeSetup:
+    scenario: str
+    layout: Layout
+    route: list[str]
+    ego: HumanDriver
+    actors: list[Actor]
+    signals: SignalController
+    entry_lanes: list[str] = field(default_factory=list)  # lanes where new traffic flows in
+    notes: dict = field(default_factory=dict)
+
+
+def pick_scenario(rng: np.random.Generator, weights: dict | None = None) -> str:
+    table = weights or {k: w for k, (w, _) in SCENARIOS.items()}
+    names = list(table)
+    p = np.array([table[n] for n in names], dtype=float)
+    return names[int(rng.choice(len(names), p=p / p.sum()))]
+
+
+# ---------------------------------------------------------------------------------------------- placement
+def _locate(road_map: RoadMap, lanes: list[str], s: float) -> tuple[int, float]:
+    """(index into lanes, arc length inside that lane) of arc length s along the chain."""
+    for i, lid in enumerate(lanes):
+        ln = road_map.lane(lid).length
+        if s < ln or i == len(lanes) - 1:
+            return i, float(min(max(s, 0.0), ln))
+        s -= ln
+    raise AssertionError
+
+
+def _chain(road_map: RoadMap, blocks: list[str], index: int) -> list[str]:
+    """Lane `index` (clipped) of each roadblock, in order."""
+    out = []
+    for b in blocks:
+        ids = road_map.roadblock(b).lane_ids
+        out.append(ids[min(index, len(ids) - 1)])
+    return out
+
+
+def _route_of(road_map: RoadMap, lanes: list[str]) -> list[str]:
+    return dedupe(road_map.lane(l).roadblock_id for l in lanes)
+
+
+def _forced_walk(road_map: RoadMap, lane_id: str, turn: str, rng) -> list[str]:
+    weights = {"straight": 0.0, "left": 0.0, "right": 0.0}
+    weights[turn] = 1.0
+    return random_lane_walk(road_map, lane_id, rng, min_length=10_000.0, turn_weights=weights)
+
+
+def _point_on(path: LanePath, s: float, lateral: float = 0.0) -> tuple[float, float, float]:
+    x, y, h = path.line.interpolate(s)
+    return float(x - np.sin(h) * lateral), float(y + np.cos(h) * lateral), float(h)
+
+
+# ---------------------------------------------------------------------------------------------- traffic
+def populate(layout: Layout, rng, tokens: TokenSource, density: float, keep_clear: list[tuple[LanePath, float, float]],
+             taken: list[Actor], bicycle_share: float = 0.04) -> list[LaneFollower]:
+    """Vehicles on every lane (Poisson, `density` per 100 m), away from the corridors in `keep_clear`
+    ((path, s_from, s_to) stretches of the ego's path) and from boxes already placed."""
+    m = layout.map
+    placed: list[Actor] = list(taken)
+    out = []
+    for lane in m.lanes.values():
+        if lane.kind != "lane":
+            continue
+        for _ in range(int(rng.poisson(density * lane.length / 100.0))):
+            s = float(rng.uniform(2.0, max(2.5, lane.length - 2.0)))
+            kind = "bicycle" if rng.random() < bicycle_share else "vehicle"
+            veh = lane_vehicle(m, rng, tokens, lane.id, s, kind=kind,
+                               lateral=-0.9 if kind == "bicycle" else 0.0)
+            if _conflicts(veh, placed) or _in_corridor(veh, keep_clear):
+                continue
+            placed.append(veh)
+            out.append(veh)
+    return out
+
+
+def _conflicts(a: Actor, others: list[Actor], lon_gap: float = 6.0) -> bool:
+    for b in others:
+        dx, dy = b.x - a.x, b.y - a.y
+        c, s = np.cos(a.heading), np.sin(a.heading)
+        lon, lat = c * dx + s * dy, -s * dx + c * dy
+        if abs(lat) < 0.5 * (a.width + b.width) + 0.3 and abs(lon) < 0.5 * (a.length + b.length) + lon_gap:
+            return True
+    return False
+
+
+def _in_corridor(a: Actor, keep_clear) -> bool:
+    for path, s_lo, s_hi in keep_clear:
+        s, lat = path.line.project(np.array([[a.x, a.y]]), s_min=s_lo, s_max=s_hi)
+        if s_lo - 3.0 <= s[0] <= s_hi + 3.0 and abs(lat[0]) < 2.2:
+            return True
+    return False
+
+
+def entry_lanes(road_map: RoadMap) -> list[str]:
+    return [l.id for l in road_map.lanes.values() if l.kind == "lane" and not l.predecessors]
+
+
+def walkway_strollers(layout: Layout, rng, tokens: TokenSource, density: float) -> list[Actor]:
+    """Pedestrians walking along walkways (their long axis), a few standing."""
+    out = []
+    for area in layout.map.areas_of("walkway"):
+        poly = area.polygon
+        half = len(poly) // 2
+        edge = poly[:half]
+        if len(edge) < 4:
+            continue
+        for _ in range(int(rng.poisson(density * 0.6))):
+            i = int(rng.integers(0, len(edge) - 3))
+            j = int(np.clip(i + rng.integers(-40, 40), 0, len(edge) - 1))
+            if abs(j - i) < 3:
+                j = min(len(edge) - 1, i + 3)
+            inner = edge[[i, j]]
+            hd = headings_of(edge)[[i, j]]
+            pts = offset_polyline(inner, hd, -1.5)  # middle of the walkway
+            out.append(pedestrian(rng, tokens, pts, start_s=float(rng.uniform(0.0, 4.0))))
+    return out
+
+
+def crosswalk_walkers(layout: Layout, rng, tokens: TokenSource, density: float) -> list[Actor]:
+    out = []
+    for area in layout.map.areas_of("crosswalk"):
+        if rng.random() > 0.35 * density:
+            continue
+        c = area.polygon  # c0 -> c1 spans the road
+        mid0 = 0.5 * (c[0] + c[3])
+        mid1 = 0.5 * (c[1] + c[2])
+        d = (mid1 - mid0) / np.linalg.norm(mid1 - mid0)
+        a, b = mid0 - 2.0 * d, mid1 + 2.0 * d
+        if rng.random() < 0.5:
+            a, b = b, a
+        out.append(pedestrian(rng, tokens, np.stack([a, b]), start_s=float(rng.uniform(0.0, 15.0)),
+                              vanish_at_end=True))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- ego
+def _road_start(layout: Layout, rng, lane_index: int | None = None, s_range=(10.0, 50.0)):
+    """Ego on the forward direction of road 0: (lanes of its lane chain, start lane, s in lane, route)."""
+    m = layout.map
+    blocks = layout.roads[0].fwd_blocks
+    n = len(m.roadblock(blocks[0]).lane_ids)
+    i = int(rng.integers(n)) if lane_index is None else min(lane_index, n - 1) if lane_index >= 0 else n - 1
+    lanes = _chain(m, blocks, i)
+    k, s_in = _locate(m, lanes, float(rng.uniform(*s_range)))
+    return lanes[k:], lanes[k], s_in, _route_of(m, lanes[k:])
+
+
+def _junction_start(layout: Layout, rng, turn: str, d_range=(45.0, 110.0)):
+    """Ego approaching the junction to make `turn`: (lanes, start lane, s in lane, route, connector, distance)."""
+    m = layout.map
+    options = []
+    for arm in layout.roads:
+        if not arm.bwd_blocks:
+            continue
+        last = m.roadblock(arm.bwd_blocks[-1])
+        for idx, lid in enumerate(last.lane_ids):
+            for c in m.lane(lid).successors:
+                if m.lane(c).turn == turn:
+                    options.append((arm, idx, c))
+    if not options:
+        return None
+    arm, idx, conn = options[int(rng.integers(len(options)))]
+    approach = _chain(m, arm.bwd_blocks, idx)
+    total = sum(m.lane(l).length for l in approach)
+    d0 = float(min(rng.uniform(*d_range), total - 5.0))
+    k, s_in = _locate(m, approach, total - d0)
+    lanes = approach[k:] + _forced_walk(m, conn, turn, rng)
+    return lanes, lanes[0], s_in, _route_of(m, lanes), conn, d0
+
+
+def _signal_offset(road_map: RoadMap, connector: str, green_at: float) -> float:
+    """Offset that makes the connector's phase turn green at sim time `green_at`."""
+    for plan in road_map.signal_plans.values():
+        for k, phase in enumerate(plan.phases):
+            if connector in phase:
+                slot = plan.green_s + plan.yellow_s + plan.all_red_s
+                return float((k * slot - green_at) % plan.cycle_s)
+    return 0.0
+
+
+# ---------------------------------------------------------------------------------------------- set-up
+def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generator, map_name: str,
+                  token_key, duration_s: float, warmup_s: float, traffic_density: float,
+                  pedestrian_density: float, seed_info: dict) -> EpisodeSetup:
+    """Build the map and every actor for one episode of label `scenario`."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}, expected one of {tuple(SCENARIOS)}")
+    kinds = SCENARIOS[scenario][1]
+    kind = layout_kind or kinds[int(rng.integers(len(kinds)))]
+    layout = build_layout(kind, map_name, rng, seed_info)
+    m = layout.map
+    tokens = TokenSource(token_key)
+    style = DriverStyle.sample(rng)
+    actors: list[Actor] = []
+    notes: dict = {"layout": kind}
+    allow_lc = True
+    signal_offset = float(rng.uniform(0.0, 200.0))
+    clear_ahead = 150.0
+    limit = None
+
+    if kind in ("cross", "tee") and scenario in ("turn_left", "turn_right", "straight_through", "red_light_stop",
+                                                 "following"):
+        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight"}.get(scenario)
+        if turn is None:
+            turn = str(rng.choice(["left", "straight", "right"], p=[0.3, 0.45, 0.25]))
+        limit = next(iter(m.lanes.values())).speed_limit_mps  # junction layouts share one limit
+        v_start = float(limit * style.speed_factor * rng.uniform(0.75, 1.0))
+        # reach the stop line 3 s after the start at the earliest and 5 s before the end at the latest
+        d_range = (max(15.0, 3.0 * v_start), max(20.0, min(150.0, v_start * (duration_s - 5.0))))
+        start = _junction_start(layout, rng, turn, d_range) or _junction_start(layout, rng, "straight", d_range)
+        lanes, lane0, s_in, route, conn, d0 = start
+        notes["turn"] = m.lane(conn).turn
+        arrive = d0 / max(v_start, 3.0) + (1.0 if turn != "straight" else 0.0)  # sim time at the stop line
+        if scenario == "red_light_stop":
+            green_at = arrive + float(rng.uniform(2.0, 14.0))
+        else:
+            green_at = arrive - float(rng.uniform(2.0, 6.0))
+        signal_offset = _signal_offset(m, conn, green_at)
+        clear_ahead = d0 + 40.0
+    else:
+        lane_index = -1 if scenario in ("parked_in_lane", "construction", "carpark") else None
+        lanes, lane0, s_in, route = _road_start(layout, rng, lane_index)
+        limit = m.lane(lane0).speed_limit_mps
+        v_start = float(limit * style.speed_factor * rng.uniform(0.8, 1.0))
+
+    ego = HumanDriver(m, route, lane0, s_in, v_start, style, allow_lane_change=True)
+    path = ego.path
+    s_ego = ego.s
+
+    if scenario == "following":
+        gap = float(rng.uniform(15.0, 35.0))
+        lead = _follower_on(m, rng, tokens, path, s_ego + 4.0 + gap + 2.5, speed=v_start * rng.uniform(0.7, 1.0))
+        lead.params.v0_factor = float(rng.uniform(0.55, 0.95))
+        actors.append(lead)
+        clear_ahead = 4.0 + gap + 30.0
+    elif scenario == "stopped_leader":
+        d = float(rng.uniform(45.0, 110.0))
+        lead = _follower_on(m, rng, tokens, path, s_ego + d, speed=0.0, stalled=True)
+        actors.append(lead)
+        allow_lc = False  # the human waits behind it (e.g. a car waiting to turn, a breakdown)
+        clear_ahead = d + 10.0
+        if rng.random() < 0.4:  # a short queue behind the stalled car
+            actors.append(_follower_on(m, rng, tokens, path, s_ego + d - lead.length - 2.5 - 2.5, speed=0.0))
+    elif scenario in ("parked_in_lane", "construction"):
+        d = float(rng.uniform(50.0, 110.0))
+        lane = m.lane(path.lane_at(s_ego + d))
+        if scenario == "parked_in_lane" or len(m.roadblock(lane.roadblock_id).lane_ids) < 2:
+            x, y, h = _point_on(path, s_ego + d, lateral=-float(rng.uniform(0.3, 0.8)))
+            car = parked_box(rng, tokens, x, y, h)
+            actors.append(car)
+            notes["blocker"] = "parked_vehicle"
+        else:
+            actors.extend(_construction(path, rng, tokens, s_ego + d, lane.width))
+            notes["blocker"] = "construction"
+        clear_ahead = d + 10.0
+    elif scenario == "hard_brake":
+        if rng.random() < 0.5:
+            gap = float(rng.uniform(10.0, 20.0))
+            lead = _follower_on(m, rng, tokens, path, s_ego + 4.0 + gap + 2.5, speed=v_start)
+            lead.params.v0_factor = style.speed_factor
+            lead.brake_at_s = warmup_s + float(rng.uniform(1.5, min(6.0, duration_s - 6.0)))
+            lead.brake_decel = float(rng.uniform(5.0, 7.5))
+            actors.append(lead)
+            notes["event"] = "leader_emergency_brake"
+            clear_ahead = gap + 30.0
+        else:
+            actors.append(_dart_out(m, rng, tokens, path, s_ego, v_start, warmup_s, duration_s))
+            notes["event"] = "pedestrian_dart_out"
+            clear_ahead = 30.0 + v_start * 6.0
+    elif scenario == "curve":
+        clear_ahead = 200.0
+
+    if kind == "carpark":
+        for x, y, h in layout.parking_slots:
+            if rng.random() < 0.6:
+                actors.append(parked_box(rng, tokens, x, y, h))
+    if kind == "straight" and rng.random() < 0.4:  # odd things on the walkways
+        for area in layout.map.areas_of("walkway")[: 4]:
+            if rng.random() < 0.3:
+                poly = area.polygon
+                i = int(rng.integers(len(poly) // 2))
+                p = 0.5 * (poly[i] + poly[len(poly) - 1 - i])  # middle of the walkway
+                actors.append(static_object(tokens, "generic_object", p[0], p[1], float(rng.uniform(-3, 3))))
+
+    keep_clear = [(path, s_ego - 15.0, s_ego + clear_ahead)]
+    density = traffic_density * (0.35 if scenario == "free_flow" else 1.0)
+    actors.extend(populate(layout, rng, tokens, density, keep_clear, actors + [ego.as_actor()]))
+    actors.extend(walkway_strollers(layout, rng, tokens, pedestrian_density))
+    actors.extend(crosswalk_walkers(layout, rng, tokens, pedestrian_density))
+    ego.allow_lane_change = allow_lc
+    notes["start_speed_mps"] = round(v_start, 3)
+    return EpisodeSetup(scenario=scenario, layout=layout, route=route, ego=ego, actors=actors,
+                        signals=SignalController(m, signal_offset), entry_lanes=entry_lanes(m), notes=notes)
+
+
+def _follower_on(m: RoadMap, rng, tokens, path: LanePath, s: float, speed: float, stalled: bool = False):
+    """A vehicle on the ego's own path at arc length s (box centre), continuing along the ego's lanes."""
+    i = path.lane_index_at(s)
+    a, _ = path.spans[i]
+    lanes = path.lane_ids[i:]
+    return lane_vehicle(m, rng, tokens, lanes[0], s - a, speed=speed, lanes=lanes, stalled=stalled)
+
+
+def _construction(path: LanePath, rng, tokens, s: float, lane_width: float) -> list[Actor]:
+    """Cones tapering across the lane, barriers along it and a sign on the shoulder before."""
+    out = []
+    taper, length = 15.0, float(rng.uniform(25.0, 40.0))
+    for k, ds in enumerate(np.arange(0.0, taper, 3.0)):  # from the right edge to the left edge of the lane
+        lat = -0.5 * lane_width + 0.3 + (lane_width - 0.6) * ds / taper
+        x, y, h = _point_on(path, s + ds, lat)
+        out.append(static_object(tokens, "traffic_cone", x, y, h))
+    for ds in np.arange(taper, taper + length, 4.0):
+        x, y, h = _point_on(path, s + ds, 0.5 * lane_width - 0.4)
+        out.append(static_object(tokens, "traffic_cone", x, y, h))
+        if rng.random() < 0.4:
+            x, y, h = _point_on(path, s + ds + 2.0, 0.0)
+            out.append(static_object(tokens, "barrier", x, y, h))
+    x, y, h = _point_on(path, s - 25.0, -0.5 * lane_width - 1.5)
+    out.append(static_object(tokens, "czone_sign", x, y, h + np.pi / 2))
+    return out
+
+
+def _dart_out(m: RoadMap, rng, tokens, path: LanePath, s_ego: float, v: float, warmup_s: float,
+              duration_s: float) -> Actor:
+    """A pedestrian who steps into the road from the right so that the ego must brake hard."""
+    t_event = warmup_s + float(rng.uniform(2.0, max(2.5, duration_s - 8.0)))  # when the walker reaches the curb
+    react = float(rng.uniform(2.2, 3.2))  # [s] the ego is this far (in time) from the crossing point then
+    s_cross = s_ego + 4.0 + v * (t_event + react)  # ego front reaches the crossing at t_event + react
+    lane = m.lane(path.lane_at(s_cross))
+    block = m.roadblock(lane.roadblock_id)
+    k = block.lane_ids.index(lane.id)
+    to_curb = (len(block.lane_ids) - k - 0.5) * lane.width  # lateral distance from the ego lane centre to the curb
+    speed = float(rng.uniform(1.5, 2.2))
+    a = _point_on(path, s_cross, -(to_curb + 2.0))
+    b = _point_on(path, s_cross, +lane.width * 2.0)
+    start = t_event - 2.0 / speed
+    return pedestrian(rng, tokens, np.array([a[:2], b[:2]]), start_s=start, speed=speed, vanish_at_end=True)

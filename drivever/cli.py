@@ -37,8 +37,16 @@ def cmd_world(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         finalize_cache=add_pdm_closed_reference,
     )
+    import json
+
+    out = Path(args.out) / f"world_summary_{args.split}.json"
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(summary, indent=1, sort_keys=True, default=str))
+    tmp.replace(out)
     for k, v in summary.items():
-        print(f"{k}: {v}")
+        if k != "logs":
+            print(f"{k}: {v}")
+    print(f"wrote {out} (per-log details)")
     return 0
 
 
@@ -54,7 +62,7 @@ def cmd_score(args: argparse.Namespace) -> int:
     from scoring.split_scoring import score_split_command
 
     return score_split_command(args.data, args.split, args.trajectories, args.metric, args.out,
-                               workers=args.workers, progress=not args.quiet)
+                               workers=args.workers, progress=not args.quiet, frame_interval=args.frame_interval)
 
 
 def cmd_parity(args: argparse.Namespace) -> int:
@@ -109,9 +117,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sc.add_argument("--metric", choices=("pdms", "epdms"), default="pdms", help="pdms = NAVSIM v1.1, epdms = NAVSIM v2")
     sc.add_argument("--out", required=True, type=Path, help="CSV with one row per (token, candidate)")
-    sc.add_argument("--workers", type=_positive_int, default=1, help="parallel processes over scenes (default 1)")
+    sc.add_argument("--frame-interval", type=_positive_int, default=1,
+                    help="a scene every K frames, as NAVSIM's scene filter (navtrain/navtest: 1, the default)")
+    sc.add_argument("--workers", type=_positive_int, default=1, help="parallel processes over logs (default 1)")
     sc.add_argument("--quiet", action="store_true", help="no progress bar")
     sc.set_defaults(func=cmd_score)
+
+    from dataset.dataset_commands import add_dataset_arguments, add_stats_arguments, main_dataset, main_dataset_stats
+
+    d = sub.add_parser("dataset", help="build the condition-driven verification dataset (candidates, scores, labels)")
+    add_dataset_arguments(d)
+    d.set_defaults(func=main_dataset)
+    ds = sub.add_parser("dataset-stats", help="class balance, score histograms, per-command counts, fill rate")
+    add_stats_arguments(ds)
+    ds.set_defaults(func=main_dataset_stats)
 
     pa = sub.add_parser("parity", help="score golden scenes from the official NAVSIM code and compare, case by case")
     pa.add_argument("--golden", required=True, nargs="+", type=Path, help="golden folder(s), e.g. ../shared/golden/pdms-v1.1")

@@ -19,6 +19,7 @@ from scenes.world import geometry as geo
 from scenes.world.road_map import Area, Lane, LineFeature, RoadMap, Roadblock, SignalHead, SignalPlan
 
 SPACING_M = 1.0  # [m] baseline sample spacing
+SHOULDER_M = 0.5  # [m] paved margin of roadblocks and intersections beyond the outer lane edge
 SEGMENT_M = 50.0  # [m] target roadblock length
 WALKWAY_M = 3.0  # [m] walkway width beyond the edge line
 SPEED_LIMITS_MPS = (11.18, 13.41, 15.65)  # 25, 30, 35 mph
@@ -101,7 +102,11 @@ class MapBuilder:
                 if n:
                     outer = self.lanes[lane_ids[-1]]["right"]
                     inner = self.lanes[lane_ids[0]]["left"]
-                    self.blocks[bid] = dict(id=bid, kind="roadblock", polygon=geo.ring(inner, outer),
+                    # the drivable roadblock reaches SHOULDER_M past the outer lane edge, as paved roads do
+                    edge = -(n * lane_width + SHOULDER_M) if direction == "fwd" else n * lane_width + SHOULDER_M
+                    shoulder = geo.offset_polyline(p, h, edge)
+                    shoulder = shoulder if direction == "fwd" else shoulder[::-1]
+                    self.blocks[bid] = dict(id=bid, kind="roadblock", polygon=geo.ring(inner, shoulder),
                                             lanes=lane_ids, incoming=[], outgoing=[], intersection=None)
                     if prev_lanes is not None:
                         pb = self.lanes[prev_lanes[0]]["roadblock_id"]
@@ -211,8 +216,8 @@ class MapBuilder:
                     for lid in self.blocks[blocks[0 if end == 0 else -1]]["lanes"]:
                         pts.append(self.lanes[lid]["left"][[end]])
                         pts.append(self.lanes[lid]["right"][[end]])
-        # grown by 5 cm so that rounding the coordinates can never leave a connector sticking out
-        hull = MultiPoint(np.concatenate(pts)).convex_hull.buffer(0.05, join_style="mitre")
+        # grown by the shoulder width, like the roadblocks, so turning cars that off-track stay on the pavement
+        hull = MultiPoint(np.concatenate(pts)).convex_hull.buffer(SHOULDER_M, join_style="mitre")
         self.areas[jid] = ("intersection", np.asarray(hull.exterior.coords)[:-1])
         # stop lines, crosswalks, signal heads
         phases = []
@@ -326,14 +331,14 @@ def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = 
 
 
 def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
-    """Straight, one or two arcs (radius 30-150 m, up to 110 deg each), straight; 550 m or more."""
+    """Straight, one or two arcs (radius 50-150 m, up to 110 deg each), straight; 550 m or more."""
     n_fwd, n_bwd, w, v = _road_params(rng)
     pts = [np.array([0.0, 0.0])]
     heading = 0.0
     pos = np.array([float(rng.uniform(60.0, 120.0)), 0.0])
     pts.append(pos.copy())
     for k in range(int(rng.integers(1, 3))):
-        radius = float(rng.uniform(30.0, 150.0))
+        radius = float(rng.uniform(50.0, 150.0))
         sweep = float(rng.uniform(np.radians(40), np.radians(110))) * (1 if rng.random() < 0.5 else -1)
         if k == 1 and rng.random() < 0.7:
             sweep = -np.sign(prev_sweep) * abs(sweep)  # S-bend

@@ -1,0 +1,145 @@
+"""Scene-token cache: the frozen encoder's (64, 256) tokens of every dataset scene, computed once, float16.
+
+`DS/token_cache/<encoder checksum>/<log>.npz` holds `tokens` (S,) and `scene_tokens` (S, 64, 256) float16;
+`index.json` beside them records the checksum, the camera order and every file's sha256. The builder takes
+any encoder callable (dict camera name -> RGB uint8 (H, W, 3) image) -> (64, 256), so it does not care
+whether the encoder is the torch model or an ONNX session. A log whose file is already complete is skipped,
+so an interrupted build resumes.
+"""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from dataset.config import TOKEN_CACHE_FORMAT, DatasetConfig
+from dataset.io import read_json, read_npz, sha256_file, str_array, write_json, write_npz
+from dataset.reader import read_manifest
+
+TOKEN_SHAPE = (64, 256)
+CACHE_CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
+_F16_MAX = float(np.finfo(np.float16).max)
+
+
+def cache_dir(dataset_dir: str | os.PathLike, encoder_checksum: str) -> Path:
+    if not isinstance(encoder_checksum, str) or not encoder_checksum.strip():
+        raise ValueError(f"encoder_checksum must be a non-empty string, got {encoder_checksum!r}")
+    safe = re.sub(r"[^A-Za-z0-9._-]", "_", encoder_checksum)[:64]
+    return Path(dataset_dir) / "token_cache" / safe
+
+
+def _dataset_tokens(dataset_dir: Path) -> tuple[dict[str, list[str]], DatasetConfig]:
+    """(log name -> tokens of the dataset in shard order, the build's config)."""
+    m = read_manifest(dataset_dir)
+    out = {}
+    for s in m["shards"]:
+        a, _ = read_npz(dataset_dir / s["file"])
+        out[s["log_name"]] = [str(t) for t in a["tokens"]]
+    return out, DatasetConfig.from_dict(m["config"])
+
+
+def _complete(path: Path, checksum: str, tokens: list[str]) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        a, meta = read_npz(path)
+    except ValueError:
+        return False
+    return meta.get("encoder_checksum") == checksum and [str(t) for t in a["tokens"]] == tokens
+
+
+def encode_scene(encoder: Callable, images: dict, token: str) -> np.ndarray:
+    """Run the encoder on one scene and check its output: (64, 256), finite, representable in float16."""
+    out = np.asarray(encoder(images))
+    if out.shape != TOKEN_SHAPE:
+        raise ValueError(f"encoder returned shape {out.shape} for scene {token}, expected {TOKEN_SHAPE}")
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"encoder returned non-finite tokens for scene {token}")
+    if np.abs(out).max(initial=0.0) > _F16_MAX:
+        raise ValueError(f"encoder tokens of scene {token} exceed the float16 range ({_F16_MAX})")
+    return out.astype(np.float16)
+
+
+def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLike, split: str,
+                      encoder: Callable[[dict], np.ndarray], encoder_checksum: str, *,
+                      cameras: tuple[str, ...] = CACHE_CAMERAS, progress: bool = True) -> dict:
+    """Encode every scene of the dataset once (skipping logs already cached); returns a summary."""
+    from tqdm import tqdm
+
+    from scenes.loader import SceneLoader
+
+    dataset_dir = Path(dataset_dir)
+    if not callable(encoder):
+        raise ValueError(f"encoder must be callable (dict camera -> image) -> (64, 256), got {type(encoder).__name__}")
+    cameras = tuple(cameras)
+    d = cache_dir(dataset_dir, encoder_checksum)
+    index_path = d / "index.json"
+    index = read_json(index_path) if index_path.is_file() else None
+    if index is not None and (index.get("encoder_checksum") != encoder_checksum or
+                              tuple(index.get("cameras", ())) != cameras):
+        raise ValueError(f"{d} holds tokens of checksum {index.get('encoder_checksum')!r} with cameras "
+                         f"{index.get('cameras')}, not {encoder_checksum!r} with {list(cameras)}")
+    by_log, config = _dataset_tokens(dataset_dir)
+    todo = {lg: ts for lg, ts in by_log.items() if not _complete(d / f"{lg}.npz", encoder_checksum, ts)}
+    bar = tqdm(total=sum(len(ts) for ts in todo.values()), desc="token cache", unit="scene", disable=not progress)
+    for lg, ts in todo.items():
+        loader = SceneLoader(data_root, split, config.scene_filter((lg,)))
+        out = np.zeros((len(ts),) + TOKEN_SHAPE, dtype=np.float16)
+        for i, t in enumerate(ts):
+            images = loader.get_scene(t, camera_names=cameras).current_frame.cameras.images(cameras)
+            out[i] = encode_scene(encoder, images, t)
+            bar.update(1)
+        write_npz(d / f"{lg}.npz", {"tokens": str_array(ts), "scene_tokens": out},
+                  {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum, "cameras": list(cameras),
+                   "log_name": lg})
+    bar.close()
+    files = {lg: sha256_file(d / f"{lg}.npz") for lg in by_log}
+    write_json(index_path, {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum,
+                            "cameras": list(cameras), "shape": list(TOKEN_SHAPE), "dtype": "float16",
+                            "scenes": sum(len(ts) for ts in by_log.values()), "files": files})
+    return {"dir": str(d), "logs": len(by_log), "logs_encoded": len(todo),
+            "scenes_encoded": sum(len(ts) for ts in todo.values()),
+            "scenes": sum(len(ts) for ts in by_log.values())}
+
+
+class TokenCache:
+    """Read access to one encoder's cached scene tokens: `cache[token]` -> (64, 256) float16."""
+
+    def __init__(self, dataset_dir: str | os.PathLike, encoder_checksum: str):
+        d = cache_dir(dataset_dir, encoder_checksum)
+        index = read_json(d / "index.json")
+        if index.get("format") != TOKEN_CACHE_FORMAT or index.get("encoder_checksum") != encoder_checksum:
+            raise ValueError(f"{d} is not a token cache of encoder {encoder_checksum!r}")
+        self.cameras = tuple(index["cameras"])
+        self._rows: dict[str, tuple[int, int]] = {}
+        self._arrays = []
+        for lg in sorted(index["files"]):
+            a, meta = read_npz(d / f"{lg}.npz")
+            if meta.get("encoder_checksum") != encoder_checksum:
+                raise ValueError(f"{d / lg}.npz was written by encoder {meta.get('encoder_checksum')!r}")
+            self._arrays.append(a["scene_tokens"])
+            for i, t in enumerate(a["tokens"]):
+                self._rows[str(t)] = (len(self._arrays) - 1, i)
+
+    @property
+    def tokens(self) -> list[str]:
+        return list(self._rows)
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __contains__(self, token: str) -> bool:
+        return token in self._rows
+
+    def __getitem__(self, token: str) -> np.ndarray:
+        if token not in self._rows:
+            raise KeyError(f"scene {token!r} is not in the token cache")
+        f, i = self._rows[token]
+        return self._arrays[f][i]
+
+    def stack(self, tokens) -> np.ndarray:
+        """(B, 64, 256) float16 for a list of tokens."""
+        return np.stack([self[t] for t in tokens]) if len(tokens) else np.zeros((0,) + TOKEN_SHAPE, np.float16)

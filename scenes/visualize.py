@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.dataclasses import RENDERED_CAMERAS, global_to_local
+from scenes.dataclasses import RENDERED_CAMERAS, SceneFilter, global_to_local
 from scenes.loader import SceneLoader
 from scenes.metric_cache import AGENT_TYPES, MetricCache, cache_path, load_metric_cache
 from scenes.vehicle import PACIFICA
@@ -68,7 +68,7 @@ def show_scene(data_root: str | os.PathLike, split: str, token: str | None, out:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    loader = SceneLoader(data_root, split)
+    loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1))  # every window that has a metric cache
     if not loader.tokens:
         raise ValueError(f"split {split!r} under {data_root} has no scenes")
     token = token or loader.tokens[0]

@@ -116,13 +116,15 @@ def _score_log(job: _Job) -> list[dict]:
 
 
 def score_split(data_root: str | os.PathLike, split: str, trajectories: str, metric: str = "pdms",
-                workers: int = 1, progress: bool = True) -> list[dict]:
-    """One row per (token, candidate) for every scene of the split that has a metric cache."""
+                workers: int = 1, progress: bool = True, frame_interval: int = 1) -> list[dict]:
+    """One row per (token, candidate) for every scene of the split (windows every `frame_interval` frames,
+    as navtrain/navtest cut them) that has a metric cache."""
+    from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
 
     if metric not in METRIC_NAMES:
         raise ValueError(f"metric {metric!r} is not one of {tuple(METRIC_NAMES)}")
-    loader = SceneLoader(data_root, split)
+    loader = SceneLoader(data_root, split, SceneFilter(frame_interval=frame_interval))
     if trajectories in BUILTIN_AGENTS:
         agent, table = trajectories, None
         tokens = loader.tokens
@@ -205,8 +207,9 @@ def format_summary(summary: dict, metric: str) -> str:
             f"{head.replace('  score', label.rjust(7))}\n{vals}")
 
 
-def score_split_command(data_root, split, trajectories, metric, out, workers=1, progress=True) -> int:
-    rows = score_split(data_root, split, str(trajectories), metric, workers, progress)
+def score_split_command(data_root, split, trajectories, metric, out, workers=1, progress=True,
+                        frame_interval=1) -> int:
+    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval)
     write_csv(rows, out)
     summary = summarise(rows)
     print(format_summary(summary, metric))

@@ -132,6 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_stats_arguments(ds)
     ds.set_defaults(func=main_dataset_stats)
 
+    from evaluation.verify_command import add_verify_arguments, main_verify
+
+    v = sub.add_parser("verify", help="run the ONNX verifier over a split's plans (gate, then refine)")
+    add_verify_arguments(v)
+    v.set_defaults(func=main_verify)
+
     pa = sub.add_parser("parity", help="score golden scenes from the official NAVSIM code and compare, case by case")
     pa.add_argument("--golden", required=True, nargs="+", type=Path, help="golden folder(s), e.g. ../shared/golden/pdms-v1.1")
     pa.add_argument("--out", type=Path, default=None, help="write the Markdown parity report here")

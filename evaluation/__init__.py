@@ -1,0 +1,1 @@
+"""Evaluation: planners x {original, with DriveVer}; `verify_command` runs the ONNX verifier over a split."""

@@ -1,0 +1,139 @@
+"""`drivever verify`: run the ONNX verifier over a split's plans and write the refined plans.
+
+Input and output use the format `drivever score` reads: an .npz with `tokens` (S,) and `trajectories`
+(S, N, 8, 3). The output adds `confidence` (S, N), `refined` (S, N) bool and `failed` (S, N) bool.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
+
+
+def add_verify_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("--onnx", required=True, type=Path, help="onnx_dir written by export/to_onnx.py")
+    p.add_argument("--data", required=True, type=Path, help="data root with navsim_logs/ and sensor_blobs/")
+    p.add_argument("--split", required=True, help="split name")
+    p.add_argument("--plans", required=True, type=Path,
+                   help="an .npz with `tokens` (S,) and `trajectories` (S, N, 8, 3), as `drivever score` reads")
+    p.add_argument("--out", required=True, type=Path, help="refined plans .npz (same format, plus confidence/refined)")
+    p.add_argument("--precision", default="fp32", help="a precision listed in the manifest (default fp32)")
+    p.add_argument("--threads", type=int, default=None, help="intra-op threads per graph (default: onnxruntime's)")
+    p.add_argument("--threshold", type=float, default=None, help="p_th (default: the manifest's)")
+    p.add_argument("--alpha", type=float, default=None, help="step along u (default: the manifest's)")
+    p.add_argument("--providers", default=None, help="'auto' for TensorRT/CUDA when available (default: CPU)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def read_plans(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(tokens (S,) str, trajectories (S, N, 8, 3) float32) from a plans .npz."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"plans file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("tokens", "trajectories") if k not in z.files]
+            if missing:
+                raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` (S, N, 8, 3)")
+            tokens, traj = z["tokens"], z["trajectories"]
+    except (OSError, EOFError) as e:
+        raise ValueError(f"{path}: not a readable .npz ({e})") from None
+    if tokens.ndim != 1 or traj.ndim != 4 or traj.shape[2:] != (8, 3) or len(traj) != len(tokens):
+        raise ValueError(f"{path}: trajectories {traj.shape} for tokens {tokens.shape}, expected (S, N, 8, 3) and (S,)")
+    if traj.dtype.kind != "f" or not np.all(np.isfinite(traj)):
+        raise ValueError(f"{path}: trajectories must be finite floats, got dtype {traj.dtype}")
+    return tokens.astype(str), traj.astype(np.float32)
+
+
+def verify_plans(verifier, loader, tokens: np.ndarray, trajectories: np.ndarray, progress: bool = True) -> dict:
+    """Run `verifier.refine` on every scene; returns the output arrays and the per-scene timings."""
+    from tqdm import tqdm
+
+    sensor_root = loader.data_root / "sensor_blobs" / loader.split
+    s, n = trajectories.shape[:2]
+    out = {"trajectories": np.empty_like(trajectories), "confidence": np.zeros((s, n), np.float32),
+           "refined": np.zeros((s, n), bool), "failed": np.zeros((s, n), bool)}
+    timings = []
+    for i, token in enumerate(tqdm(tokens, desc="verify", unit="scene", disable=not progress)):
+        frame = loader.get_scene(str(token)).current_frame
+        images = {}
+        for c in CAMERAS:
+            path = frame.cameras[c].camera_path
+            if path is None:
+                raise FileNotFoundError(f"scene {token}: no {c} image in the log")
+            images[c] = sensor_root / path
+        ego = frame.ego_status
+        r = verifier.refine(images, ego.as_vector(), ego.command, trajectories[i])
+        out["trajectories"][i], out["confidence"][i] = r.trajectory, r.confidence
+        out["refined"][i], out["failed"][i] = r.refined, r.failed
+        timings.append(r.timings)
+    return {"arrays": out, "timings": timings}
+
+
+def summarize(arrays: dict, timings: list[dict]) -> dict:
+    stages = list(timings[0]) if timings else []
+    return {
+        "scenes": int(arrays["refined"].shape[0]),
+        "candidates_per_scene": int(arrays["refined"].shape[1]),
+        "gated_in_rate": float(arrays["refined"].mean()) if arrays["refined"].size else 0.0,
+        "failed": int(arrays["failed"].sum()),
+        "mean_confidence": float(arrays["confidence"][~arrays["failed"]].mean()) if (~arrays["failed"]).any() else float("nan"),
+        "median_ms": {k: float(np.median([t[k] for t in timings])) for k in stages},
+    }
+
+
+def write_npz(path: Path, **arrays) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def main_verify(args: argparse.Namespace) -> int:
+    from runtime import Verifier
+    from scenes.loader import SceneLoader
+
+    tokens, trajectories = read_plans(args.plans)
+    verifier = Verifier(args.onnx, precision=args.precision, threads=args.threads, threshold=args.threshold,
+                        alpha=args.alpha, providers=args.providers)
+    loader = SceneLoader(args.data, args.split)
+    unknown = [t for t in tokens if t not in set(loader.tokens)]
+    if unknown:
+        raise ValueError(f"{len(unknown)} plan tokens are not scenes of split {args.split!r}, e.g. {unknown[:3]}")
+    res = verify_plans(verifier, loader, tokens, trajectories, progress=not args.quiet)
+    write_npz(args.out, tokens=tokens, **res["arrays"])
+    s = summarize(res["arrays"], res["timings"])
+    print(f"verified {s['scenes']} scenes x {s['candidates_per_scene']} candidates "
+          f"(threshold {verifier.threshold}, alpha {verifier.alpha}, {verifier.precision})")
+    print(f"gated-in rate {s['gated_in_rate']:.3f}, mean confidence {s['mean_confidence']:.3f}, "
+          f"non-finite outputs {s['failed']}")
+    print("median ms per scene: " + ", ".join(f"{k} {v:.1f}" for k, v in s["median_ms"].items()))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = add_verify_arguments(argparse.ArgumentParser(prog="drivever verify")).parse_args(argv)
+    try:
+        return main_verify(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"drivever verify: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,296 @@
+"""Torch checkpoint -> onnx_dir: encoder.onnx, confidence.onnx, refinement.onnx + manifest.json, self-checked.
+
+The export pins the opset, names every input, output and dynamic axis, runs `onnx.checker`, compares ONNX
+Runtime with torch (heads at N = 1, 7, 64; encoder on the given or random images) and finally loads the
+onnx_dir with the runtime's own `Verifier`, which checks the manifest against the graphs.
+"""
+from __future__ import annotations
+
+import math
+import os
+import platform
+import warnings
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+import torch.nn.functional as F
+
+from models.checkpoint import load_checkpoint
+from models.config import PRESETS, ModelConfig
+from models.const import (
+    DEFAULT_ALPHA,
+    DEFAULT_THRESHOLD,
+    IMAGE_MEAN,
+    IMAGE_STD,
+    N_COMMANDS,
+    N_POSES,
+    POSE_DIM,
+    STATUS_DIM,
+)
+from models.verifier import ConfidenceGraph, DriveVer, EncoderGraph, RefinementGraph, parameter_breakdown
+from runtime.manifest import (
+    GRAPH_NAMES,
+    MANIFEST_FORMAT,
+    check_alpha,
+    check_threshold,
+    expected_signature,
+    sha256_file,
+    write_manifest,
+)
+from runtime.preprocess import DEFAULT_INTERPOLATION, Preprocessing
+
+OPSET = 20  # torchlib's ops are written for 18; 20 keeps SDPA as MatMul/Softmax, which the INT8 pipeline needs
+EXAMPLE_N = 64  # candidates in the traced example: >= 2 so the axis stays symbolic (0/1 specialisation)
+EXAMPLE_B = 2  # scenes in the encoder's traced example, for the same reason
+PARITY_N = (1, 7, 64)  # candidate counts compared against torch
+PARITY_ATOL = 1e-4  # max abs difference allowed on every output (FP32)
+FILES = {"encoder": "encoder.onnx", "confidence": "confidence.onnx", "refinement": "refinement.onnx"}
+_ARCH_FREE = ("image_size", "dropout", "refine_target", "layerscale_init")  # may differ from the preset
+
+# Provisional edge image size (H, W): a quarter of the paper's patches (24 x 41 = 984 per camera), the paper's
+# aspect ratio (1.708). The lead picks the final size from perf/ measurements.
+EDGE_IMAGE_SIZE = (336, 574)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """An export profile: the architecture preset the checkpoint must follow, plus an image-size override."""
+
+    preset: str  # key of models.config.PRESETS
+    image_size: tuple[int, int] | None  # (H, W) [px]; None keeps the checkpoint's
+
+
+PROFILES = {
+    "paper": Profile("paper", None),
+    "edge": Profile("paper", EDGE_IMAGE_SIZE),
+    "tiny": Profile("tiny", None),
+}
+
+
+def matching_profile(cfg: ModelConfig) -> str:
+    """The name of the profile whose preset and image size this config has, else "custom"."""
+    for name, prof in PROFILES.items():
+        preset = PRESETS[prof.preset]()
+        size = prof.image_size or preset.image_size
+        if not _arch_diff(cfg, preset) and tuple(cfg.image_size) == tuple(size):
+            return name
+    return "custom"
+
+
+def apply_profile(model: DriveVer, profile: str | None) -> DriveVer:
+    """Check the model's architecture against the profile's preset; resize the encoder if the profile says so."""
+    if profile is None:
+        return model
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}, expected one of {sorted(PROFILES)}")
+    prof = PROFILES[profile]
+    diff = _arch_diff(model.cfg, PRESETS[prof.preset]())
+    if diff:
+        raise ValueError(f"the checkpoint is not a {prof.preset!r} model (profile {profile!r}): {'; '.join(diff)}")
+    if prof.image_size is not None and tuple(prof.image_size) != tuple(model.cfg.image_size):
+        return resize_encoder(model, prof.image_size)
+    return model
+
+
+def resize_encoder(model: DriveVer, image_size: tuple[int, int]) -> DriveVer:
+    """The same weights at another input size: the patch position table is resampled (bicubic, antialiased)."""
+    cfg = replace(model.cfg, image_size=tuple(int(v) for v in image_size))  # validates the size
+    new = DriveVer(cfg).eval()
+    state = dict(model.state_dict())
+    key = "encoder.vit.pos_embed"
+    (gh, gw), (nh, nw) = model.cfg.grid, cfg.grid
+    pos = state[key]  # (1, gh*gw, D)
+    d = pos.shape[-1]
+    grid = pos.reshape(1, gh, gw, d).permute(0, 3, 1, 2).float()  # (1, D, gh, gw)
+    grid = F.interpolate(grid, size=(nh, nw), mode="bicubic", antialias=True, align_corners=False)
+    state[key] = grid.permute(0, 2, 3, 1).reshape(1, nh * nw, d).to(pos.dtype)
+    new.load_state_dict(state, strict=True)
+    return new
+
+
+def export_onnx(checkpoint: str | os.PathLike, out_dir: str | os.PathLike, profile: str | None = None, *,
+                threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
+                log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Export a checkpoint to out_dir (three graphs + manifest.json); returns the manifest."""
+    checkpoint = Path(checkpoint)
+    ckpt = load_checkpoint(checkpoint)
+    log(f"loaded {checkpoint} ({ckpt.config.image_size[0]}x{ckpt.config.image_size[1]} per camera)")
+    source = {"file": checkpoint.name, "sha256": sha256_file(checkpoint)}
+    return export_model(ckpt.model, out_dir, profile, threshold=threshold, alpha=alpha,
+                        check_encoder=check_encoder, source=source, log=log)
+
+
+def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | None = None, *,
+                 threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
+                 images: np.ndarray | None = None, source: dict | None = None,
+                 log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check."""
+    threshold = DEFAULT_THRESHOLD if threshold is None else check_threshold(threshold)
+    alpha = DEFAULT_ALPHA if alpha is None else check_alpha(alpha)
+    original_size = tuple(model.cfg.image_size)
+    model = apply_profile(model.eval(), profile)
+    cfg = model.cfg
+    profile_name = profile or matching_profile(cfg)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(0)
+    for g in GRAPH_NAMES:
+        log(f"exporting {g} (opset {OPSET})")
+        export_graph(model, g, out_dir / FILES[g])
+        onnx.checker.check_model(str(out_dir / FILES[g]), full_check=True)
+    manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source)
+    if original_size != tuple(cfg.image_size):
+        manifest["image_size_override"] = {"from": list(original_size), "to": list(cfg.image_size),
+                                           "pos_embed": "bicubic, antialiased"}
+    write_manifest(out_dir, manifest)
+    log("checking against torch")
+    report = check_parity(model, out_dir, images=images, check_encoder=check_encoder)
+    manifest["export_check"] = report
+    write_manifest(out_dir, manifest)
+    from runtime.verifier import Verifier  # the runtime's own load checks the manifest against the graphs
+
+    Verifier(out_dir, threads=1)
+    log(f"wrote {out_dir} (max abs diff vs torch: " +
+        ", ".join(f"{k} {v:.2e}" for k, v in report["max_abs_diff"].items()) + ")")
+    return manifest
+
+
+def _graph_module(model: DriveVer, graph: str) -> torch.nn.Module:
+    return {"encoder": EncoderGraph, "confidence": ConfidenceGraph, "refinement": RefinementGraph}[graph](model).eval()
+
+
+def example_inputs(cfg: ModelConfig, graph: str, n: int = EXAMPLE_N, b: int = EXAMPLE_B, seed: int = 0):
+    """Random, realistically scaled example inputs of one graph."""
+    g = torch.Generator().manual_seed(seed)
+    if graph == "encoder":
+        return (torch.randn(b, len(cfg.camera_order), 3, *cfg.image_size, generator=g),)
+    tokens = torch.randn(1, cfg.n_scene_tokens, cfg.d_model, generator=g)
+    traj = torch.randn(n, N_POSES, POSE_DIM, generator=g) * torch.tensor([10.0, 3.0, 0.3])
+    status = torch.randn(1, STATUS_DIM, generator=g) * torch.tensor([5.0, 0.5, 1.0, 1.0])
+    command = F.one_hot(torch.randint(0, N_COMMANDS, (1,), generator=g), N_COMMANDS).float()
+    return tokens, traj, status, command
+
+
+def export_graph(model: DriveVer, graph: str, path: Path, opset: int = OPSET) -> None:
+    """torch.onnx.export (dynamo) of one graph into a single .onnx file with named inputs/outputs/axes."""
+    ins, outs = expected_signature(_contract(model.cfg), graph)
+    args = example_inputs(model.cfg, graph)
+    if graph == "encoder":
+        dynamic = ({0: "B"},)
+    else:
+        dynamic = (None, {0: "N"}, None, None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prog = torch.onnx.export(_graph_module(model, graph), args, input_names=[s.name for s in ins],
+                                 output_names=[s.name for s in outs], dynamo=True, dynamic_shapes=dynamic,
+                                 opset_version=opset, optimize=True, verbose=False)
+    tmp = path.with_name(path.name + ".tmp")
+    prog.save(str(tmp))  # one file: external data only above 2 GB
+    os.replace(tmp, path)
+
+
+def _contract(cfg: ModelConfig) -> dict[str, Any]:
+    return {"image_size": list(cfg.image_size), "camera_order": list(cfg.camera_order),
+            "contract": {"n_poses": N_POSES, "pose_dim": POSE_DIM, "status_dim": STATUS_DIM,
+                         "n_commands": N_COMMANDS, "n_scene_tokens": cfg.n_scene_tokens, "token_dim": cfg.d_model}}
+
+
+def build_manifest(model: DriveVer, out_dir: Path, profile: str, threshold: float, alpha: float,
+                   source: dict | None) -> dict[str, Any]:
+    cfg = model.cfg
+    base = _contract(cfg)
+    graphs = {}
+    for g in GRAPH_NAMES:
+        ins, outs = expected_signature(base, g)
+        graphs[g] = {"file": FILES[g], "sha256": sha256_file(out_dir / FILES[g]),
+                     "inputs": [s.to_dict() for s in ins], "outputs": [s.to_dict() for s in outs]}
+    parts = parameter_breakdown(model)
+    counts = {"model": parts, "graphs": {
+        "encoder": sum(p.numel() for p in model.encoder.parameters()),
+        "confidence": sum(p.numel() for p in model.trajectory_encoder.parameters())
+        + sum(p.numel() for p in model.confidence_branch.parameters()),
+        "refinement": sum(p.numel() for p in model.trajectory_encoder.parameters())
+        + sum(p.numel() for p in model.refinement_branch.parameters()),
+    }}
+    import cv2
+    import onnxscript
+
+    return {
+        "format": MANIFEST_FORMAT,
+        "profile": profile,
+        "model_config": cfg.to_dict(),
+        "image_size": base["image_size"],
+        "camera_order": base["camera_order"],
+        "normalization": {"scale": 1.0 / 255.0, "mean": list(IMAGE_MEAN), "std": list(IMAGE_STD)},
+        "preprocessing": {"decode": "cv2.imdecode IMREAD_COLOR, BGR -> RGB", "resize": "cv2.resize of the uint8 image",
+                          "interpolation": DEFAULT_INTERPOLATION, "layout": "(cameras, 3, H, W) float32"},
+        "threshold": threshold,
+        "alpha": alpha,
+        "refine_target": cfg.refine_target,
+        "opset": OPSET,
+        "precision": "fp32",
+        "contract": base["contract"],
+        "graphs": {"fp32": graphs},
+        "parameter_counts": counts,
+        "versions": {"torch": torch.__version__, "onnx": onnx.__version__, "onnxruntime": ort.__version__,
+                     "onnxscript": onnxscript.__version__, "numpy": np.__version__, "opencv": cv2.__version__,
+                     "python": platform.python_version()},
+        "source_checkpoint": source,
+    }
+
+
+@torch.no_grad()
+def check_parity(model: DriveVer, out_dir: Path, images: np.ndarray | None = None, check_encoder: bool = True,
+                 n_values=PARITY_N, atol: float = PARITY_ATOL) -> dict[str, Any]:
+    """Max abs difference ONNX Runtime vs torch for every output; raises ValueError above atol."""
+    cfg = model.cfg
+    so = ort.SessionOptions()
+    sess = {g: ort.InferenceSession(str(out_dir / FILES[g]), so, providers=["CPUExecutionProvider"])
+            for g in GRAPH_NAMES}
+    diffs: dict[str, float] = {}
+    tokens = None
+    if check_encoder:
+        x = torch.from_numpy(np.ascontiguousarray(images, dtype=np.float32)) if images is not None \
+            else example_inputs(cfg, "encoder", b=1)[0]
+        ref = EncoderGraph(model)(x).numpy()
+        got = sess["encoder"].run(None, {"images": x.numpy()})[0]
+        diffs["encoder"] = _maxdiff(got, ref)
+        tokens = torch.from_numpy(ref[:1])
+    for n in n_values:
+        t, traj, status, cmd = example_inputs(cfg, "confidence", n=n, seed=n)
+        t = tokens if tokens is not None else t
+        feeds = {"scene_tokens": t.numpy(), "trajectory": traj.numpy(), "ego_status": status.numpy(),
+                 "command": cmd.numpy()}
+        for g, cls in (("confidence", ConfidenceGraph), ("refinement", RefinementGraph)):
+            ref = cls(model)(t, traj, status, cmd).numpy()
+            got = sess[g].run(None, feeds)[0]
+            if got.shape != ref.shape:
+                raise ValueError(f"{g}.onnx at N={n}: output shape {got.shape}, torch {ref.shape}")
+            diffs[f"{g}@N={n}"] = _maxdiff(got, ref)
+    bad = {k: v for k, v in diffs.items() if not v <= atol}
+    if bad:
+        raise ValueError(f"ONNX Runtime differs from torch by more than {atol}: {bad}")
+    return {"atol": atol, "n_values": list(n_values), "encoder_checked": bool(check_encoder),
+            "max_abs_diff": diffs}
+
+
+def _maxdiff(a: np.ndarray, b: np.ndarray) -> float:
+    if a.shape != b.shape:
+        return math.inf
+    return float(np.max(np.abs(a.astype(np.float64) - b.astype(np.float64)), initial=0.0))
+
+
+def _arch_diff(cfg: ModelConfig, preset: ModelConfig) -> list[str]:
+    return [f"{f.name} {getattr(cfg, f.name)!r} (preset {getattr(preset, f.name)!r})" for f in fields(ModelConfig)
+            if f.name not in _ARCH_FREE and getattr(cfg, f.name) != getattr(preset, f.name)]
+
+
+def torch_preprocess(images: dict, cfg: ModelConfig) -> torch.Tensor:
+    """The torch side's image pipeline: the runtime's numpy preprocessing, wrapped -> (1, 4, 3, H, W)."""
+    pre = Preprocessing(cfg.image_size, cfg.camera_order, IMAGE_MEAN, IMAGE_STD, DEFAULT_INTERPOLATION)
+    return torch.from_numpy(pre(images))[None]

@@ -1,0 +1,283 @@
+"""`Verifier(onnx_dir)`: encoder -> confidence gate -> refinement (only for gated-in candidates), ONNX Runtime."""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import onnxruntime as ort
+
+from runtime.manifest import (
+    GRAPH_NAMES,
+    Manifest,
+    check_alpha,
+    check_session_signature,
+    check_threshold,
+    read_manifest,
+    verify_files,
+)
+from runtime.preprocess import ImageLike, Preprocessing
+
+# Per-candidate status values of a RefineResult.
+PASSED = "passed"  # p <= threshold: returned unchanged
+REFINED = "refined"  # p > threshold: moved by the refinement output
+NONFINITE_CONFIDENCE = "non-finite confidence"  # the gate's output was NaN/inf: returned unchanged
+NONFINITE_REFINEMENT = "non-finite refinement"  # the refinement output (or the moved poses) was NaN/inf: unchanged
+STATUSES = (PASSED, REFINED, NONFINITE_CONFIDENCE, NONFINITE_REFINEMENT)
+
+STAGES = ("preprocess", "encoder", "confidence", "refinement", "total")
+_GPU_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider")
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Output of `Verifier.refine` for N candidates (shapes lose the N axis when one (8, 3) trajectory came in).
+
+    No array holds a non-finite value: a candidate whose model output was not finite keeps its input trajectory,
+    reads confidence 0.0 (= passed through), `failed` is True and `status` says which output failed.
+    """
+
+    trajectory: np.ndarray  # (N, 8, 3) float32: refined where `refined`, else the input
+    confidence: np.ndarray  # (N,) float32 p in [0, 1], "this candidate needs correcting"
+    refined: np.ndarray  # (N,) bool: gated in and moved
+    failed: np.ndarray  # (N,) bool: a model output was non-finite; the input was returned
+    status: tuple[str, ...]  # (N,) one of STATUSES per candidate
+    timings: dict[str, float] = field(default_factory=dict)  # [ms] per stage (STAGES); 0 for a stage not run
+    threshold: float = math.nan  # the p_th used
+    alpha: float = math.nan  # the step used ("direction" models)
+
+    @property
+    def gated_in(self) -> np.ndarray:
+        """(N,) bool: p > threshold (refined or failed in refinement)."""
+        s = np.asarray(self.status, dtype=object).reshape(np.shape(self.refined))
+        return (s == REFINED) | (s == NONFINITE_REFINEMENT)
+
+
+def available_providers() -> list[str]:
+    return list(ort.get_available_providers())
+
+
+def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
+    """None: CPU only; "auto": TensorRT, CUDA when this onnxruntime has them, then CPU; or an explicit list."""
+    have = available_providers()
+    if providers is None:
+        return ["CPUExecutionProvider"]
+    if isinstance(providers, str):
+        if providers != "auto":
+            providers = [providers]
+        else:
+            return [p for p in _GPU_PROVIDERS if p in have] + ["CPUExecutionProvider"]
+    providers = list(providers)
+    bad = [p for p in providers if p not in have]
+    if bad or not providers:
+        raise ValueError(f"execution providers {bad or providers} are not available in this onnxruntime "
+                         f"({ort.__version__}); available: {have}")
+    return providers
+
+
+class Verifier:
+    """DriveVer's three ONNX graphs, run by ONNX Runtime; thread-safe (sessions are created once and shared)."""
+
+    def __init__(self, onnx_dir: str | os.PathLike, precision: str = "fp32", threads: int | None = None,
+                 threshold: float | None = None, alpha: float | None = None,
+                 providers: str | Sequence[str] | None = None, source_size: tuple[int, int] | None = None):
+        """Load and check an onnx_dir.
+
+        Args:
+            precision: a precision listed in the manifest ("fp32"; "int8" once calibration added it).
+            threads: intra-op threads per session (None: onnxruntime's default, one per physical core).
+            threshold, alpha: override the manifest's p_th and step.
+            providers: None (CPU), "auto" (TensorRT / CUDA when available, then CPU) or a list of provider names.
+            source_size: (W, H) every decoded camera image must have; None accepts any size >= 16x16.
+        """
+        self.manifest: Manifest = read_manifest(onnx_dir)
+        m = self.manifest
+        if precision not in m.graphs:
+            raise ValueError(f"precision {precision!r} is not in {m.path} (available: {list(m.graphs)}); "
+                             "INT8 graphs are added by calibration")
+        if threads is not None and (not isinstance(threads, int) or isinstance(threads, bool) or threads < 1):
+            raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
+        self.precision = precision
+        self.threads = threads
+        self.threshold = m.threshold if threshold is None else check_threshold(threshold)
+        self.alpha = m.alpha if alpha is None else check_alpha(alpha)
+        self.refine_target = m.refine_target
+        self.camera_order = m.camera_order
+        self.preprocessing = Preprocessing.from_manifest(m, source_size)
+        self.providers = resolve_providers(providers)
+        verify_files(m, precision)
+        so = ort.SessionOptions()
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.inter_op_num_threads = 1
+        if threads is not None:
+            so.intra_op_num_threads = threads
+        self._sessions: dict[str, ort.InferenceSession] = {}
+        for g in GRAPH_NAMES:
+            sess = ort.InferenceSession(str(m.graph_path(precision, g)), sess_options=so, providers=self.providers)
+            check_session_signature(m, precision, g, sess)
+            self._sessions[g] = sess
+        self._out = {g: [o.name for o in self._sessions[g].get_outputs()] for g in GRAPH_NAMES}
+
+    def __repr__(self) -> str:
+        return (f"Verifier({str(self.manifest.path.parent)!r}, precision={self.precision!r}, "
+                f"threshold={self.threshold}, alpha={self.alpha}, refine_target={self.refine_target!r})")
+
+    # ------------------------------------------------------------------ stages
+    def preprocess(self, images: Mapping[str, ImageLike]) -> np.ndarray:
+        """{camera: RGB uint8 array or image path} -> (n_cameras, 3, H, W) float32 (see runtime.preprocess)."""
+        return self.preprocessing(images)
+
+    def encode(self, images: Mapping[str, ImageLike]) -> np.ndarray:
+        """Camera images -> scene tokens (n_scene_tokens, token_dim) float32, reusable via refine(scene_tokens=)."""
+        return self._encode(self.preprocess(images))
+
+    def _encode(self, x: np.ndarray) -> np.ndarray:
+        (tokens,) = self._sessions["encoder"].run(self._out["encoder"], {"images": x[None]})
+        return tokens[0]
+
+    def confidence(self, scene_tokens: np.ndarray, ego_status, command, trajectory) -> np.ndarray:
+        """Raw gate output p (N,) for (N, 8, 3) candidates (may hold NaN if the model misbehaves)."""
+        feeds = self._head_feeds(self._check_tokens(scene_tokens), self._check_status(ego_status),
+                                 self._check_command(command), self._check_trajectory(trajectory)[0])
+        return self._sessions["confidence"].run(self._out["confidence"], feeds)[0]
+
+    # ------------------------------------------------------------------ the verb
+    def refine(self, images: Mapping[str, ImageLike] | None, ego_status, command, trajectory,
+               scene_tokens: np.ndarray | None = None) -> RefineResult:
+        """Gate every candidate, refine the gated-in ones.
+
+        Args:
+            images: {camera: RGB uint8 (H, W, 3) array or image path} for every camera of the manifest; None when
+                `scene_tokens` is given.
+            ego_status: (vx, vy, ax, ay) [m/s, m/s^2], shape (4,) or (1, 4).
+            command: int 0..3 (left, straight, right, unknown) or a one-hot (4,) vector.
+            trajectory: (8, 3) or (N, 8, 3) rear-axle poses (x [m], y [m], heading [rad]).
+            scene_tokens: tokens from `encode`; the encoder is skipped.
+        """
+        t_start = time.perf_counter()
+        timings = dict.fromkeys(STAGES, 0.0)
+        traj, single = self._check_trajectory(trajectory)
+        status_vec = self._check_status(ego_status)
+        cmd = self._check_command(command)
+        if scene_tokens is not None:
+            if images is not None:
+                raise ValueError("pass either images or scene_tokens, not both")
+            tokens = self._check_tokens(scene_tokens)
+        else:
+            if images is None:
+                raise ValueError("images is None and no scene_tokens were given")
+            t0 = time.perf_counter()
+            x = self.preprocess(images)
+            t1 = time.perf_counter()
+            tokens = self._encode(x)
+            t2 = time.perf_counter()
+            timings["preprocess"], timings["encoder"] = _ms(t1 - t0), _ms(t2 - t1)
+            if not np.all(np.isfinite(tokens)):  # every candidate would be garbage: refuse, do not guess
+                raise ValueError("the encoder produced non-finite scene tokens for these images")
+
+        t0 = time.perf_counter()
+        p = self._sessions["confidence"].run(self._out["confidence"], self._head_feeds(tokens, status_vec, cmd, traj))[0]
+        timings["confidence"] = _ms(time.perf_counter() - t0)
+        n = traj.shape[0]
+        status = np.full(n, PASSED, dtype=object)
+        finite_p = np.isfinite(p)
+        status[~finite_p] = NONFINITE_CONFIDENCE
+        gate = finite_p & (p > self.threshold)
+        out = traj.copy()
+        if gate.any():
+            idx = np.flatnonzero(gate)
+            t0 = time.perf_counter()
+            step = self._sessions["refinement"].run(
+                self._out["refinement"], self._head_feeds(tokens, status_vec, cmd, np.ascontiguousarray(traj[idx])))[0]
+            timings["refinement"] = _ms(time.perf_counter() - t0)
+            if self.refine_target == "direction":
+                step = self.alpha * step  # unit u, scaled
+            moved = traj[idx] + step  # "residual": metres / radians as is
+            moved[..., 2] = np.remainder(moved[..., 2] + np.pi, 2 * np.pi) - np.pi  # heading back to [-pi, pi)
+            ok = np.all(np.isfinite(moved), axis=(1, 2))
+            out[idx[ok]] = moved[ok]
+            status[idx[ok]] = REFINED
+            status[idx[~ok]] = NONFINITE_REFINEMENT
+        confidence = np.where(finite_p, p, 0.0).astype(np.float32)
+        refined = status == REFINED
+        failed = (status == NONFINITE_CONFIDENCE) | (status == NONFINITE_REFINEMENT)
+        timings["total"] = _ms(time.perf_counter() - t_start)
+        if single:
+            return RefineResult(out[0], confidence[0], refined[0], failed[0], (str(status[0]),), timings,
+                                self.threshold, self.alpha)
+        return RefineResult(out, confidence, refined, failed, tuple(str(s) for s in status), timings,
+                            self.threshold, self.alpha)
+
+    # ------------------------------------------------------------------ input checks
+    def _head_feeds(self, tokens, status_vec, cmd, traj) -> dict[str, np.ndarray]:
+        return {"scene_tokens": tokens[None], "trajectory": traj, "ego_status": status_vec, "command": cmd}
+
+    def _check_trajectory(self, trajectory) -> tuple[np.ndarray, bool]:
+        m = self.manifest
+        a = _float_array("trajectory", trajectory)
+        if a.ndim == 2:
+            a, single = a[None], True
+        else:
+            single = False
+        if a.ndim != 3 or a.shape[1:] != (m.n_poses, m.pose_dim) or a.shape[0] < 1:
+            raise ValueError(f"trajectory has shape {np.shape(trajectory)}, expected ({m.n_poses}, {m.pose_dim}) "
+                             f"or (N, {m.n_poses}, {m.pose_dim}) with N >= 1")
+        return np.ascontiguousarray(a, dtype=np.float32), single
+
+    def _check_status(self, ego_status) -> np.ndarray:
+        d = self.manifest.status_dim
+        a = _float_array("ego_status", ego_status)
+        if a.shape not in ((d,), (1, d)):
+            raise ValueError(f"ego_status has shape {a.shape}, expected ({d},) or (1, {d}) = (vx, vy, ax, ay)")
+        return np.ascontiguousarray(a.reshape(1, d), dtype=np.float32)
+
+    def _check_command(self, command) -> np.ndarray:
+        k = self.manifest.n_commands
+        want = f"an int in 0..{k - 1} (left, straight, right, unknown) or a one-hot ({k},) vector"
+        a = np.asarray(command)
+        out = np.zeros((1, k), np.float32)
+        if a.ndim == 0:
+            if a.dtype.kind not in "iu":
+                raise ValueError(f"command {command!r} has dtype {a.dtype}, expected {want}")
+            if not 0 <= int(a) < k:
+                raise ValueError(f"command {int(a)} is out of range, expected {want}")
+            out[0, int(a)] = 1.0
+            return out
+        if a.shape not in ((k,), (1, k)) or a.dtype.kind not in "iubf":
+            raise ValueError(f"command has shape {a.shape} and dtype {a.dtype}, expected {want}")
+        flat = a.reshape(-1).astype(np.float64)
+        if not np.all((flat == 0) | (flat == 1)) or flat.sum() != 1:
+            raise ValueError(f"command {a.tolist()!r} is not one-hot, expected {want}")
+        out[0] = flat
+        return out
+
+    def _check_tokens(self, scene_tokens) -> np.ndarray:
+        m = self.manifest
+        a = _float_array("scene_tokens", scene_tokens)
+        if a.shape not in ((m.n_scene_tokens, m.token_dim), (1, m.n_scene_tokens, m.token_dim)):
+            raise ValueError(f"scene_tokens has shape {a.shape}, expected ({m.n_scene_tokens}, {m.token_dim}) "
+                             "as returned by Verifier.encode")
+        return np.ascontiguousarray(a.reshape(m.n_scene_tokens, m.token_dim), dtype=np.float32)
+
+
+def _float_array(name: str, value) -> np.ndarray:
+    """Any floating array -> float32, checked finite (also after the cast: 1e39 is inf in float32)."""
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{name} is not a numeric array ({e})") from None
+    if a.dtype.kind != "f":
+        raise ValueError(f"{name} has dtype {a.dtype}, expected a floating-point array (float32 preferred)")
+    with np.errstate(over="ignore"):
+        a = a.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values (NaN or inf, or beyond the float32 range)")
+    return a
+
+
+def _ms(seconds: float) -> float:
+    return seconds * 1e3

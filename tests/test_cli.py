@@ -1,0 +1,75 @@
+"""The `drivever` command line end to end on a one-log synthetic world: world -> show -> score."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from drivever.cli import build_parser, main
+
+
+def test_help_lists_every_subcommand(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for cmd in ("world", "show", "score", "parity", "dataset", "dataset-stats", "verify"):
+        assert cmd in out
+
+
+def test_bad_arguments_are_rejected(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["world", "--out", str(tmp_path), "--split", "x", "--logs", "0"])
+    with pytest.raises(SystemExit):
+        main(["world", "--out", str(tmp_path), "--split", "x", "--logs", "1", "--image-size", "640by360"])
+    assert main(["show", "--data", str(tmp_path), "--split", "nosuch", "--out", str(tmp_path / "a.png")]) == 2
+    assert "no NAVSIM logs folder" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli_world")
+    assert main(["world", "--out", str(root), "--split", "mini", "--logs", "1", "--seed", "3",
+                 "--image-size", "64x36", "--quiet"]) == 0
+    return root
+
+
+def test_world_show_and_score(world, tmp_path, capsys):
+    summary = json.loads((world / "world_summary_mini.json").read_text())
+    assert summary["num_logs"] == 1 and summary["num_scenes"] > 0
+    png = tmp_path / "show.png"
+    assert main(["show", "--data", str(world), "--split", "mini", "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for metric in ("pdms", "epdms"):
+        out = tmp_path / f"{metric}.csv"
+        assert main(["score", "--data", str(world), "--split", "mini", "--trajectories", "human",
+                     "--metric", metric, "--out", str(out), "--quiet"]) == 0
+        rows = list(csv.DictReader(open(out)))
+        assert len(rows) == summary["num_scenes"] and all(r["error"] == "" for r in rows)
+        assert all(0.0 <= float(r["score"]) <= 1.0 for r in rows)
+    # an .npz of candidates: the human trajectory twice per scene gives two equal rows per token
+    from scenes.metric_cache import cache_path, load_metric_cache
+
+    tokens = [r["token"] for r in rows]
+    logs = [r["log_name"] for r in rows]
+    traj = np.stack([np.repeat(load_metric_cache(cache_path(world, lg, t)).human_trajectory[None], 2, 0)
+                     for t, lg in zip(tokens, logs)])
+    np.savez(tmp_path / "c.npz", tokens=np.array(tokens), trajectories=traj)
+    assert main(["score", "--data", str(world), "--split", "mini", "--trajectories", str(tmp_path / "c.npz"),
+                 "--metric", "pdms", "--out", str(tmp_path / "c.csv"), "--quiet"]) == 0
+    rows2 = list(csv.DictReader(open(tmp_path / "c.csv")))
+    assert len(rows2) == 2 * len(tokens)
+    assert rows2[0]["score"] == rows2[1]["score"]
+    assert "PDMS" in capsys.readouterr().out
+
+
+def test_score_rejects_unknown_tokens(world, tmp_path, capsys):
+    np.savez(tmp_path / "bad.npz", tokens=np.array(["nope"]), trajectories=np.zeros((1, 1, 8, 3)))
+    assert main(["score", "--data", str(world), "--split", "mini", "--trajectories", str(tmp_path / "bad.npz"),
+                 "--out", str(tmp_path / "x.csv"), "--quiet"]) == 2
+    assert "not scenes of mini" in capsys.readouterr().err
+
+
+def test_parser_defaults():
+    args = build_parser().parse_args(["world", "--out", "d", "--split", "s", "--logs", "2"])
+    assert args.image_size == (640, 360) and args.seed == 0 and args.workers == 1

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from scenes.atomic import atomic_open
 from scenes.vehicle import STATE_DIM
 
 FORMAT_VERSION = "drivever-metric-cache/1"
@@ -280,15 +280,8 @@ def save_metric_cache(cache: MetricCache, path: str | os.PathLike) -> Path:
     if cache.past_trajectory is not None:
         arrays["past_times_s"] = cache.past_trajectory.times_s
         arrays["past_states"] = cache.past_trajectory.states
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
     return path
 
 

@@ -9,12 +9,13 @@ from __future__ import annotations
 import io
 import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Iterable
 
 import cv2
 import numpy as np
+
+from scenes.atomic import atomic_write_bytes
 
 # Frame keys NAVSIM reads, plus the metadata keys the OpenScene script always writes.
 REQUIRED_FRAME_KEYS = (
@@ -104,18 +105,6 @@ def read_log(path: str | os.PathLike) -> list[dict]:
     return frames
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
 
 def log_path(data_root: str | os.PathLike, split: str, log_name: str) -> Path:
     return Path(data_root) / "navsim_logs" / split / f"{log_name}.pkl"
@@ -131,7 +120,7 @@ def write_log(data_root: str | os.PathLike, split: str, log_name: str, frames: I
     for i, f in enumerate(frames):
         validate_frame_dict(f, f"frame {i} of log {log_name}")
     path = log_path(data_root, split, log_name)
-    _atomic_write_bytes(path, pickle.dumps(frames, protocol=4))
+    atomic_write_bytes(path, pickle.dumps(frames, protocol=4))
     return path
 
 
@@ -144,7 +133,7 @@ def write_jpeg(path: str | os.PathLike, rgb: np.ndarray, quality: int = 90) -> P
     if not ok:
         raise ValueError(f"could not encode JPEG for {path}")
     path = Path(path)
-    _atomic_write_bytes(path, buf.tobytes())
+    atomic_write_bytes(path, buf.tobytes())
     return path
 
 

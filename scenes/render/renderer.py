@@ -481,7 +481,7 @@ def _clip_plane_list(poly: list, normal, offset: float) -> list:
     """Sutherland-Hodgman on a list of (x, y, z) tuples; faster than numpy for small polygons."""
     nx, ny, nz = normal
     out = []
-    px, py, pz = prev = poly[-1]
+    px, py, pz = poly[-1]
     pd = px * nx + py * ny + pz * nz + offset
     for cur in poly:
         cx, cy, cz = cur

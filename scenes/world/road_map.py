@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -18,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import shapely
 from shapely.geometry import Point, Polygon
+
+from scenes.atomic import atomic_write_bytes
 
 MAP_FORMAT = "drivever-world-map/1"
 LANE_KINDS = ("lane", "lane_connector")
@@ -310,19 +311,8 @@ class RoadMap:
 
     def save(self, root: str | os.PathLike) -> Path:
         """Write `root/maps/<name>.json` atomically; returns the path."""
-        path = map_path(root, self.name)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        data = json.dumps(self.to_dict(), separators=(",", ":")).encode()
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        return atomic_write_bytes(map_path(root, self.name),
+                                  json.dumps(self.to_dict(), separators=(",", ":")).encode())
 
     @staticmethod
     def load(root: str | os.PathLike, name: str) -> "RoadMap":

@@ -8,7 +8,7 @@ from __future__ import annotations
 import heapq
 
 import numpy as np
-from shapely.geometry import Point, Polygon
+from shapely.geometry import Polygon
 
 from scenes.dataclasses import wrap_angle
 from scenes.vehicle import PACIFICA, VehicleParameters

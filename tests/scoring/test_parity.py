@@ -1,5 +1,4 @@
 """Parity with the official NAVSIM results: every golden scene of both shared sets, every listed quantity."""
-from pathlib import Path
 
 import pytest
 
@@ -46,7 +45,6 @@ def _shifted(cache, d: float):
     """The scene moved by (d, d) m: map, objects, ego, centerline and reference (golden README robustness)."""
     from dataclasses import replace
 
-    import numpy as np
 
     from scenes.metric_cache import MapPolygon
 

@@ -6,7 +6,6 @@ READMEs': interpolated `input_states` 1e-9, simulated states 1e-6 absolute.
 from __future__ import annotations
 
 import json
-import os
 from functools import lru_cache
 from pathlib import Path
 

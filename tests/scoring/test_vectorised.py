@@ -1,6 +1,5 @@
 """Scoring N candidates in one call gives each candidate exactly the score of its own [reference, candidate]
 pair: EP is normalised within that pair only, never across the N candidates (design.md section 3)."""
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -51,11 +51,11 @@ def _complete(path: Path, checksum: str, tokens: list[str]) -> bool:
     return meta.get("encoder_checksum") == checksum and [str(t) for t in a["tokens"]] == tokens
 
 
-def encode_scene(encoder: Callable, images: dict, token: str) -> np.ndarray:
-    """Run the encoder on one scene and check its output: (64, 256), finite, representable in float16."""
+def encode_scene(encoder: Callable, images: dict, token: str, shape: tuple[int, int] = TOKEN_SHAPE) -> np.ndarray:
+    """Run the encoder on one scene and check its output: `shape` ((64, 256) by default), finite, float16-safe."""
     out = np.asarray(encoder(images))
-    if out.shape != TOKEN_SHAPE:
-        raise ValueError(f"encoder returned shape {out.shape} for scene {token}, expected {TOKEN_SHAPE}")
+    if out.shape != tuple(shape):
+        raise ValueError(f"encoder returned shape {out.shape} for scene {token}, expected {tuple(shape)}")
     if not np.all(np.isfinite(out)):
         raise ValueError(f"encoder returned non-finite tokens for scene {token}")
     if np.abs(out).max(initial=0.0) > _F16_MAX:
@@ -65,8 +65,13 @@ def encode_scene(encoder: Callable, images: dict, token: str) -> np.ndarray:
 
 def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLike, split: str,
                       encoder: Callable[[dict], np.ndarray], encoder_checksum: str, *,
-                      cameras: tuple[str, ...] = CACHE_CAMERAS, progress: bool = True) -> dict:
-    """Encode every scene of the dataset once (skipping logs already cached); returns a summary."""
+                      cameras: tuple[str, ...] = CACHE_CAMERAS, progress: bool = True,
+                      token_shape: tuple[int, int] = TOKEN_SHAPE) -> dict:
+    """Encode every scene of the dataset once (skipping logs already cached); returns a summary.
+
+    token_shape: (tokens, width) the encoder returns per scene; DrivoR's is (64, 256), a tiny model's (64, 128).
+    """
+    token_shape = tuple(int(v) for v in token_shape)
     from tqdm import tqdm
 
     from scenes.loader import SceneLoader
@@ -79,7 +84,8 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
     index_path = d / "index.json"
     index = read_json(index_path) if index_path.is_file() else None
     if index is not None and (index.get("encoder_checksum") != encoder_checksum or
-                              tuple(index.get("cameras", ())) != cameras):
+                              tuple(index.get("cameras", ())) != cameras or
+                              tuple(index.get("shape", TOKEN_SHAPE)) != token_shape):
         raise ValueError(f"{d} holds tokens of checksum {index.get('encoder_checksum')!r} with cameras "
                          f"{index.get('cameras')}, not {encoder_checksum!r} with {list(cameras)}")
     by_log, config = _dataset_tokens(dataset_dir)
@@ -87,10 +93,10 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
     bar = tqdm(total=sum(len(ts) for ts in todo.values()), desc="token cache", unit="scene", disable=not progress)
     for lg, ts in todo.items():
         loader = SceneLoader(data_root, split, config.scene_filter((lg,)))
-        out = np.zeros((len(ts),) + TOKEN_SHAPE, dtype=np.float16)
+        out = np.zeros((len(ts),) + token_shape, dtype=np.float16)
         for i, t in enumerate(ts):
             images = loader.get_scene(t, camera_names=cameras).current_frame.cameras.images(cameras)
-            out[i] = encode_scene(encoder, images, t)
+            out[i] = encode_scene(encoder, images, t, token_shape)
             bar.update(1)
         write_npz(d / f"{lg}.npz", {"tokens": str_array(ts), "scene_tokens": out},
                   {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum, "cameras": list(cameras),
@@ -98,7 +104,7 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
     bar.close()
     files = {lg: sha256_file(d / f"{lg}.npz") for lg in by_log}
     write_json(index_path, {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum,
-                            "cameras": list(cameras), "shape": list(TOKEN_SHAPE), "dtype": "float16",
+                            "cameras": list(cameras), "shape": list(token_shape), "dtype": "float16",
                             "scenes": sum(len(ts) for ts in by_log.values()), "files": files})
     return {"dir": str(d), "logs": len(by_log), "logs_encoded": len(todo),
             "scenes_encoded": sum(len(ts) for ts in todo.values()),
@@ -106,7 +112,7 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
 
 
 class TokenCache:
-    """Read access to one encoder's cached scene tokens: `cache[token]` -> (64, 256) float16."""
+    """Read access to one encoder's cached scene tokens: `cache[token]` -> (64, 256) float16 (`shape`)."""
 
     def __init__(self, dataset_dir: str | os.PathLike, encoder_checksum: str):
         d = cache_dir(dataset_dir, encoder_checksum)
@@ -114,6 +120,7 @@ class TokenCache:
         if index.get("format") != TOKEN_CACHE_FORMAT or index.get("encoder_checksum") != encoder_checksum:
             raise ValueError(f"{d} is not a token cache of encoder {encoder_checksum!r}")
         self.cameras = tuple(index["cameras"])
+        self.shape = tuple(index.get("shape", TOKEN_SHAPE))  # per scene: (tokens, width)
         self._rows: dict[str, tuple[int, int]] = {}
         self._arrays = []
         for lg in sorted(index["files"]):
@@ -142,4 +149,4 @@ class TokenCache:
 
     def stack(self, tokens) -> np.ndarray:
         """(B, 64, 256) float16 for a list of tokens."""
-        return np.stack([self[t] for t in tokens]) if len(tokens) else np.zeros((0,) + TOKEN_SHAPE, np.float16)
+        return np.stack([self[t] for t in tokens]) if len(tokens) else np.zeros((0,) + self.shape, np.float16)

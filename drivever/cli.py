@@ -138,6 +138,22 @@ def build_parser() -> argparse.ArgumentParser:
     add_verify_arguments(v)
     v.set_defaults(func=main_verify)
 
+    # Stage commands defined beside their stages: (add_arguments, main, help) per name.
+    from calibration import commands as calibration_commands
+    from evaluation import commands as evaluation_commands
+    from models import commands as model_commands
+
+    stage_commands = dict(model_commands.COMMANDS)
+    stage_commands["calibrate"] = (calibration_commands.add_calibrate_arguments, calibration_commands.main_calibrate,
+                                   "static INT8 calibration of an onnx_dir on rendered scenes, with an accuracy report")
+    stage_commands["profile"] = (calibration_commands.add_profile_arguments, calibration_commands.main_profile,
+                                 "per-stage latency report (p50/p90/p99, plot, verdict against the budget)")
+    stage_commands.update(evaluation_commands.COMMANDS)
+    for name, (add_arguments, handler, help_text) in stage_commands.items():
+        sp = sub.add_parser(name, help=help_text)
+        add_arguments(sp)
+        sp.set_defaults(func=handler)
+
     pa = sub.add_parser("parity", help="score golden scenes from the official NAVSIM code and compare, case by case")
     pa.add_argument("--golden", required=True, nargs="+", type=Path, help="golden folder(s), e.g. ../shared/golden/pdms-v1.1")
     pa.add_argument("--out", type=Path, default=None, help="write the Markdown parity report here")

@@ -52,9 +52,11 @@ PARITY_ATOL = 1e-4  # max abs difference allowed on every output (FP32)
 FILES = {"encoder": "encoder.onnx", "confidence": "confidence.onnx", "refinement": "refinement.onnx"}
 _ARCH_FREE = ("image_size", "dropout", "refine_target", "layerscale_init")  # may differ from the preset
 
-# Provisional edge image size (H, W): a quarter of the paper's patches (24 x 41 = 984 per camera), the paper's
-# aspect ratio (1.708). The lead picks the final size from perf/ measurements.
-EDGE_IMAGE_SIZE = (336, 574)
+# Edge image size (H, W), chosen by measurement (perf/edge_sweep.py, README "Edge profile"): the largest size whose
+# INT8 end-to-end p50 for one candidate on 2 threads met the 80 ms budget on the project's 2-core VM: 7 x 12 patches
+# per camera (aspect 1.71, as the paper's 672x1148). 112x196 measured ~99 ms, 336x574 ~2 s.
+EDGE_IMAGE_SIZE = (98, 168)
+DEFAULT_REALTIME_BUDGET_MS = 80.0  # end-to-end latency target per scene (one candidate, 2 CPU cores), in the manifest
 
 
 @dataclass(frozen=True)
@@ -115,22 +117,25 @@ def resize_encoder(model: DriveVer, image_size: tuple[int, int]) -> DriveVer:
 
 def export_onnx(checkpoint: str | os.PathLike, out_dir: str | os.PathLike, profile: str | None = None, *,
                 threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
-                log: Callable[[str], None] = print) -> dict[str, Any]:
+                realtime_budget_ms: float | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Export a checkpoint to out_dir (three graphs + manifest.json); returns the manifest."""
     checkpoint = Path(checkpoint)
     ckpt = load_checkpoint(checkpoint)
     log(f"loaded {checkpoint} ({ckpt.config.image_size[0]}x{ckpt.config.image_size[1]} per camera)")
     source = {"file": checkpoint.name, "sha256": sha256_file(checkpoint)}
     return export_model(ckpt.model, out_dir, profile, threshold=threshold, alpha=alpha,
-                        check_encoder=check_encoder, source=source, log=log)
+                        check_encoder=check_encoder, source=source, realtime_budget_ms=realtime_budget_ms, log=log)
 
 
 def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | None = None, *,
                  threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
                  images: np.ndarray | None = None, source: dict | None = None,
-                 log: Callable[[str], None] = print) -> dict[str, Any]:
+                 realtime_budget_ms: float | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check."""
     threshold = DEFAULT_THRESHOLD if threshold is None else check_threshold(threshold)
+    budget = DEFAULT_REALTIME_BUDGET_MS if realtime_budget_ms is None else float(realtime_budget_ms)
+    if not (math.isfinite(budget) and budget > 0):
+        raise ValueError(f"realtime_budget_ms must be a finite number > 0, got {realtime_budget_ms!r}")
     alpha = DEFAULT_ALPHA if alpha is None else check_alpha(alpha)
     original_size = tuple(model.cfg.image_size)
     model = apply_profile(model.eval(), profile)
@@ -144,6 +149,7 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
         export_graph(model, g, out_dir / FILES[g])
         onnx.checker.check_model(str(out_dir / FILES[g]), full_check=True)
     manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source)
+    manifest["realtime_budget_ms"] = budget  # read by `drivever profile` for its verdict
     if original_size != tuple(cfg.image_size):
         manifest["image_size_override"] = {"from": list(original_size), "to": list(cfg.image_size),
                                            "pos_embed": "bicubic, antialiased"}

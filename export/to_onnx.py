@@ -21,12 +21,14 @@ def main(argv: list[str] | None = None) -> int:
                    "default: export the checkpoint as it is")
     p.add_argument("--threshold", type=float, default=None, help="p_th written to the manifest (default 0.75)")
     p.add_argument("--alpha", type=float, default=None, help="step written to the manifest (default 0.5)")
+    p.add_argument("--realtime-budget-ms", type=float, default=None,
+                   help="end-to-end latency budget written to the manifest (default 80)")
     p.add_argument("--skip-encoder-check", action="store_true",
                    help="do not compare the encoder with torch (slow at 672x1148 on a CPU); the heads are checked")
     args = p.parse_args(argv)
     try:
         export_onnx(args.checkpoint, args.out, args.profile, threshold=args.threshold, alpha=args.alpha,
-                    check_encoder=not args.skip_encoder_check)
+                    check_encoder=not args.skip_encoder_check, realtime_budget_ms=args.realtime_budget_ms)
     except (ValueError, FileNotFoundError) as e:
         print(f"to_onnx: error: {e}", file=sys.stderr)
         return 2

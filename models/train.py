@@ -23,8 +23,9 @@ import torch
 
 from models.checkpoint import load_checkpoint, save_checkpoint
 from models.config import PRESETS
-from models.const import DEFAULT_LOSS_LAMBDA
-from models.losses import verifier_loss
+from models.const import DEFAULT_LOSS_LAMBDA, DEFAULT_THRESHOLD
+from models.ddp import DistContext, epoch_indices, init_distributed, local_batch_size, shutdown, unwrap
+from models.losses import LossTerms, verifier_loss
 from models.verifier import DriveVer
 
 DATA_KEYS = ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target", "target_mask")
@@ -100,20 +101,39 @@ def cosine_lr(step: int, total: int, peak: float) -> float:
     return peak * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
 
 
-def _loss(model: DriveVer, b: dict, lam: float):
+def _loss(model: torch.nn.Module, b: dict, lam: float, ctx: DistContext | None = None):
+    """Forward + loss of one batch. With a distributed ctx, each term is rescaled (DistContext.mean_weight) so that
+    DDP's gradient average equals the single-process gradient of the global batch."""
+    net = unwrap(model)
     out = model(b["scene_tokens"], b["candidates"], b["ego_status"], b["command"])
     terms = verifier_loss(out.logit, out.u, b["p_gt"], b["target"], b["target_mask"].bool(), b["valid"], lam=lam,
-                          refine_target=model.cfg.refine_target, scale=model.trajectory_encoder.traj_scale)
+                          refine_target=net.cfg.refine_target, scale=net.trajectory_encoder.traj_scale)
+    if ctx is not None and ctx.distributed:
+        valid = torch.ones_like(b["p_gt"], dtype=torch.bool) if b["valid"] is None else b["valid"].bool()
+        w_refine = ctx.mean_weight((b["target_mask"].bool() & valid).sum())
+        w_conf = ctx.mean_weight(valid.sum())
+        refine, conf = terms.refine * w_refine, terms.conf * w_conf
+        terms = LossTerms(total=lam * refine + (1.0 - lam) * conf, refine=refine, conf=conf)
     return out, terms
 
 
+def _to(b: dict, device: torch.device) -> dict:
+    return {k: None if v is None else v.to(device, non_blocking=True) for k, v in b.items()}
+
+
 @torch.no_grad()
-def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float) -> dict[str, float]:
-    """Mean losses, confidence accuracy at 0.5 and mean cosine to the target, weighted by scenes."""
+def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float,
+             threshold: float = DEFAULT_THRESHOLD) -> dict[str, float]:
+    """Mean losses, confidence accuracy at 0.5 (`acc`) and at `threshold` (`acc75`), mean cosine to the target
+    (weighted by scenes), and the confidence AUROC over all valid candidates (`auroc`, NaN with one class)."""
+    from sklearn.metrics import roc_auc_score
+
     model.eval()
-    sums = {"loss": 0.0, "refine": 0.0, "conf": 0.0, "acc": 0.0, "cos": 0.0}
+    device = next(model.parameters()).device
+    sums = {"loss": 0.0, "refine": 0.0, "conf": 0.0, "acc": 0.0, "acc75": 0.0, "cos": 0.0}
+    all_p, all_y = [], []
     for start in range(0, len(data), batch_size):
-        b = data.batch(torch.arange(start, min(start + batch_size, len(data))))
+        b = _to(data.batch(torch.arange(start, min(start + batch_size, len(data)))), device)
         out, terms = _loss(model, b, lam)
         n = b["p_gt"].shape[0]
         valid = torch.ones_like(b["p_gt"], dtype=torch.bool) if b["valid"] is None else b["valid"]
@@ -123,21 +143,31 @@ def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float) -> d
         sums["refine"] += terms.refine.item() * n
         sums["conf"] += terms.conf.item() * n
         sums["acc"] += ((out.p > 0.5) == (b["p_gt"] > 0.5))[valid].float().mean().item() * n
+        sums["acc75"] += ((out.p > threshold) == (b["p_gt"] > 0.5))[valid].float().mean().item() * n
         sums["cos"] += (cos[mask].mean().item() if mask.any() else 0.0) * n
-    return {k: v / len(data) for k, v in sums.items()}
+        all_p.append(out.p[valid].cpu())
+        all_y.append(b["p_gt"][valid].cpu() > 0.5)
+    res = {k: v / len(data) for k, v in sums.items()}
+    y, p = torch.cat(all_y).numpy(), torch.cat(all_p).double().numpy()
+    res["auroc"] = float(roc_auc_score(y, p)) if 0 < y.sum() < len(y) else math.nan
+    return res
 
 
 def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike, options: TrainOptions = TrainOptions(),
           val_data: TrainData | None = None, resume: bool = False, stop_after: int | None = None,
-          log=print) -> list[dict]:
+          log=print, ctx: DistContext | None = None, extra: dict | None = None) -> list[dict]:
     """Train the non-frozen parameters; write out_dir/last.pt every epoch and out_dir/metrics.csv.
 
     With resume=True, continue from out_dir/last.pt (its model, optimiser, RNG and epoch replace `model`'s).
     stop_after: run at most this many epochs in this call (a time-limited job), then return; resume later.
+    ctx: the data-parallel context (models.ddp); every rank passes the full data and takes its share of each
+    global batch of `options.batch_size`; rank 0 alone writes files and logs. extra: more checkpoint entries.
     Returns the metric rows of every epoch so far.
     """
+    ctx = ctx or DistContext()
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if ctx.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / CHECKPOINT_NAME
     start_epoch, rows = 0, []
     state = None
@@ -150,41 +180,54 @@ def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike, options:
         model.load_state_dict(ck.model.state_dict())
         start_epoch, rows, state = ck.extra["epoch"] + 1, list(ck.extra["metrics"]), ck.extra["optimizer"]
         torch.set_rng_state(ck.extra["rng"])  # dropout continues exactly where it stopped
+    model.to(ctx.device)
+    net = ctx.wrap(model)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=options.lr, weight_decay=options.weight_decay)
     if state is not None:
         opt.load_state_dict(state)
-    steps_per_epoch = math.ceil(len(data) / options.batch_size)
+    local_bs = local_batch_size(options.batch_size, ctx)
+    n_local = len(epoch_indices(len(data), 0, options.seed, ctx))
+    steps_per_epoch = math.ceil(n_local / local_bs)  # = ceil(len(data) / batch_size) on every rank
     total = options.epochs * steps_per_epoch
     end_epoch = options.epochs if stop_after is None else min(options.epochs, start_epoch + stop_after)
     for epoch in range(start_epoch, end_epoch):
-        model.train()
+        net.train()
         t0 = time.time()
-        order = torch.randperm(len(data), generator=torch.Generator().manual_seed(options.seed + epoch))
+        order = epoch_indices(len(data), epoch, options.seed, ctx)  # one process: randperm(seed + epoch)
         sums = {"loss": 0.0, "refine": 0.0, "conf": 0.0}
+        count = 0
         for i in range(steps_per_epoch):
             lr = cosine_lr(epoch * steps_per_epoch + i, total, options.lr)
             for g in opt.param_groups:
                 g["lr"] = lr
-            b = data.batch(order[i * options.batch_size:(i + 1) * options.batch_size])
-            _, terms = _loss(model, b, options.lam)
+            b = _to(data.batch(order[i * local_bs:(i + 1) * local_bs]), ctx.device)
+            _, terms = _loss(net, b, options.lam, ctx)
             if not torch.isfinite(terms.total):
                 raise FloatingPointError(f"non-finite loss at epoch {epoch} step {i}")
             opt.zero_grad(set_to_none=True)
             terms.total.backward()
             opt.step()
             n = b["p_gt"].shape[0]
+            count += n
             for k, v in (("loss", terms.total), ("refine", terms.refine), ("conf", terms.conf)):
                 sums[k] += v.item() * n
-        row = {"epoch": epoch, "lr": lr, **{f"train_{k}": v / len(data) for k, v in sums.items()}}
-        if val_data is not None:
-            row.update({f"val_{k}": v for k, v in evaluate(model, val_data, options.batch_size, options.lam).items()})
-        row["seconds"] = time.time() - t0
-        rows.append(row)
-        save_checkpoint(ckpt_path, model, optimizer=opt.state_dict(), epoch=epoch, metrics=rows,
-                        options=asdict(options), rng=torch.get_rng_state())
-        _write_csv(out_dir / METRICS_NAME, rows)
-        log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        if ctx.distributed:  # sum_r (rescaled local loss) * n_local = global step loss * global step size
+            *agg, count = ctx.all_sum([sums["loss"], sums["refine"], sums["conf"], count])
+            sums = dict(zip(("loss", "refine", "conf"), agg))
+        row = {"epoch": epoch, "lr": lr, **{f"train_{k}": v / count for k, v in sums.items()}}
+        if ctx.is_main:
+            if val_data is not None:
+                row.update({f"val_{k}": v for k, v in
+                            evaluate(model, val_data, options.batch_size, options.lam).items()})
+            row["seconds"] = time.time() - t0
+            rows.append(row)
+            save_checkpoint(ckpt_path, model, optimizer=opt.state_dict(), epoch=epoch, metrics=rows,
+                            options=asdict(options), rng=torch.get_rng_state(), world_size=ctx.world_size,
+                            **(extra or {}))
+            _write_csv(out_dir / METRICS_NAME, rows)
+            log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        ctx.barrier()
     return rows
 
 
@@ -208,12 +251,19 @@ def main(argv: list[str] | None = None) -> None:
     src.add_argument("--init", help="a DriveVer checkpoint whose encoder produced the tokens")
     src.add_argument("--preset", choices=sorted(PRESETS), help="a fresh model (random encoder: tests only)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    ap.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
     for f in fields(TrainOptions):
         ap.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
     a = ap.parse_args(argv)
-    model = load_checkpoint(a.init).model if a.init else DriveVer(PRESETS[a.preset]())
-    options = TrainOptions(**{f.name: getattr(a, f.name) for f in fields(TrainOptions)})
-    train(model, load_train_data(a.data), a.out, options, load_train_data(a.val) if a.val else None, a.resume)
+    ctx = init_distributed(a.device)  # torchrun: one process per device; alone: world size 1
+    try:
+        torch.manual_seed(a.seed)
+        model = load_checkpoint(a.init).model if a.init else DriveVer(PRESETS[a.preset]())
+        options = TrainOptions(**{f.name: getattr(a, f.name) for f in fields(TrainOptions)})
+        train(model, load_train_data(a.data), a.out, options, load_train_data(a.val) if a.val else None, a.resume,
+              ctx=ctx, log=print if ctx.is_main else (lambda s: None))
+    finally:
+        shutdown(ctx)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ from torch import nn
 
 from models.branches import ConfidenceBranch, RefinementBranch, unit_direction
 from models.config import ModelConfig
-from models.const import N_COMMANDS, N_POSES, POSE_DIM, STATUS_DIM
+from models.const import N_POSES, POSE_DIM, STATUS_DIM
 from models.encoder import SceneEncoder
 from models.trajectory_encoder import TrajectoryEncoder, command_one_hot
 

@@ -83,7 +83,8 @@ class Verifier:
 
     def __init__(self, onnx_dir: str | os.PathLike, precision: str = "fp32", threads: int | None = None,
                  threshold: float | None = None, alpha: float | None = None,
-                 providers: str | Sequence[str] | None = None, source_size: tuple[int, int] | None = None):
+                 providers: str | Sequence[str] | None = None, source_size: tuple[int, int] | None = None,
+                 spinning: bool = False):
         """Load and check an onnx_dir.
 
         Args:
@@ -92,6 +93,9 @@ class Verifier:
             threshold, alpha: override the manifest's p_th and step.
             providers: None (CPU), "auto" (TensorRT / CUDA when available, then CPU) or a list of provider names.
             source_size: (W, H) every decoded camera image must have; None accepts any size >= 16x16.
+            spinning: let ORT's worker threads busy-wait between calls. Off by default: on 2 cores shared with
+                the planner (or anything else) spinning workers steal the CPU from the next stage; measured on the
+                shared 2-core VM, gate-open end to end went from ~460 to ~150 ms with spinning off.
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
@@ -113,6 +117,7 @@ class Verifier:
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.inter_op_num_threads = 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         if threads is not None:
             so.intra_op_num_threads = threads
         self._sessions: dict[str, ort.InferenceSession] = {}

@@ -1,0 +1,145 @@
+"""INT8 against FP32 on held-out scenes: gate agreement, confidence error, direction cosine, refined-trajectory
+difference and the PDMS of the refined trajectories (human + constant-velocity candidates).
+
+Acceptance (issue): gate agreement >= 99 % and mean direction cosine >= 0.99.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from calibration.data import SceneSample, fixed_candidates
+from calibration.reader import head_feeds
+
+MIN_GATE_AGREEMENT = 0.99
+MIN_DIRECTION_COSINE = 0.99
+
+
+def _session(path, threads):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # as the Verifier (runtime/verifier.py)
+    if threads:
+        so.intra_op_num_threads = threads
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "int8", reference: str = "fp32",
+                       n_candidates: int = 16, threads: int | None = 2, metric: str = "pdms-v1.1",
+                       score: bool = True) -> dict[str, Any]:
+    """Metrics of `precision` against `reference` on `samples` (see the module docstring)."""
+    from runtime import Verifier
+
+    if not samples:
+        raise ValueError("no evaluation samples")
+    ver = {p: Verifier(onnx_dir, precision=p, threads=threads) for p in (reference, precision)}
+    m = ver[reference].manifest
+    refine_sess = {p: _session(m.graph_path(p, "refinement"), threads) for p in ver}
+    th = ver[reference].threshold
+    gate_eq, conf_err, cos, token_cos, l2, l2_open = [], [], [], [], [], []
+    gin: dict[str, list] = {reference: [], precision: []}
+    pdms: dict[str, list[float]] = {k: [] for k in ("input", f"{reference}", f"{precision}",
+                                                    f"{reference}_open", f"{precision}_open")}
+    pdms_failed = 0
+    for i, s in enumerate(samples):
+        x = ver[reference].preprocess(s.images)
+        tok = {p: v._encode(x) for p, v in ver.items()}  # the same preprocessed input for both
+        a, b = tok[reference].ravel(), tok[precision].ravel()
+        token_cos.append(float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-30)))
+        cands = fixed_candidates(s.candidates, max(n_candidates, len(s.candidates)), seed=1000 + i)
+        p = {k: v.confidence(tok[k], s.ego_status, s.command, cands) for k, v in ver.items()}
+        gate_eq.append((p[reference] > th) == (p[precision] > th))
+        for k in gin:
+            gin[k].append(p[k] > th)
+        conf_err.append(np.abs(p[reference] - p[precision]))
+        d = {k: refine_sess[k].run(None, head_feeds(tok[k], s, cands))[0] for k in ver}
+        cos.append(np.sum(d[reference] * d[precision], axis=(1, 2)) /
+                   (np.linalg.norm(d[reference], axis=(1, 2)) * np.linalg.norm(d[precision], axis=(1, 2)) + 1e-30))
+        refined = {k: v.refine(None, s.ego_status, s.command, cands, scene_tokens=tok[k]).trajectory
+                   for k, v in ver.items()}
+        l2.append(np.linalg.norm(refined[reference][..., :2] - refined[precision][..., :2], axis=-1).mean(axis=1))
+        l2_open.append(ver[reference].alpha * np.linalg.norm(d[reference][..., :2] - d[precision][..., :2],
+                                                            axis=-1).mean(axis=1))
+        if score and s.cache_path is not None:
+            try:
+                pdms_scene = _score_scene(s, ver, tok, reference, precision, metric)
+            except ValueError:
+                pdms_failed += 1
+            else:
+                for k, v in pdms_scene.items():
+                    pdms[k].append(v)
+    gate_eq, conf_err, cos = np.concatenate(gate_eq), np.concatenate(conf_err), np.concatenate(cos)
+    l2, l2_open = np.concatenate(l2), np.concatenate(l2_open)
+    out = {
+        "reference": reference, "precision": precision, "scenes": len(samples),
+        "candidates": int(gate_eq.size), "candidates_per_scene": int(gate_eq.size // len(samples)),
+        "threshold": th,
+        "gate_agreement": float(gate_eq.mean()),
+        "gated_in_rate": {k: float(np.concatenate(v).mean()) for k, v in gin.items()},
+        "confidence_mae": float(conf_err.mean()), "confidence_max_abs": float(conf_err.max()),
+        "direction_cosine_mean": float(cos.mean()), "direction_cosine_min": float(cos.min()),
+        "direction_cosine_p01": float(np.percentile(cos, 1)),
+        "scene_token_cosine_mean": float(np.mean(token_cos)), "scene_token_cosine_min": float(np.min(token_cos)),
+        "refined_l2_mean_m": float(l2.mean()), "refined_l2_max_m": float(l2.max()),
+        "refined_l2_gate_open_mean_m": float(l2_open.mean()), "refined_l2_gate_open_max_m": float(l2_open.max()),
+        "pdms_metric": metric, "pdms_scenes": len(pdms["input"]), "pdms_failed_scenes": pdms_failed,
+        "pdms": {k: (float(np.mean(v)) if v else None) for k, v in pdms.items()},
+    }
+    out["accepted"] = bool(out["gate_agreement"] >= MIN_GATE_AGREEMENT
+                           and out["direction_cosine_mean"] >= MIN_DIRECTION_COSINE)
+    return out
+
+
+def _score_scene(s: SceneSample, ver, tok, reference: str, precision: str, metric: str) -> dict[str, float]:
+    """Mean PDMS over the scene's base candidates: as given, refined by each precision (manifest gate and open)."""
+    from scenes.metric_cache import load_metric_cache
+    from scoring.pdm_score import score_candidates
+
+    cache = load_metric_cache(s.cache_path)
+    base = s.candidates
+    sets = {"input": base}
+    for k in (reference, precision):
+        sets[k] = ver[k].refine(None, s.ego_status, s.command, base, scene_tokens=tok[k]).trajectory
+        v_open = ver[k]
+        saved = v_open.threshold
+        try:
+            v_open.threshold = 0.0  # every candidate gated in: the refinement's own effect on the score
+            sets[f"{k}_open"] = v_open.refine(None, s.ego_status, s.command, base, scene_tokens=tok[k]).trajectory
+        finally:
+            v_open.threshold = saved
+    allc = np.concatenate([sets[k] for k in sets]).astype(np.float64)
+    res = score_candidates(cache, allc, metric)
+    sc = np.asarray(res.score, np.float64).reshape(len(sets), len(base))
+    return {k: float(np.mean(sc[i])) for i, k in enumerate(sets)}
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """The accuracy part of the calibration report as Markdown."""
+    def f(v, fmt="{:.4f}"):
+        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
+
+    r = report
+    ref, prec = r["reference"], r["precision"]
+    lines = [
+        f"| metric ({prec} vs {ref}, {r['scenes']} held-out scenes x {r['candidates_per_scene']} candidates) | value | threshold |",
+        "|---|---|---|",
+        f"| gate-decision agreement (p > {r['threshold']}) | {f(100 * r['gate_agreement'], '{:.2f}')} % | >= {100 * MIN_GATE_AGREEMENT:.0f} % |",
+        f"| gated-in rate {ref} / {prec} | {f(r['gated_in_rate'][ref], '{:.3f}')} / {f(r['gated_in_rate'][prec], '{:.3f}')} | |",
+        f"| confidence mean abs error (max) | {f(r['confidence_mae'])} ({f(r['confidence_max_abs'])}) | |",
+        f"| direction cosine mean (p01, min) | {f(r['direction_cosine_mean'], '{:.5f}')} ({f(r['direction_cosine_p01'], '{:.5f}')}, {f(r['direction_cosine_min'], '{:.5f}')}) | >= {MIN_DIRECTION_COSINE} |",
+        f"| scene-token cosine mean (min) | {f(r['scene_token_cosine_mean'], '{:.5f}')} ({f(r['scene_token_cosine_min'], '{:.5f}')}) | |",
+        f"| refined-trajectory L2, manifest gate: mean (max) [m] | {f(r['refined_l2_mean_m'])} ({f(r['refined_l2_max_m'])}) | |",
+        f"| refined-trajectory L2, gate open: mean (max) [m] | {f(r['refined_l2_gate_open_mean_m'])} ({f(r['refined_l2_gate_open_max_m'])}) | |",
+    ]
+    p = r["pdms"]
+    lines += ["", f"PDMS ({r['pdms_metric']}, mean over {r['pdms_scenes']} scenes of the human and constant-velocity "
+              f"candidates; {r['pdms_failed_scenes']} scenes failed to score):", "",
+              "| candidates | PDMS |", "|---|---|",
+              f"| as given | {f(p['input'])} |",
+              f"| refined by {ref} (manifest gate) | {f(p[ref])} |", f"| refined by {prec} (manifest gate) | {f(p[prec])} |",
+              f"| refined by {ref} (gate open) | {f(p[ref + '_open'])} |",
+              f"| refined by {prec} (gate open) | {f(p[prec + '_open'])} |"]
+    return "\n".join(lines)

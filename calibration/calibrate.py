@@ -1,0 +1,344 @@
+"""`calibrate(onnx_dir, data_root, split)`: static INT8 of the encoder (and of the heads where it pays), checked
+against FP32 on held-out scenes, with a fallback ladder until a configuration passes.
+
+Ladder (first that passes is kept): the requested static config for encoder + heads (heads only when INT8 is
+faster there), the requested config with FP32 heads, per-channel weights, the layers the QDQ debugger flags as
+worst kept in float, and dynamic quantization. Every rung's metrics go to the report. When the first rung fails,
+the report lists the layers that hurt (`onnxruntime.quantization.qdq_loss_debug`: per-tensor SQNR of the INT8
+model against FP32, and per-weight SQNR).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from calibration.accuracy import compare_precisions, markdown as accuracy_markdown
+from calibration.data import load_samples, pick_tokens, split_scene_tokens, split_tokens
+from calibration.quantize import QuantConfig, preprocess, quantize_graph
+from calibration.reader import EncoderReader, HeadsReader
+
+INT8_FILES = {"encoder": "encoder.int8.onnx", "confidence": "confidence.int8.onnx",
+              "refinement": "refinement.int8.onnx"}
+HEADS = ("confidence", "refinement")
+DEBUG_WORST_FRACTION = 0.25  # share of quantized MatMul/Gemm inputs (lowest SQNR) the debugger rung keeps in float
+
+
+def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", samples: int = 32,
+              per_channel: bool = False, eval_split: str | None = None, eval_samples: int = 64,
+              n_candidates: int = 16, heads: str = "auto", threads: int = 2, seed: int = 0,
+              report: str | os.PathLike | None = None, debug_layers: bool = False,
+              log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown)."""
+    from runtime.manifest import add_precision_variant, read_manifest
+    from runtime.preprocess import Preprocessing
+
+    onnx_dir = Path(onnx_dir)
+    m = read_manifest(onnx_dir)
+    if heads not in ("auto", "int8", "fp32"):
+        raise ValueError(f"heads {heads!r} is not auto, int8 or fp32")
+    t_start = time.perf_counter()
+    tokens = split_scene_tokens(data_root, split)
+    if eval_split is None or eval_split == split:
+        calib_tok, eval_tok = split_tokens(tokens, samples, eval_samples, seed)
+        eval_split = split
+    else:
+        calib_tok = pick_tokens(tokens, samples, seed)
+        eval_tok = pick_tokens(split_scene_tokens(data_root, eval_split), eval_samples, seed + 1)
+    if not eval_tok:
+        raise ValueError(f"no held-out scenes: split {split!r} has {len(tokens)} scenes, all used for calibration "
+                         "(lower --samples or pass --eval-split)")
+    log(f"calibration: {len(calib_tok)} scenes of {split}; evaluation: {len(eval_tok)} scenes of {eval_split}")
+    calib = load_samples(data_root, split, m.camera_order, calib_tok)
+    held = load_samples(data_root, eval_split, m.camera_order, eval_tok)
+    pre = Preprocessing.from_manifest(m)
+    base = QuantConfig(name=f"static-{method}" + ("-per-channel" if per_channel else ""), method=method,
+                       per_channel=per_channel)
+
+    work = Path(tempfile.mkdtemp(prefix=".calib.", dir=onnx_dir))
+    try:
+        prepped = {g: preprocess(m.graph_path("fp32", g), work / f"{g}.pre.onnx") for g in INT8_FILES}
+        enc_reader = EncoderReader(calib, pre)
+        tokens_fp32 = _encode_all(m.graph_path("fp32", "encoder"), enc_reader, threads)
+        heads_reader = HeadsReader(calib, tokens_fp32, n_candidates, seed)
+        cache: dict[tuple, dict] = {}
+
+        def build(graph: str, cfg: QuantConfig) -> dict:
+            key = (graph, cfg)
+            if key not in cache:
+                out = work / f"{graph}.{len(cache)}.int8.onnx"
+                t0 = time.perf_counter()
+                reader = enc_reader if graph == "encoder" else heads_reader
+                info = quantize_graph(m.graph_path("fp32", graph), out, cfg, reader, pre_path=prepped[graph])
+                info["seconds"] = round(time.perf_counter() - t0, 2)
+                info["path"] = str(out)
+                cache[key] = info
+                log(f"  quantized {graph} ({cfg.name}): {info['matmul_gemm_quantized']}/{info['matmul_gemm_total']} "
+                    f"MatMul/Gemm in INT8, {info['seconds']} s")
+            return cache[key]
+
+        # Do the heads pay? Time FP32 vs INT8 (static, requested config) at N = 1 and N = 64.
+        head_timing = None
+        use_int8_heads = heads == "int8"
+        if heads == "auto":
+            head_timing = {g: _time_head(m.graph_path("fp32", g), Path(build(g, base)["path"]), heads_reader.feeds[0],
+                                         threads) for g in HEADS}
+            use_int8_heads = all(t["pays"] for t in head_timing.values())
+            log(f"  INT8 heads {'pay' if use_int8_heads else 'do not pay'}: " + "; ".join(
+                f"{g} N=1 {t['fp32_ms'][0]:.2f}/{t['int8_ms'][0]:.2f} ms, N=64 {t['fp32_ms'][1]:.2f}/{t['int8_ms'][1]:.2f} ms"
+                for g, t in head_timing.items()))
+
+        rungs: list[tuple[str, QuantConfig, QuantConfig | None]] = []
+        if use_int8_heads:
+            rungs.append((f"{base.name}, INT8 heads", base, base))
+        rungs.append((f"{base.name}, FP32 heads", base, None))
+        if not per_channel:
+            pc = replace(base, name=base.name + "-per-channel", per_channel=True)
+            rungs.append((f"{pc.name}, FP32 heads", pc, None))
+        rungs.append(("debugger", None, None))  # filled in when reached
+        dyn = QuantConfig(name="dynamic", mode="dynamic", per_channel=per_channel)
+        rungs.append(("dynamic, FP32 heads", dyn, None))
+
+        tried: list[dict] = []
+        chosen = None
+        debug = None
+        for label, enc_cfg, head_cfg in rungs:
+            if label == "debugger":
+                if debug is None:
+                    debug = debug_layers_report(prepped["encoder"], Path(build("encoder", base)["path"]), enc_reader)
+                worst = debug["exclude_suggestion"]
+                if not worst:
+                    continue
+                enc_cfg = replace(base, name=base.name + "-debug-excluded", extra_exclude=tuple(worst))
+                label = f"{enc_cfg.name} ({len(worst)} layers in float), FP32 heads"
+            files = {"encoder": build("encoder", enc_cfg)["path"]}
+            for g in HEADS:
+                files[g] = build(g, head_cfg)["path"] if head_cfg is not None else None
+            metrics = _evaluate_variant(onnx_dir, m, files, held, n_candidates, threads, work)
+            tried.append({"label": label, "encoder": enc_cfg.to_dict(),
+                          "heads": head_cfg.to_dict() if head_cfg else "fp32", "metrics": metrics})
+            log(f"  {label}: gate agreement {100 * metrics['gate_agreement']:.2f} %, direction cosine "
+                f"{metrics['direction_cosine_mean']:.5f}, token cosine {metrics['scene_token_cosine_mean']:.5f} -> "
+                f"{'accepted' if metrics['accepted'] else 'rejected'}")
+            if not metrics["accepted"] and debug is None:
+                debug = debug_layers_report(prepped["encoder"], Path(build("encoder", base)["path"]), enc_reader)
+            if metrics["accepted"]:
+                chosen = (label, enc_cfg, head_cfg, files)
+                break
+        if debug_layers and debug is None:
+            debug = debug_layers_report(prepped["encoder"], Path(build("encoder", base)["path"]), enc_reader)
+
+        result: dict[str, Any] = {
+            "onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "data": str(data_root),
+            "calibration_split": split, "calibration_scenes": len(calib), "evaluation_split": eval_split,
+            "evaluation_scenes": len(held), "method": method, "per_channel": per_channel,
+            "n_candidates_calibration": n_candidates, "threads": threads,
+            "heads_timing": head_timing, "tried": tried, "layer_debug": debug,
+            "quantization": {f"{g}/{c.name}": {k: v for k, v in info.items() if k != "path"}
+                             for (g, c), info in cache.items() if c is not None},
+        }
+        if chosen is None:
+            result["accepted"] = None
+            log("no INT8 configuration passed; the manifest is unchanged")
+        else:
+            label, enc_cfg, head_cfg, files = chosen
+            listed = {}
+            for g in INT8_FILES:
+                if files[g] is None:
+                    listed[g] = m.graphs["fp32"][g].file  # the FP32 graph is reused
+                else:
+                    shutil.copyfile(files[g], onnx_dir / INT8_FILES[g])
+                    listed[g] = INT8_FILES[g]
+            final = tried[-1]["metrics"]
+            notes = {"configuration": label, "encoder": enc_cfg.to_dict(),
+                     "heads": head_cfg.to_dict() if head_cfg else "fp32",
+                     "calibration": {"split": split, "scenes": len(calib), "method": enc_cfg.method,
+                                     "n_candidates": n_candidates},
+                     "accuracy": {k: final[k] for k in ("gate_agreement", "direction_cosine_mean",
+                                                        "confidence_mae", "refined_l2_mean_m")}}
+            add_precision_variant(onnx_dir, "int8", listed, notes)
+            result["accepted"] = {"configuration": label, "files": listed, "metrics": final}
+            log(f"wrote INT8 graphs ({label}) and listed them in {onnx_dir / 'manifest.json'}")
+        result["seconds"] = round(time.perf_counter() - t_start, 1)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    report = Path(report) if report is not None else onnx_dir / "calibration_report.json"
+    write_report(result, report)
+    log(f"wrote {report} and {report.with_suffix('.md')}")
+    return result
+
+
+def _encode_all(path, reader: EncoderReader, threads) -> list[np.ndarray]:
+    from calibration.accuracy import _session
+
+    sess = _session(path, threads)
+    return [sess.run(None, reader.feed(i))[0][0] for i in range(len(reader))]
+
+
+def _time_head(fp32: Path, int8: Path, feed: dict, threads, rounds: int = 30) -> dict[str, Any]:
+    """Interleaved p50 of FP32 vs INT8 at N = 1 and N = 64; INT8 pays if faster at 64 and not slower at 1."""
+    from calibration.accuracy import _session
+    from calibration.data import fixed_candidates
+
+    sess = {"fp32": _session(fp32, threads), "int8": _session(int8, threads)}
+    res = {"fp32_ms": [], "int8_ms": []}
+    for n in (1, 64):
+        f = dict(feed, trajectory=fixed_candidates(feed["trajectory"], n))
+        times = {k: [] for k in sess}
+        for k, s in sess.items():
+            for _ in range(3):
+                s.run(None, f)
+        for _ in range(rounds):
+            for k, s in sess.items():
+                t0 = time.perf_counter()
+                s.run(None, f)
+                times[k].append(time.perf_counter() - t0)
+        for k in sess:
+            res[f"{k}_ms"].append(1e3 * float(np.median(times[k])))
+    res["pays"] = bool(res["int8_ms"][1] < 0.9 * res["fp32_ms"][1] and res["int8_ms"][0] < 1.1 * res["fp32_ms"][0])
+    return res
+
+
+def _evaluate_variant(onnx_dir: Path, m, files: dict, held, n_candidates, threads, work: Path) -> dict:
+    """Metrics of one candidate INT8 configuration, in a scratch copy of the onnx_dir (manifest untouched)."""
+    from runtime.manifest import add_precision_variant
+
+    scratch = Path(tempfile.mkdtemp(prefix="variant.", dir=work))
+    try:
+        listed = {}
+        for g in INT8_FILES:
+            src = Path(files[g]) if files[g] is not None else m.graph_path("fp32", g)
+            dst = scratch / (INT8_FILES[g] if files[g] is not None else m.graphs["fp32"][g].file)
+            _link_or_copy(src, dst)
+            listed[g] = dst.name
+        for g in INT8_FILES:  # the FP32 graphs, for the reference
+            dst = scratch / m.graphs["fp32"][g].file
+            if not dst.exists():
+                _link_or_copy(m.graph_path("fp32", g), dst)
+        _link_or_copy(m.path, scratch / m.path.name, copy=True)
+        add_precision_variant(scratch, "int8", listed)
+        return compare_precisions(scratch, held, "int8", "fp32", n_candidates=n_candidates, threads=threads)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _link_or_copy(src: Path, dst: Path, copy: bool = False) -> None:
+    if not copy:
+        try:
+            os.link(src, dst)
+            return
+        except OSError:
+            pass
+    shutil.copyfile(src, dst)
+
+
+def debug_layers_report(fp32_pre: Path, qdq: Path, reader: EncoderReader, max_samples: int = 2,
+                        top: int = 10) -> dict[str, Any]:
+    """Which layers hurt: per-activation SQNR (INT8 model vs FP32) and per-weight SQNR, worst first.
+
+    Uses `onnxruntime.quantization.qdq_loss_debug` on the pre-processed FP32 graph and the QDQ graph (the same
+    tensor names). `exclude_suggestion` names the MatMul/Gemm nodes whose quantized input is in the worst
+    DEBUG_WORST_FRACTION of activations.
+    """
+    import onnx
+    from onnxruntime.quantization.qdq_loss_debug import (collect_activations, compute_activation_error,
+                                                         compute_weight_error, create_activation_matching,
+                                                         create_weight_matching,
+                                                         modify_model_output_intermediate_tensors)
+
+    from calibration.quantize import QUANT_OPS
+
+    sub = EncoderReader(reader.samples[:max_samples], reader.preprocessing)
+    with tempfile.TemporaryDirectory(dir=qdq.parent) as tmp:
+        aug_f, aug_q = Path(tmp) / "f.onnx", Path(tmp) / "q.onnx"
+        modify_model_output_intermediate_tensors(str(fp32_pre), str(aug_f))
+        modify_model_output_intermediate_tensors(str(qdq), str(aug_q))
+        acts_f = collect_activations(str(aug_f), sub)
+        sub.rewind()
+        acts_q = collect_activations(str(aug_q), sub)
+    matched = create_activation_matching(acts_q, acts_f)
+    act_err = compute_activation_error(matched)
+    rows = sorted(({"tensor": t, "sqnr_db_vs_fp32": float(e.get("xmodel_err", np.nan)),
+                    "sqnr_db_quantization": float(e.get("qdq_err", np.nan))} for t, e in act_err.items()),
+                  key=lambda r: (np.inf if np.isnan(r["sqnr_db_vs_fp32"]) else r["sqnr_db_vs_fp32"]))
+    w_err = compute_weight_error(create_weight_matching(str(fp32_pre), str(qdq)))
+    weights = sorted(({"weight": k, "sqnr_db": float(v)} for k, v in w_err.items()), key=lambda r: r["sqnr_db"])
+    model = onnx.load(str(fp32_pre))
+    consumers: dict[str, list[str]] = {}
+    for n in model.graph.node:
+        if n.op_type in QUANT_OPS:
+            for i in n.input[:1]:
+                consumers.setdefault(i, []).append(n.name)
+    quant_inputs = [r for r in rows if r["tensor"] in consumers and not np.isnan(r["sqnr_db_vs_fp32"])]
+    k = max(1, int(round(DEBUG_WORST_FRACTION * len(quant_inputs)))) if quant_inputs else 0
+    suggestion = sorted({n for r in quant_inputs[:k] for n in consumers[r["tensor"]]})
+    worst = [dict(r, consumers=consumers.get(r["tensor"], [])) for r in rows[:top]]
+    return {"graph": "encoder", "samples": len(sub), "worst_activations": worst, "worst_weights": weights[:top],
+            "exclude_suggestion": suggestion}
+
+
+def write_report(result: dict[str, Any], path: Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1, default=_json_default))
+    os.replace(tmp, path)
+    md = path.with_suffix(".md")
+    tmp = md.with_suffix(".md.tmp")
+    tmp.write_text(report_markdown(result))
+    os.replace(tmp, md)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def report_markdown(r: dict[str, Any]) -> str:
+    lines = [f"# INT8 calibration report: {r['onnx_dir']}", "",
+             f"Profile `{r['profile']}`; calibrated on {r['calibration_scenes']} scenes of `{r['calibration_split']}` "
+             f"({r['method']}, per-channel {r['per_channel']}, {r['n_candidates_calibration']} candidates per scene "
+             f"for the heads); evaluated on {r['evaluation_scenes']} held-out scenes of `{r['evaluation_split']}`; "
+             f"{r['threads']} threads; {r['seconds']} s.", ""]
+    acc = r["accepted"]
+    if acc:
+        lines += [f"**Accepted:** {acc['configuration']} (files: " +
+                  ", ".join(f"{g} `{f}`" for g, f in acc["files"].items()) + ")", "",
+                  accuracy_markdown(acc["metrics"]), ""]
+    else:
+        lines += ["**No INT8 configuration passed** (gate agreement >= 99 % and direction cosine >= 0.99); the "
+                  "manifest lists no int8 precision.", ""]
+    if r.get("heads_timing"):
+        lines += ["## Do INT8 heads pay? (p50, FP32 / INT8)", "", "| graph | N = 1 | N = 64 | INT8 pays |", "|---|---|---|---|"]
+        for g, t in r["heads_timing"].items():
+            lines.append(f"| {g} | {t['fp32_ms'][0]:.2f} / {t['int8_ms'][0]:.2f} ms | {t['fp32_ms'][1]:.2f} / "
+                         f"{t['int8_ms'][1]:.2f} ms | {t['pays']} |")
+        lines.append("")
+    lines += ["## Configurations tried", "", "| configuration | gate agreement | direction cosine | token cosine | "
+              "conf. MAE | refined L2 [m] | accepted |", "|---|---|---|---|---|---|---|"]
+    for t in r["tried"]:
+        x = t["metrics"]
+        lines.append(f"| {t['label']} | {100 * x['gate_agreement']:.2f} % | {x['direction_cosine_mean']:.5f} | "
+                     f"{x['scene_token_cosine_mean']:.5f} | {x['confidence_mae']:.4f} | {x['refined_l2_mean_m']:.4f} | "
+                     f"{x['accepted']} |")
+    d = r.get("layer_debug")
+    if d:
+        lines += ["", f"## Layers that hurt (encoder, QDQ debugger on {d['samples']} scenes)", "",
+                  "| activation | SQNR vs FP32 [dB] | quantization SQNR [dB] | consumers |", "|---|---|---|---|"]
+        for a in d["worst_activations"]:
+            lines.append(f"| `{a['tensor']}` | {a['sqnr_db_vs_fp32']:.1f} | {a['sqnr_db_quantization']:.1f} | "
+                         f"{', '.join(a['consumers'][:3])} |")
+        lines += ["", "| weight | SQNR [dB] |", "|---|---|"]
+        lines += [f"| `{w['weight']}` | {w['sqnr_db']:.1f} |" for w in d["worst_weights"]]
+        lines += ["", f"Suggested float exclusions: {len(d['exclude_suggestion'])} nodes."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,253 @@
+"""`drivever profile`: p50/p90/p99 per stage from raw timings, latency versus N (PNG), roofline lines, machine
+info and a verdict against the manifest's real-time budget (`realtime_budget_ms`, default 80 ms).
+
+The verdict uses INT8 when the manifest lists it (else FP32): end to end from four JPEGs, one candidate, gate
+open (both heads run, the worst case), on 2 threads.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.roofline import graph_macs, matmul_peak
+from calibration.stages import N_STAGES, STAGES, OrtStages, TorchStages, synthetic_jpegs, time_calls
+
+DEFAULT_BUDGET_MS = 80.0
+SOURCE_SIZES = ((640, 360), (1920, 1080))  # (W, H) of the world's JPEGs and of NAVSIM's
+
+
+def machine_info() -> dict[str, Any]:
+    import onnxruntime as ort
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    flags = ""
+    try:
+        flags = next(l for l in Path("/proc/cpuinfo").read_text().splitlines() if l.startswith("flags"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "logical_cpus": os.cpu_count(), "python": platform.python_version(),
+            "onnxruntime": ort.__version__, "numpy": np.__version__,
+            "isa": [f for f in ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "amx_int8", "amx_bf16") if f" {f}" in flags],
+            "load_average": list(os.getloadavg()), "gpu": "none (CPU only)"}
+
+
+def percentiles(times_s: list[float]) -> dict[str, float]:
+    a = 1e3 * np.asarray(times_s, np.float64)
+    return {"p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)), "p99": float(np.percentile(a, 99)),
+            "min": float(a.min()), "rounds": int(a.size)}
+
+
+def profile(onnx_dir, out_md, *, n_values=(1, 16, 64, 256), threads=(2,), rounds: int = 30,
+            checkpoint=None, data=None, split=None, max_seconds: float = 20.0, stages=STAGES,
+            warmup: int | None = None, log=print) -> dict[str, Any]:
+    """Measure every stage for every backend (FP32 ORT, INT8 ORT if listed, torch eager if `checkpoint`)."""
+    from runtime.manifest import read_manifest
+
+    onnx_dir, out_md = Path(onnx_dir), Path(out_md)
+    m = read_manifest(onnx_dir)
+    budget = float(m.raw.get("realtime_budget_ms", DEFAULT_BUDGET_MS))
+    info = machine_info()
+    log(f"profiling {onnx_dir} on {info['cpu']} ({info['logical_cpus']} CPUs, load {info['load_average']})")
+    peaks = {f"{d}@{t}": matmul_peak(d, t, seconds=0.7) for d in ("fp32", "int8") for t in threads}
+    tmp = Path(tempfile.mkdtemp(prefix="drivever-profile."))
+    source = None
+    if data is not None and split is not None:
+        from calibration.data import load_samples, split_scene_tokens
+
+        source = load_samples(data, split, m.camera_order, split_scene_tokens(data, split)[:1])[0].images
+    jpegs = {s: synthetic_jpegs(tmp / f"{s[0]}x{s[1]}", s, source=source) for s in SOURCE_SIZES}
+    images = jpegs[SOURCE_SIZES[0]]
+    backends = [p for p in ("fp32", "int8") if p in m.graphs] + (["torch"] if checkpoint else [])
+    results: dict[str, Any] = {}
+    for t in threads:
+        for b in backends:
+            st = TorchStages(checkpoint, onnx_dir, t, images) if b == "torch" else OrtStages(onnx_dir, b, t, images)
+            for stage in stages:
+                for n in (n_values if stage in N_STAGES else (None,)):
+                    if stage == "preprocess" and b != backends[0]:
+                        continue  # the same numpy/OpenCV code for every backend
+                    fn = st.make(stage, n or 1)
+                    slow = stage in ("encoder", "e2e_closed", "e2e_open")
+                    w = warmup if warmup is not None else (2 if slow else 5)
+                    times = time_calls(fn, rounds, warmup=w if slow else max(w, 2), max_seconds=max_seconds)
+                    key = f"{b}|{t}|{stage}|{n or ''}"
+                    results[key] = {"backend": b, "threads": t, "stage": stage, "n": n, "times_s": times,
+                                    **percentiles(times)}
+                    log(f"  {key}: p50 {results[key]['p50']:.2f} ms ({len(times)} rounds)")
+            if b != "torch":
+                from runtime.preprocess import Preprocessing
+
+                pre = Preprocessing.from_manifest(m)
+                for s, paths in jpegs.items():
+                    key = f"pre|{t}|preprocess@{s[0]}x{s[1]}|"
+                    if key not in results:
+                        times = time_calls(lambda: pre(paths), rounds, 3, max_seconds)
+                        results[key] = {"backend": "numpy/OpenCV", "threads": t, "stage": f"preprocess@{s[0]}x{s[1]}",
+                                        "n": None, "times_s": times, **percentiles(times)}
+                    key = f"pre|{t}|preprocess@{s[0]}x{s[1]} reduced-2 decode|"
+                    if s[0] >= 1280 and key not in results:
+                        times = time_calls(lambda: _reduced_preprocess(pre, paths, 2), rounds, 3, max_seconds)
+                        results[key] = {"backend": "numpy/OpenCV", "threads": t, "stage": key.split("|")[2],
+                                        "n": None, "times_s": times, **percentiles(times)}
+            del st
+    info["load_average_after"] = list(os.getloadavg())
+    report = {"onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "image_size": list(m.image_size),
+              "budget_ms": budget, "machine": info, "peaks": peaks, "n_values": list(n_values),
+              "threads": list(threads), "backends": backends, "results": results,
+              "model_config": m.raw["model_config"]}
+    report["roofline"] = roofline(report)
+    report["verdict"] = verdict(report)
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    png = out_md.with_suffix(".png")
+    plot(report, png)
+    out_md.write_text(markdown(report, png.name))
+    out_md.with_suffix(".json").write_text(json.dumps(report, indent=1))
+    log(f"wrote {out_md}, {png.name} and {out_md.with_suffix('.json').name}: {report['verdict']['text']}")
+    return report
+
+
+def _reduced_preprocess(pre, paths, factor: int):
+    """Decode at 1/factor (cv2.IMREAD_REDUCED_COLOR_*), then the usual resize + normalise (timing only)."""
+    import cv2
+
+    flag = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4}[factor]
+    out = []
+    for c in pre.camera_order:
+        img = cv2.imdecode(np.fromfile(paths[c], np.uint8), flag)
+        out.append(pre.image(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)))
+    return np.stack(out)
+
+
+def _get(report, backend, threads, stage, n=None):
+    return report["results"].get(f"{backend}|{threads}|{stage}|{n or ''}")
+
+
+def roofline(report) -> list[dict[str, Any]]:
+    cfg = report["model_config"]
+    rows = []
+    for t in report["threads"]:
+        for b in report["backends"]:
+            peak = report["peaks"][f"{'int8' if b == 'int8' else 'fp32'}@{t}"]["gmacs_per_s"]
+            for g, n in (("encoder", None), ("confidence", 1), ("confidence", max(report["n_values"])),
+                         ("refinement", 1), ("refinement", max(report["n_values"]))):
+                r = _get(report, b, t, g, n)
+                if r is None:
+                    continue
+                macs = graph_macs(cfg, g, n or 1)
+                rate = macs / (r["p50"] * 1e-3) / 1e9
+                rows.append({"backend": b, "threads": t, "graph": g, "n": n, "gmacs": macs / 1e9, "p50_ms": r["p50"],
+                             "gmacs_per_s": rate, "peak_gmacs_per_s": peak, "fraction_of_peak": rate / peak})
+    return rows
+
+
+def verdict(report) -> dict[str, Any]:
+    b = "int8" if "int8" in report["backends"] else "fp32"
+    t = 2 if 2 in report["threads"] else max(report["threads"])
+    r = _get(report, b, t, "e2e_open", 1) or _get(report, b, t, "e2e_open", min(report["n_values"]))
+    if r is None:  # no end-to-end rows: the sum of the stage p50s
+        parts = [_get(report, report["backends"][0], t, "preprocess"), _get(report, b, t, "encoder"),
+                 _get(report, b, t, "confidence", 1), _get(report, b, t, "refinement", 1)]
+        if any(p is None for p in parts):
+            return {"backend": b, "threads": t, "ok": False, "p50_ms": None, "text": "no end-to-end timing"}
+        p50 = sum(p["p50"] for p in parts)
+        ok = p50 <= report["budget_ms"]
+        text = (f"{b.upper()}, {t} threads, one candidate: sum of the stage p50s (preprocess + encoder + confidence + "
+                f"refinement) {p50:.1f} ms vs budget {report['budget_ms']:.0f} ms -> {'MEETS' if ok else 'MISSES'} "
+                "the budget (estimate: no end-to-end rows were measured)")
+        return {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": p50, "text": text, "estimate": True}
+    ok = r["p50"] <= report["budget_ms"]
+    text = (f"{b.upper()}, {t} threads, one candidate, gate open, from 4 JPEGs: p50 {r['p50']:.1f} ms "
+            f"(p90 {r['p90']:.1f}, p99 {r['p99']:.1f}) vs budget {report['budget_ms']:.0f} ms -> "
+            f"{'MEETS' if ok else 'MISSES'} the budget")
+    return {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": r["p50"], "text": text}
+
+
+def plot(report, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stages = list(N_STAGES)
+    fig, axes = plt.subplots(1, len(stages), figsize=(4 * len(stages), 3.6), squeeze=False)
+    for ax, stage in zip(axes[0], stages):
+        for t in report["threads"]:
+            for b in report["backends"]:
+                pts = [(n, _get(report, b, t, stage, n)) for n in report["n_values"]]
+                pts = [(n, r["p50"], r["p90"]) for n, r in pts if r]
+                if pts:
+                    n, p50, p90 = zip(*pts)
+                    line, = ax.plot(n, p50, marker="o", label=f"{b} {t}T p50")
+                    ax.plot(n, p90, ls=":", color=line.get_color())
+        if stage.startswith("e2e"):
+            ax.axhline(report["budget_ms"], color="red", lw=0.8, label="budget")
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_title(stage)
+        ax.set_xlabel("candidates N")
+        ax.set_ylabel("ms (p50 solid, p90 dotted)")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"{report['profile']} {report['image_size'][0]}x{report['image_size'][1]}: latency vs N")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _cell(r):
+    return "-" if r is None else f"{r['p50']:.2f} / {r['p90']:.2f} / {r['p99']:.2f}"
+
+
+def markdown(report, png_name: str) -> str:
+    mi = report["machine"]
+    lines = [f"# DriveVer profile: `{report['onnx_dir']}`", "",
+             f"Profile `{report['profile']}`, {report['image_size'][0]}x{report['image_size'][1]} per camera. "
+             f"Machine: {mi['cpu']}, {mi['logical_cpus']} logical CPUs ({', '.join(mi['isa'])}), no GPU; "
+             f"onnxruntime {mi['onnxruntime']}, numpy {mi['numpy']}, Python {mi['python']}; load average "
+             f"{mi['load_average'][0]:.2f} before, {mi['load_average_after'][0]:.2f} after (other jobs share the machine).",
+             "", f"**Verdict:** {report['verdict']['text']}.", "",
+             "Matrix-multiply peak (one ORT MatMul / MatMulInteger 1024^3, best run): " +
+             ", ".join(f"{k} {v['gmacs_per_s']:.0f} GMAC/s" for k, v in report["peaks"].items()) + ".", ""]
+    for t in report["threads"]:
+        lines += [f"## Stages, {t} threads, N = 1 (ms, p50 / p90 / p99)", "",
+                  "| stage | " + " | ".join(report["backends"]) + " |", "|---|" + "---|" * len(report["backends"])]
+        for stage in STAGES:
+            n = 1 if stage in N_STAGES else None
+            cells = [_cell(_get(report, b, t, stage, n) or (_get(report, report["backends"][0], t, stage, n)
+                                                            if stage == "preprocess" else None))
+                     for b in report["backends"]]
+            lines.append(f"| {stage} | " + " | ".join(cells) + " |")
+        for key, r in report["results"].items():
+            if key.startswith(f"pre|{t}|"):
+                lines.append(f"| {r['stage']} (JPEG source) | {_cell(r)} |" + " |" * (len(report["backends"]) - 1))
+        lines += ["", f"## Latency versus N, {t} threads (p50 ms)", "",
+                  "| stage | backend | " + " | ".join(f"N={n}" for n in report["n_values"]) + " |",
+                  "|---|---|" + "---|" * len(report["n_values"])]
+        for stage in N_STAGES:
+            for b in report["backends"]:
+                vals = [_get(report, b, t, stage, n) for n in report["n_values"]]
+                lines.append(f"| {stage} | {b} | " + " | ".join("-" if v is None else f"{v['p50']:.2f}" for v in vals) + " |")
+    lines += ["", "## Roofline (analytic MACs per call / p50, against the measured peak of the same dtype)", "",
+              "| graph | N | backend | threads | GMAC per call | p50 ms | GMAC/s | % of peak |", "|---|---|---|---|---|---|---|---|"]
+    for r in report["roofline"]:
+        lines.append(f"| {r['graph']} | {r['n'] or ''} | {r['backend']} | {r['threads']} | {r['gmacs']:.3f} | "
+                     f"{r['p50_ms']:.2f} | {r['gmacs_per_s']:.1f} | {100 * r['fraction_of_peak']:.1f} % |")
+    lines += ["", f"![latency versus N]({png_name})", "",
+              "Stages: preprocess = decode + resize + normalise of 4 JPEGs (the runtime's code); heads = confidence "
+              "+ refinement of every candidate with reused scene tokens (encoder skipped); e2e = `Verifier.refine` "
+              "from JPEG paths with the gate closed (no candidate refined) or open (all refined)."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,177 @@
+"""The timed stages of the verifier as zero-argument callables, shared by `drivever profile` and perf/.
+
+Stages: preprocess (decode + resize + normalise of 4 JPEGs), encoder, confidence(N), refinement(N),
+heads(N) (confidence + refinement with reused scene tokens, encoder skipped), e2e_closed (whole `refine` from
+JPEG paths with the gate closed: no candidate refined) and e2e_open (every candidate refined).
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
+STAGES = ("preprocess", "encoder", "confidence", "refinement", "heads", "e2e_closed", "e2e_open")
+N_STAGES = ("confidence", "refinement", "heads", "e2e_closed", "e2e_open")  # depend on the candidate count
+
+
+def synthetic_jpegs(out_dir: str | os.PathLike, size: tuple[int, int] = (640, 360), seed: int = 0,
+                    source: dict | None = None, quality: int = 90) -> dict[str, Path]:
+    """Four camera JPEGs of size (W, H): resized copies of `source` {cam: path} if given, else textured noise."""
+    import cv2
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    w, h = size
+    paths = {}
+    for i, c in enumerate(CAMERAS):
+        if source is not None:
+            img = cv2.imread(str(source[c]), cv2.IMREAD_COLOR)
+            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_CUBIC)
+        else:  # smooth gradients + blocks + noise: compresses like a camera image, not like flat colour
+            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+            base = 128 + 60 * np.sin(xx / (23 + 5 * i)) * np.cos(yy / 31)
+            img = np.stack([base, base * 0.8 + 20, 255 - base], -1) + rng.normal(0, 12, (h, w, 3))
+            img = np.clip(img, 0, 255).astype(np.uint8)
+        p = out_dir / f"{c}_{w}x{h}.jpg"
+        cv2.imwrite(str(p), img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        paths[c] = p
+    return paths
+
+
+def candidates(n: int, seed: int = 0) -> np.ndarray:
+    """n plausible (8, 3) candidates: straight-ish at 5-12 m/s with lateral spread."""
+    rng = np.random.default_rng(seed)
+    t = 0.5 * np.arange(1, 9, dtype=np.float32)
+    v = rng.uniform(5, 12, (n, 1)).astype(np.float32)
+    curv = rng.normal(0, 0.01, (n, 1)).astype(np.float32)
+    x = v * t
+    y = 0.5 * curv * x ** 2
+    return np.stack([x, y, np.arctan(curv * x)], -1).astype(np.float32)
+
+
+EGO = np.array([8.0, 0.0, 0.2, 0.0], np.float32)
+COMMAND = 1
+
+
+class OrtStages:
+    """Callables over one `Verifier` (a precision and a thread count) for given JPEG paths."""
+
+    def __init__(self, onnx_dir, precision: str = "fp32", threads: int = 2, images: dict | None = None):
+        from runtime import Verifier
+
+        self.closed = Verifier(onnx_dir, precision=precision, threads=threads, threshold=1.0)
+        self.open = Verifier(onnx_dir, precision=precision, threads=threads, threshold=0.0)
+        self.open._sessions = self.closed._sessions  # one set of sessions: only the threshold differs
+        self.manifest = self.closed.manifest
+        self.images = images
+        self._x = self.closed.preprocess(images) if images is not None else \
+            np.zeros((4, 3, *self.closed.manifest.image_size), np.float32)
+        self._tokens = self.closed._encode(self._x)
+
+    def make(self, stage: str, n: int = 1) -> Callable[[], Any]:
+        v, tok, traj = self.closed, self._tokens, candidates(n)
+        if stage == "preprocess":
+            return lambda: v.preprocess(self.images)
+        if stage == "encoder":
+            x = self._x
+            return lambda: v._encode(x)
+        if stage == "confidence":
+            return lambda: v.confidence(tok, EGO, COMMAND, traj)
+        if stage == "refinement":
+            feeds = v._head_feeds(tok, v._check_status(EGO), v._check_command(COMMAND), traj)
+            sess, out = v._sessions["refinement"], v._out["refinement"]
+            return lambda: sess.run(out, feeds)
+        if stage == "heads":
+            return lambda: self.open.refine(None, EGO, COMMAND, traj, scene_tokens=tok)
+        if stage == "e2e_closed":
+            return lambda: self.closed.refine(self.images, EGO, COMMAND, traj)
+        if stage == "e2e_open":
+            return lambda: self.open.refine(self.images, EGO, COMMAND, traj)
+        raise ValueError(f"unknown stage {stage!r}, expected one of {STAGES}")
+
+
+class TorchStages:
+    """Torch eager of the same weights (a checkpoint, resized to the onnx_dir's image size when needed)."""
+
+    def __init__(self, checkpoint, onnx_dir, threads: int = 2, images: dict | None = None):
+        import torch
+
+        from models.checkpoint import load_checkpoint
+        from models.verifier import ConfidenceGraph, EncoderGraph, RefinementGraph
+        from runtime.manifest import read_manifest
+        from runtime.preprocess import Preprocessing
+
+        torch.set_num_threads(threads)
+        m = read_manifest(onnx_dir)
+        self.manifest = m
+        model = load_checkpoint(checkpoint).model.eval()
+        if tuple(model.cfg.image_size) != tuple(m.image_size):
+            from export.onnx_export import resize_encoder
+
+            model = resize_encoder(model, m.image_size)
+        self.torch = torch
+        self.g = {"encoder": EncoderGraph(model).eval(), "confidence": ConfidenceGraph(model).eval(),
+                  "refinement": RefinementGraph(model).eval()}
+        self.pre = Preprocessing.from_manifest(m)
+        self.images = images
+        x = self.pre(images) if images is not None else np.zeros((4, 3, *m.image_size), np.float32)
+        self.x = torch.from_numpy(x)[None]
+        with torch.inference_mode():
+            self.tokens = self.g["encoder"](self.x)
+        self.ego = torch.from_numpy(EGO)[None]
+        self.cmd = torch.zeros(1, 4)
+        self.cmd[0, COMMAND] = 1
+        self.threshold = m.threshold
+
+    def make(self, stage: str, n: int = 1) -> Callable[[], Any]:
+        torch = self.torch
+        traj = torch.from_numpy(candidates(n))
+        g, tok, ego, cmd = self.g, self.tokens, self.ego, self.cmd
+
+        def run(fn):
+            def f():
+                with torch.inference_mode():
+                    return fn()
+            return f
+
+        if stage == "preprocess":
+            return lambda: self.pre(self.images)
+        if stage == "encoder":
+            return run(lambda: g["encoder"](self.x))
+        if stage in ("confidence", "refinement"):
+            return run(lambda: g[stage](tok, traj, ego, cmd))
+        if stage == "heads":
+            return run(lambda: (g["confidence"](tok, traj, ego, cmd), g["refinement"](tok, traj, ego, cmd)))
+        if stage in ("e2e_closed", "e2e_open"):
+            def e2e():
+                x = torch.from_numpy(self.pre(self.images))[None]
+                t = g["encoder"](x)
+                p = g["confidence"](t, traj, ego, cmd)
+                if stage == "e2e_open":
+                    return g["refinement"](t, traj, ego, cmd)
+                return p
+            return run(e2e)
+        raise ValueError(f"unknown stage {stage!r}, expected one of {STAGES}")
+
+
+def time_calls(fn: Callable[[], Any], rounds: int, warmup: int = 3, max_seconds: float | None = None) -> list[float]:
+    """Raw wall times [s] of `rounds` calls after `warmup` calls (stops early after max_seconds, >= 3 rounds)."""
+    import time
+
+    for _ in range(warmup):
+        fn()
+    out = []
+    t_end = None if max_seconds is None else time.perf_counter() + max_seconds
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+        if t_end is not None and time.perf_counter() > t_end and len(out) >= 3:
+            break
+    return out

@@ -1,0 +1,375 @@
+"""Planners x verifier variants on a test split: run the runtime `Verifier`, then score every variant.
+
+`run_variants` produces, for one planner's plans, every trajectory the benchmark scores (the original, DriveVer
+FP32 / INT8 on the product path, the ablations and the test-time-scaling variants) plus the confidences and
+latencies; `score_variants` scores all of them in one vectorised call per scene and metric (PDMS v1.1 and
+EPDMS v2, in log order so EPDMS's extended comfort sees the same variant's plan of the previous scene).
+"""
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from evaluation.scaling import best_of_n, candidate_variants, iterative_refine
+
+CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
+BLANK_RGB = (124, 116, 104)  # ImageNet mean colour: a blank camera is all zeros after normalisation
+PDMS_SUBSCORES = ("NC", "DAC", "TTC", "C", "EP")
+EPDMS_SUBSCORES = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
+METRICS = {"pdms": ("pdms-v1.1", PDMS_SUBSCORES), "epdms": ("epdms-v2", EPDMS_SUBSCORES)}
+LATENCY_STAGES = ("preprocess", "encoder", "confidence", "refinement", "total")
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """What the evaluation runs besides the paper's defaults (which come from the ONNX manifest)."""
+
+    thresholds: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 0.9, 0.95)  # gate sweep (at the manifest's alpha)
+    alphas: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0, 2.0)  # step sweep (at the manifest's threshold)
+    max_steps: int = 3  # iterative refinement: K
+    best_of: int = 8  # best-of-N: N candidates (the planner's own + N - 1 variants)
+    threads: int = 1  # ONNX Runtime intra-op threads per graph (latency is per scene on this many threads)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def variant_names(options: EvalOptions, int8: bool) -> list[str]:
+    """Column order of a planner's variant arrays."""
+    names = ["original", "drivever-fp32"] + (["drivever-int8"] if int8 else [])
+    names += ["no-confidence", "residual-l1", "no-images"]
+    names += [f"thr-{t:g}" for t in options.thresholds] + [f"alpha-{a:g}" for a in options.alphas]
+    names += [f"iter-{k}" for k in range(2, options.max_steps + 1)]
+    names += ["bestofn-select", "bestofn-refine"] + [f"cand-{i}" for i in range(options.best_of)]
+    return names
+
+
+def _wrap(a):
+    return np.remainder(a + np.pi, 2 * np.pi) - np.pi
+
+
+def scene_inputs(loader, token: str) -> tuple[dict, np.ndarray, int]:
+    """({camera: JPEG path}, ego status (4,), command) of one scene, as the product reads them."""
+    frame = loader.get_scene(str(token)).current_frame
+    root = loader.data_root / "sensor_blobs" / loader.split
+    images = {}
+    for c in CAMERAS:
+        path = frame.cameras[c].camera_path
+        if path is None:
+            raise FileNotFoundError(f"scene {token}: no {c} image in the log")
+        images[c] = root / path
+    ego = frame.ego_status
+    return images, np.asarray(ego.as_vector(), np.float32), int(ego.command)
+
+
+def blank_images(size_hw=(360, 640)) -> dict:
+    img = np.empty((*size_hw, 3), np.uint8)
+    img[:] = BLANK_RGB
+    return {c: img for c in CAMERAS}
+
+
+class VerifierSet:
+    """The verifiers one evaluation needs, loaded once: direction FP32 (product + derived variants), INT8 if the
+    onnx_dir lists it, and the residual (L1) model."""
+
+    def __init__(self, direction_dir, residual_dir, options: EvalOptions):
+        from runtime import Verifier
+
+        th = options.threads
+        self.main = Verifier(direction_dir, threads=th)
+        self.threshold, self.alpha = self.main.threshold, self.main.alpha
+        self.all = Verifier(direction_dir, threads=th, threshold=0.0, alpha=1.0)  # p and u of every candidate
+        self.int8 = Verifier(direction_dir, precision="int8", threads=th) if "int8" in self.main.manifest.graphs else None
+        self.residual = Verifier(residual_dir, threads=th) if residual_dir is not None else None
+        self.residual_shares_encoder = (self.residual is not None and
+                                        self.residual.manifest.graphs["fp32"]["encoder"].sha256 ==
+                                        self.main.manifest.graphs["fp32"]["encoder"].sha256)
+
+
+def encode_scenes(vs: VerifierSet, loader, tokens, progress: bool = False) -> dict:
+    """Per scene: FP32 scene tokens (direction and residual encoders) and the blank-camera tokens (once)."""
+    from tqdm import tqdm
+
+    out = {"direction": [], "residual": []}
+    for t in tqdm(tokens, desc="encode", unit="scene", disable=not progress):
+        images, _, _ = scene_inputs(loader, t)
+        tok = vs.main.encode(images)
+        out["direction"].append(tok)
+        if vs.residual is not None:
+            out["residual"].append(tok if vs.residual_shares_encoder else vs.residual.encode(images))
+    out["blank"] = vs.main.encode(blank_images())
+    out["blank_residual"] = vs.residual.encode(blank_images()) if vs.residual is not None else None
+    return out
+
+
+def run_variants(vs: VerifierSet, loader, tokens, plans: np.ndarray, options: EvalOptions, encoded: dict,
+                 progress: bool = False, desc: str = "verify") -> dict:
+    """Every scored trajectory of one planner: {"names", "trajectories" (S, V, 8, 3), per-scene extras}."""
+    from tqdm import tqdm
+
+    names = variant_names(options, vs.int8 is not None)
+    col = {n: i for i, n in enumerate(names)}
+    s = len(tokens)
+    traj = np.zeros((s, len(names), 8, 3), np.float32)
+    extras = {k: np.full(s, np.nan, np.float32) for k in
+              ("p_fp32", "p_int8", "p_blank", "p_residual", "iter_steps", "bestofn_index")}
+    extras["p_fp32_final"] = np.full((s, options.max_steps), np.nan, np.float32)
+    flags = {k: np.zeros(s, bool) for k in ("gated_fp32", "gated_int8", "gated_blank", "gated_residual",
+                                             "gated_bestofn", "failed_fp32", "failed_int8")}
+    lat = defaultdict(lambda: np.full(s, np.nan))
+    for i, t in enumerate(tqdm(tokens, desc=desc, unit="scene", disable=not progress)):
+        images, ego, cmd = scene_inputs(loader, t)
+        tau = plans[i]  # (8, 3)
+        traj[i, col["original"]] = tau
+        # the product path: images in, gate, refine
+        r = vs.main.refine(images, ego, cmd, tau)
+        traj[i, col["drivever-fp32"]] = r.trajectory
+        extras["p_fp32"][i], flags["gated_fp32"][i], flags["failed_fp32"][i] = r.confidence, r.refined, r.failed
+        for k in LATENCY_STAGES:
+            lat[f"fp32/{k}"][i] = r.timings[k]
+        if vs.int8 is not None:
+            r8 = vs.int8.refine(images, ego, cmd, tau)
+            traj[i, col["drivever-int8"]] = r8.trajectory
+            extras["p_int8"][i], flags["gated_int8"][i], flags["failed_int8"][i] = r8.confidence, r8.refined, r8.failed
+            for k in LATENCY_STAGES:
+                lat[f"int8/{k}"][i] = r8.timings[k]
+        tok = encoded["direction"][i]
+        # p and the unit direction u of the candidate (threshold 0, alpha 1): every gate / step variant from them
+        ra = vs.all.refine(None, ego, cmd, tau, scene_tokens=tok)
+        p = float(ra.confidence)
+        u = (ra.trajectory - tau).astype(np.float64)
+        u[:, 2] = _wrap(u[:, 2])
+
+        def moved(alpha: float) -> np.ndarray:
+            m = tau + alpha * u
+            m[:, 2] = _wrap(m[:, 2])
+            return m
+
+        refined_default = moved(vs.alpha) if bool(ra.refined) else tau
+        traj[i, col["no-confidence"]] = refined_default
+        for th in options.thresholds:
+            traj[i, col[f"thr-{th:g}"]] = refined_default if p > th else tau
+        for a in options.alphas:
+            traj[i, col[f"alpha-{a:g}"]] = moved(a) if (bool(ra.refined) and p > vs.threshold) else tau
+        if vs.residual is not None:
+            rr = vs.residual.refine(None, ego, cmd, tau, scene_tokens=encoded["residual"][i])
+            traj[i, col["residual-l1"]] = rr.trajectory
+            extras["p_residual"][i], flags["gated_residual"][i] = rr.confidence, rr.refined
+        else:
+            traj[i, col["residual-l1"]] = np.nan
+        rb = vs.main.refine(None, ego, cmd, tau, scene_tokens=encoded["blank"])
+        traj[i, col["no-images"]] = rb.trajectory
+        extras["p_blank"][i], flags["gated_blank"][i] = rb.confidence, rb.refined
+        # test-time scaling
+        it = iterative_refine(vs.main, tok, ego, cmd, tau, options.max_steps)
+        for k in range(2, options.max_steps + 1):
+            traj[i, col[f"iter-{k}"]] = it["trajectories"][k - 1]
+        extras["iter_steps"][i] = it["steps"]
+        extras["p_fp32_final"][i] = it["confidence"]
+        for k in range(options.max_steps):
+            lat[f"iter-{k + 1}/heads"][i] = it["ms_cumulative"][k]
+        cands = candidate_variants(tau, options.best_of)
+        cands[0] = tau
+        bo = best_of_n(vs.main, tok, ego, cmd, cands)
+        traj[i, col["bestofn-select"]] = bo["selected"]
+        traj[i, col["bestofn-refine"]] = bo["refined"]
+        traj[i, col["cand-0"]:col["cand-0"] + options.best_of] = cands
+        extras["bestofn_index"][i], flags["gated_bestofn"][i] = bo["index"], bo["gated"]
+        lat["bestofn/heads"][i] = bo["ms"]
+        lat["fp32/heads"][i] = r.timings["confidence"] + r.timings["refinement"]
+    return {"names": names, "tokens": np.asarray(tokens), "trajectories": traj, **extras, **flags,
+            "latency": dict(lat)}
+
+
+# ------------------------------------------------------------------------------------------------ scoring
+
+
+@dataclass(frozen=True)
+class _ScoreJob:
+    data_root: str
+    log_name: str
+    rows: tuple[int, ...]  # indices into the split's scene arrays
+    tokens: tuple[str, ...]
+    trajectories: np.ndarray  # (len(rows), V, 8, 3)
+
+
+def _score_log(job: _ScoreJob) -> dict:
+    """Scores of every variant of every scene of one log, for both metrics; scenes in time order (EC)."""
+    from scenes.metric_cache import cache_path, load_metric_cache
+    from scoring.pdm_score import score_candidates
+
+    n, v = job.trajectories.shape[:2]
+    out = {}
+    for m, (metric, subs) in METRICS.items():
+        out[f"{m}/score"] = np.full((n, v), np.nan)
+        for k in subs:
+            out[f"{m}/{k}"] = np.full((n, v), np.nan)
+    out["error"] = [""] * n
+    caches = []
+    for t in job.tokens:
+        try:
+            caches.append(load_metric_cache(cache_path(job.data_root, job.log_name, t)))
+        except (ValueError, FileNotFoundError) as e:
+            caches.append(e)
+    order = sorted(range(n), key=lambda j: getattr(caches[j], "t0_us", 0))
+    prev_states: dict[str, tuple[int, np.ndarray]] = {}
+    for j in order:
+        cache = caches[j]
+        if isinstance(cache, Exception):
+            out["error"][j] = f"{type(cache).__name__}: {cache}"
+            continue
+        cand = job.trajectories[j].astype(np.float64)
+        ok = np.all(np.isfinite(cand), axis=(1, 2))  # a variant that does not exist (no residual model) is NaN
+        cand_ok = np.where(ok[:, None, None], cand, 0.0)
+        try:
+            r1 = score_candidates(cache, cand_ok, "pdms-v1.1")
+            prev, gap = None, 0.5
+            if cache.previous_token in prev_states:
+                t_prev, states = prev_states[cache.previous_token]
+                gap = (cache.t0_us - t_prev) * 1e-6
+                prev = states if 0 < gap < 0.55 else None
+            r2 = score_candidates(cache, cand_ok, "epdms-v2", previous_states=prev, previous_gap_s=gap,
+                                  keep_states=True)
+        except ValueError as e:  # ScoringError is a ValueError
+            out["error"][j] = f"{type(e).__name__}: {e}"
+            continue
+        prev_states[job.tokens[j]] = (cache.t0_us, r2.candidate_states)
+        for m, r in (("pdms", r1), ("epdms", r2)):
+            out[f"{m}/score"][j] = np.where(ok, r.score, np.nan)
+            for k in METRICS[m][1]:
+                out[f"{m}/{k}"][j] = np.where(ok, r.subscores[k], np.nan) if k in r.subscores else np.nan
+    return out
+
+
+def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers: int = 1,
+                   progress: bool = False, desc: str = "score") -> dict:
+    """{"pdms/score": (S, V), "pdms/NC": (S, V), ..., "epdms/...": ..., "error": (S,) str}."""
+    from tqdm import tqdm
+
+    by_log: dict[str, list[int]] = defaultdict(list)
+    for i, t in enumerate(tokens):
+        by_log[loader.log_name(str(t))].append(i)
+    jobs = [_ScoreJob(str(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows), trajectories[rows])
+            for lg, rows in sorted(by_log.items())]
+    s, v = trajectories.shape[:2]
+    result: dict = {}
+    bar = tqdm(total=s, desc=desc, unit="scene", disable=not progress)
+
+    def merge(job, part):
+        for k, val in part.items():
+            if k == "error":
+                result.setdefault(k, np.full(s, "", dtype=object))[list(job.rows)] = val
+            else:
+                result.setdefault(k, np.full((s, v), np.nan))[list(job.rows)] = val
+        bar.update(len(job.rows))
+
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(min(workers, len(jobs))) as pool:
+            for job, part in zip(jobs, pool.map(_score_log, jobs)):
+                merge(job, part)
+    else:
+        for job in jobs:
+            merge(job, _score_log(job))
+    bar.close()
+    result["error"] = np.asarray(result.get("error", np.full(s, "", dtype=object))).astype(str)
+    return result
+
+
+def latency_summary(latency: dict) -> dict:
+    """{name: {"median", "p90", "mean"}} [ms] over scenes."""
+    out = {}
+    for k, v in latency.items():
+        v = np.asarray(v, dtype=np.float64)
+        v = v[np.isfinite(v)]
+        if len(v):
+            out[k] = {"median": float(np.median(v)), "p90": float(np.quantile(v, 0.9)), "mean": float(v.mean())}
+    return out
+
+
+def nan_mean(v) -> float:
+    v = np.asarray(v, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else math.nan
+
+
+# ------------------------------------------------------------------------------------------------ a whole split
+
+
+def _key(name: str) -> str:
+    return name.replace("/", "__")
+
+
+def save_planner_eval(path, variants: dict, scores: dict) -> None:
+    """One `.npz` per planner: trajectories, confidences, flags, latencies and scores (keys with / -> __)."""
+    from dataset.io import str_array, write_npz
+
+    arrays = {"tokens": str_array(variants["tokens"]), "names": str_array(variants["names"]),
+              "trajectories": variants["trajectories"]}
+    for k, v in variants.items():
+        if k in ("tokens", "names", "trajectories", "latency"):
+            continue
+        arrays[k] = np.asarray(v)
+    for k, v in variants["latency"].items():
+        arrays[_key(f"latency/{k}")] = np.asarray(v)
+    for k, v in scores.items():
+        arrays[_key(f"scores/{k}")] = np.asarray(v).astype(str) if k == "error" else np.asarray(v)
+    write_npz(path, arrays, {"format": "drivever-benchmark-eval/1"})
+
+
+def load_planner_eval(path) -> dict:
+    """The arrays of `save_planner_eval` as {"names": [...], "scores": {"pdms/score": ...}, "latency": {...}, ...}."""
+    from dataset.io import read_npz
+
+    a, _ = read_npz(path)
+    out = {"scores": {}, "latency": {}}
+    for k, v in a.items():
+        name = k.replace("__", "/")
+        if name.startswith("scores/"):
+            out["scores"][name[len("scores/"):]] = v
+        elif name.startswith("latency/"):
+            out["latency"][name[len("latency/"):]] = v
+        else:
+            out[name] = v
+    out["names"] = [str(n) for n in out["names"]]
+    out["tokens"] = [str(t) for t in out["tokens"]]
+    return out
+
+
+def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, residual_dir, out_dir,
+                   options: EvalOptions, workers: int = 1, progress: bool = False) -> dict:
+    """Every planner x every variant on `split`: writes out_dir/<planner>.npz, returns a summary."""
+    import time
+
+    from evaluation.planners import read_plans
+    from scenes.dataclasses import SceneFilter
+    from scenes.loader import SceneLoader
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1))
+    vs = VerifierSet(direction_dir, residual_dir, options)
+    t0 = time.perf_counter()
+    tokens = list(loader.tokens)
+    encoded = encode_scenes(vs, loader, tokens, progress)
+    info = {"scenes": len(tokens), "int8": vs.int8 is not None, "seconds": {"encode": time.perf_counter() - t0},
+            "threshold": vs.threshold, "alpha": vs.alpha, "threads": options.threads,
+            "residual_shares_encoder": vs.residual_shares_encoder}
+    for name in planners:
+        ptok, plans = read_plans(plans_dir, name)
+        if list(map(str, ptok)) != tokens:
+            raise ValueError(f"plans of {name} do not cover the scenes of {split} in loader order")
+        t1 = time.perf_counter()
+        variants = run_variants(vs, loader, tokens, plans, options, encoded, progress, desc=f"verify {name}")
+        t2 = time.perf_counter()
+        scores = score_variants(data_root, loader, tokens, variants["trajectories"], workers, progress,
+                                desc=f"score {name}")
+        t3 = time.perf_counter()
+        save_planner_eval(out_dir / f"{name}.npz", variants, scores)
+        info["seconds"][name] = {"verify": t2 - t1, "score": t3 - t2}
+        info.setdefault("scoring_failures", {})[name] = int(np.sum(scores["error"] != ""))
+    return info

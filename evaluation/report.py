@@ -1,0 +1,239 @@
+"""The benchmark's report: tables, figures, a JSON of every number, and the results document."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from evaluation import figures, tables
+from evaluation.evaluate import load_planner_eval
+from evaluation.results_writer import write_results
+from evaluation.tables import PLANNER_LABEL, PlannerEval
+
+QUALITATIVE_PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor")  # the non-privileged, learned or not
+
+
+def load_evals(eval_dir, planners, n_boot: int, seed: int) -> list[PlannerEval]:
+    return [PlannerEval(p, load_planner_eval(Path(eval_dir) / f"{p}.npz"), n_boot, seed) for p in planners]
+
+
+def _last_metrics(run_dir: Path) -> dict:
+    path = run_dir / "metrics.csv"
+    if not path.is_file():
+        return {}
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    out = {}
+    for k, v in rows[-1].items():
+        try:
+            out[k] = float(v)
+        except (TypeError, ValueError):
+            pass
+    return out
+
+
+def pick_qualitative(evals: list[PlannerEval], k: int, variant: str = "drivever-fp32"
+                     ) -> list[tuple[PlannerEval, int, float]]:
+    """Up to k (planner, scene, ΔPDMS) refined scenes: the largest gains, and the largest loss when there is one."""
+    cands = []
+    for pe in evals:
+        if pe.name not in QUALITATIVE_PLANNERS:
+            continue
+        idx = np.flatnonzero(pe.valid)
+        d = pe.values("pdms", variant) - pe.values("pdms", "original")
+        moved = np.any(pe.ev["trajectories"][pe.valid, pe.col[variant]] != pe.ev["trajectories"][
+            pe.valid, pe.col["original"]], axis=(1, 2))
+        for j in np.flatnonzero(moved & np.isfinite(d)):
+            cands.append((pe, int(idx[j]), float(d[j])))
+    if not cands or k < 1:
+        return []
+    cands.sort(key=lambda c: (-c[2], c[0].name, c[1]))
+    chosen, seen = [], set()
+    loss = [c for c in reversed(cands) if c[2] < 0][:1] if k > 1 else []
+    for c in cands[:max(k - len(loss), 1)] + loss:
+        tok = c[0].ev["tokens"][c[1]]
+        if tok not in seen:
+            chosen.append(c)
+            seen.add(tok)
+    return chosen[:k]
+
+
+def _findings(evals: list[PlannerEval]) -> str:
+    """Per planner, which changes exclude zero (computed, not written by hand)."""
+    lines = []
+    for pe in evals:
+        bits = []
+        for v, label in (("drivever-fp32", "DriveVer"), ("no-confidence", "without the gate"),
+                         ("residual-l1", "residual target"), ("no-images", "blank cameras")):
+            if not pe.has(v):
+                continue
+            iv = pe.delta("pdms", v)
+            verdict = ("raises PDMS" if iv.low > 0 else "lowers PDMS" if iv.high < 0 else "no significant change")
+            bits.append(f"{label}: {verdict}, {iv.format()}")
+        lines.append(f"- **{PLANNER_LABEL.get(pe.name, pe.name)}** ({pe.n} scenes"
+                     + (f", {pe.failed} unscorable" if pe.failed else "") + "): " + "; ".join(bits) + ".")
+    return "\n".join(lines)
+
+
+def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=None, command_line=None,
+                 wall_s_before_report: float = 0.0, started: float | None = None,
+                 log: Callable[[str], None] = print) -> dict:
+    """Tables and figures into P.report/, every number into P.report/report.json, the document into `results`."""
+    from evaluation.pipeline import PLANNERS, TEST_SPLIT
+
+    opts = scale.evaluation
+    evals = load_evals(P.eval, PLANNERS, scale.bootstrap, scale.seed)
+    fig_dir = P.report / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+
+    t1 = tables.main_table(evals, "pdms")
+    t2 = tables.main_table(evals, "epdms")
+    gate = tables.gate_table(evals)
+    target = tables.target_table(evals)
+    thr = tables.sweep_table(evals, "thr", opts.thresholds, "p_th")
+    alpha = tables.sweep_table(evals, "alpha", opts.alphas, "α")
+    images = tables.image_table(evals)
+    scaling = tables.scaling_table(evals, opts.max_steps)
+    latency = tables.latency_table(evals)
+
+    thr_fig = figures.sweep_plot(fig_dir / "gain_vs_threshold.png", opts.thresholds,
+                                 tables.sweep_intervals(evals, "thr", opts.thresholds), opts.alphas,
+                                 tables.sweep_intervals(evals, "alpha", opts.alphas), eval_info.get("threshold", 0.75),
+                                 eval_info.get("alpha", 0.5))
+    figs = [thr_fig]
+    qual_lines = []
+    shown, qual_variant = pick_qualitative(evals, scale.figure_scenes), "drivever-fp32"
+    if not shown:  # the gate stayed closed on every scene: show what the refinement branch would do
+        shown, qual_variant = pick_qualitative(evals, scale.figure_scenes, "no-confidence"), "no-confidence"
+    for n, (pe, i, d) in enumerate(shown):
+        col = pe.col
+        tok = pe.ev["tokens"][i]
+        before = pe.ev["scores"]["pdms/score"][i, col["original"]]
+        after = pe.ev["scores"]["pdms/score"][i, col[qual_variant]]
+        title = (f"{PLANNER_LABEL.get(pe.name, pe.name)} on {TEST_SPLIT} / {tok}: p = {pe.ev['p_fp32'][i]:.2f}, "
+                 f"PDMS {100 * before:.1f} -> {100 * after:.1f}"
+                 + (" (gate closed everywhere: refined without the gate)" if qual_variant != "drivever-fp32" else ""))
+        f = figures.qualitative_figure(fig_dir / f"qualitative_{n}.png", P.data, TEST_SPLIT, tok,
+                                       pe.ev["trajectories"][i, col["original"]],
+                                       pe.ev["trajectories"][i, col[qual_variant]], title)
+        figs.append(f)
+        qual_lines.append(f"![{title}](FIG:{f.name})\n\n_{title}_ (red: initial, blue: refined, green: human)")
+
+    train_metrics = {t: _last_metrics(P.work / f"train-{t}") for t in ("direction", "residual")}
+    ds_manifest = _read(P.dataset / "manifest.json")
+    world = {s: _read(P.data / f"world_summary_{s}.json") for s in ("navtrain", "navtest")}
+
+    int8_note = ("INT8 rows: calibrated by `calibration.calibrate` on navtrain "
+                 f"({calib_info.get('configuration', '')})." if calib_info.get("int8") else
+                 f"INT8 rows are left out: {calib_info.get('note', 'no INT8 graphs')}.")
+    counts = []
+    for s, wsum in world.items():
+        if wsum:
+            counts.append(f"{s}: {wsum.get('num_logs')} logs, {wsum.get('num_scenes')} scenes (seed {wsum.get('seed')})")
+    setup = "\n".join([
+        "- splits (disjoint logs, different seeds): " + "; ".join(counts),
+        f"- verification dataset (navtrain): {_dig(ds_manifest, 'counts')}, label threshold "
+        f"{_dig(ds_manifest, 'thresholds', 'human_pdms', 'value')}",
+        "- DriveVer validation (held-out navtrain logs, last epoch): " + "; ".join(
+            f"{t}: " + ", ".join(f"{k[4:]} {v:.3f}" for k, v in m.items() if k.startswith("val_") and math.isfinite(v))
+            for t, m in train_metrics.items() if m),
+        f"- verifier: threshold {eval_info.get('threshold')}, alpha {eval_info.get('alpha')}, ONNX Runtime CPU, "
+        f"{opts.threads} thread(s) per graph; images read from the split's JPEGs (the product path)",
+        f"- bootstrap: {scale.bootstrap} paired resamples of the scenes, percentile 95% interval, seed {scale.seed}",
+        f"- {int8_note}",
+    ])
+    sections = [
+        ("Setup", setup),
+        ("Table 1: PDMS (NAVSIM v1.1) on navtest", t1 + "\n\nValues in %; Δ in points with the 95% paired "
+         "bootstrap interval over scenes; `refined` = share of scenes where the gate opened."),
+        ("Table 2: EPDMS (NAVSIM v2) on navtest", t2),
+        ("Findings (computed)", _findings(evals)),
+        ("Ablation: the confidence gate", gate + "\n\n`no gate` refines every trajectory (threshold 0)."),
+        ("Ablation: direction (cosine) vs. residual (L1) target", target + "\n\nThe residual model is a second "
+         "DriveVer trained with `--target residual` on the same dataset and token cache; it is gated the same way."),
+        ("Ablation: threshold and step sweeps (ΔPDMS)", thr + "\n\n" + alpha +
+         "\n\n![PDMS gain versus threshold](FIG:gain_vs_threshold.png)"),
+        ("Ablation: without images", images + "\n\nBlank cameras are mean-grey images (zeros after normalisation); "
+         "the same trajectories, ego status and command."),
+        ("Test-time scaling", scaling + f"\n\nIterative: re-verify the refined trajectory up to K steps, stopping "
+         f"when the gate closes. Best-of-N (N = {opts.best_of}): the planner's trajectory plus N - 1 re-timed / "
+         "bent variants of it (`evaluation.scaling.VARIANT_GRID`); the confidence head keeps the lowest p, which is "
+         "then verified as usual. `oracle of N` picks the candidate with the best true PDMS (an upper bound for any "
+         "selector). Heads ms: confidence + refinement calls per scene (mean), on top of one encoder run."),
+        ("Latency (per scene, one candidate)", latency + "\n\nMedian (p90) over every planner's scenes; the "
+         "refinement column counts only scenes where the gate opened. Other jobs may have shared the CPU."),
+        ("Qualitative examples", "\n\n".join(qual_lines) if qual_lines else "No scene was refined."),
+    ]
+    notes = []
+    if eval_info.get("scoring_failures") and any(eval_info["scoring_failures"].values()):
+        notes.append(f"scenes that could not be scored (excluded): {eval_info['scoring_failures']}")
+    if world.get("navtrain") and world.get("navtest") and (
+            world["navtrain"].get("num_scenes", 0) < scale.min_train_scenes or
+            world["navtest"].get("num_scenes", 0) < scale.min_test_scenes):
+        notes.append(f"below the benchmark floor of {scale.min_train_scenes} / {scale.min_test_scenes} scenes")
+    report = {
+        "scale": scale.to_dict(), "evaluation_info": eval_info, "calibration": calib_info,
+        "train_metrics": train_metrics,
+        "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped} for r in records],
+        "planners": {pe.name: _numbers(pe, opts) for pe in evals},
+    }
+    (P.report / "report.json").write_text(json.dumps(report, indent=1, sort_keys=True, default=str))
+    summary = tables.summary_text(evals)
+    lat_lines = _latency_lines(evals)
+    results = Path(results) if results is not None else P.report / "results.md"
+    wall = (time.perf_counter() - started) if started is not None else wall_s_before_report
+    write_results(results, title=f"DriveVer benchmark ({scale.name} scale)",
+                  command_line=command_line or ["drivever", "benchmark", "--out", str(P.root), "--scale", scale.name],
+                  seeds={"navtrain world": scale.train_seed, "navtest world": scale.test_seed,
+                         "dataset / training / bootstrap": scale.seed},
+                  scale=scale.to_dict(), records=records, sections=sections, figures=figs, wall_s=wall, notes=notes)
+    log(f"wrote {results}")
+    return {"summary_text": summary, "latency_text": lat_lines, "results": str(results), "numbers": report}
+
+
+def _numbers(pe: PlannerEval, opts) -> dict:
+    out = {"scenes": pe.n, "unscorable": pe.failed, "refined_rate": pe.rate("gated_fp32")}
+    for m in ("pdms", "epdms"):
+        out[m] = {"original": pe.mean(m, "original")}
+        for v in pe.ev["names"]:
+            if v != "original" and not v.startswith("cand-") and pe.has(v):
+                out[m][v] = {"mean": pe.mean(m, v), "delta": pe.delta(m, v).to_dict()}
+        out[m]["oracle-of-n"] = {"delta": pe.delta(m, pe.oracle(m)).to_dict()}
+    return out
+
+
+def _latency_lines(evals: list[PlannerEval]) -> str:
+    lines = []
+    for prec in ("fp32", "int8"):
+        v = np.concatenate([np.asarray(pe.ev["latency"].get(f"{prec}/total", []), np.float64) for pe in evals])
+        v = v[np.isfinite(v)]
+        if len(v):
+            enc = np.concatenate([np.asarray(pe.ev["latency"][f"{prec}/encoder"], np.float64) for pe in evals])
+            lines.append(f"{prec.upper()}: median {np.median(v):.1f} ms per scene (p90 {np.quantile(v, 0.9):.1f}), "
+                         f"encoder {np.nanmedian(enc):.1f} ms")
+    heads = np.concatenate([np.asarray(pe.ev["latency"].get("bestofn/heads", []), np.float64) for pe in evals])
+    if len(heads):
+        lines.append(f"best-of-N heads: median {np.nanmedian(heads):.2f} ms on top of the encoder")
+    return "\n".join(lines)
+
+
+def _read(path: Path) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _dig(d: dict, *keys):
+    for k in keys:
+        if not isinstance(d, dict):
+            return None
+        d = d.get(k)
+    return d

@@ -1,0 +1,212 @@
+"""Markdown tables of the benchmark: Table 1 (PDMS), Table 2 (EPDMS), the ablations, test-time scaling, latency.
+
+Every value is the mean of per-scene values in % (NAVSIM's aggregation); every change is the paired mean
+difference to the planner's original trajectory with its 95% bootstrap interval over scenes, in points. Scenes
+whose original could not be scored are left out of the planner's rows (and counted).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from evaluation.bootstrap import Interval, paired_bootstrap
+from evaluation.evaluate import EPDMS_SUBSCORES, PDMS_SUBSCORES, nan_mean
+
+METRIC_LABEL = {"pdms": "PDMS", "epdms": "EPDMS"}
+SUBSCORES = {"pdms": PDMS_SUBSCORES, "epdms": EPDMS_SUBSCORES}
+ROW_LABEL = {"original": "original", "drivever-fp32": "+ DriveVer (FP32)", "drivever-int8": "+ DriveVer (INT8)"}
+PLANNER_LABEL = {"constant-velocity": "constant velocity", "ego-mlp": "ego-mlp", "mini-drivor": "mini-drivor",
+                 "pdm-closed": "PDM-Closed (privileged)", "human": "human"}
+
+
+def pct(x: float, digits: int = 2) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{100 * x:.{digits}f}"
+
+
+class PlannerEval:
+    """One planner's evaluation arrays with the statistics the tables need."""
+
+    def __init__(self, name: str, ev: dict, n_boot: int = 2000, seed: int = 0):
+        self.name, self.ev, self.n_boot, self.seed = name, ev, n_boot, seed
+        self.col = {n: i for i, n in enumerate(ev["names"])}
+        self.valid = np.isfinite(ev["scores"]["pdms/score"][:, self.col["original"]])
+
+    def has(self, variant: str) -> bool:
+        return variant in self.col and bool(np.isfinite(self.values("pdms", variant)).any())
+
+    def values(self, metric: str, variant: str, sub: str = "score") -> np.ndarray:
+        """(S_valid,) per-scene values of a variant."""
+        return self.ev["scores"][f"{metric}/{sub}"][self.valid, self.col[variant]]
+
+    def oracle(self, metric: str) -> np.ndarray:
+        """(S_valid,) best score among best-of-N's candidates (an upper bound for any selector)."""
+        cols = [i for n, i in self.col.items() if n.startswith("cand-")]
+        s = self.ev["scores"][f"{metric}/score"][self.valid][:, cols]
+        return np.nanmax(s, axis=1) if cols else np.full(int(self.valid.sum()), np.nan)
+
+    def mean(self, metric: str, variant: str, sub: str = "score") -> float:
+        return nan_mean(self.values(metric, variant, sub))
+
+    def delta(self, metric: str, variant: str | np.ndarray, base: str = "original") -> Interval:
+        t = variant if isinstance(variant, np.ndarray) else self.values(metric, variant)
+        return paired_bootstrap(t, self.values(metric, base), self.n_boot, self.seed)
+
+    def rate(self, flag: str) -> float:
+        return float(np.mean(self.ev[flag][self.valid])) if self.valid.any() else math.nan
+
+    @property
+    def n(self) -> int:
+        return int(self.valid.sum())
+
+    @property
+    def failed(self) -> int:
+        return int((~self.valid).sum())
+
+
+def _md(header: list[str], rows: list[list[str]], align: list[str] | None = None) -> str:
+    align = align or ["---"] + ["---:"] * (len(header) - 1)
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(align) + "|"]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def main_table(evals: list[PlannerEval], metric: str) -> str:
+    """Table 1 (metric "pdms") or Table 2 ("epdms"): original, + DriveVer FP32, + DriveVer INT8 per planner."""
+    subs = SUBSCORES[metric]
+    label = METRIC_LABEL[metric]
+    header = ["planner", "variant", *subs, f"**{label}**", f"Δ{label} [95% CI]", "refined"]
+    rows = []
+    for pe in evals:
+        for v in ("original", "drivever-fp32", "drivever-int8"):
+            if not pe.has(v):
+                if v == "drivever-int8":
+                    rows.append([PLANNER_LABEL.get(pe.name, pe.name), ROW_LABEL[v]] + ["—"] * len(subs) +
+                                ["—", "INT8 not available (see the calibration note)", "—"])
+                continue
+            cells = [pct(pe.mean(metric, v, s)) for s in subs]
+            score = f"**{pct(pe.mean(metric, v))}**"
+            d = "—" if v == "original" else pe.delta(metric, v).format()
+            flag = {"drivever-fp32": "gated_fp32", "drivever-int8": "gated_int8"}.get(v)
+            refined = f"{100 * pe.rate(flag):.1f}%" if flag else "—"
+            rows.append([PLANNER_LABEL.get(pe.name, pe.name) if v == "original" else "", ROW_LABEL[v], *cells, score,
+                         d, refined])
+    return _md(header, rows, ["---", "---"] + ["---:"] * (len(header) - 2))
+
+
+def gate_table(evals: list[PlannerEval]) -> str:
+    """Ablation: the confidence gate (p > threshold) against refining every trajectory (threshold 0)."""
+    header = ["planner", "original PDMS", "gate: ΔPDMS", "gate: ΔEPDMS", "refined", "no gate: ΔPDMS",
+              "no gate: ΔEPDMS"]
+    rows = []
+    for pe in evals:
+        rows.append([PLANNER_LABEL.get(pe.name, pe.name), pct(pe.mean("pdms", "original")),
+                     pe.delta("pdms", "drivever-fp32").format(), pe.delta("epdms", "drivever-fp32").format(),
+                     f"{100 * pe.rate('gated_fp32'):.1f}%", pe.delta("pdms", "no-confidence").format(),
+                     pe.delta("epdms", "no-confidence").format()])
+    return _md(header, rows)
+
+
+def target_table(evals: list[PlannerEval]) -> str:
+    """Ablation: unit direction + cosine loss (the paper's) against an absolute residual + L1 loss."""
+    header = ["planner", "direction (cosine): ΔPDMS", "refined", "residual (L1): ΔPDMS", "refined",
+              "direction: ΔEPDMS", "residual: ΔEPDMS"]
+    rows = []
+    for pe in evals:
+        if not pe.has("residual-l1"):
+            rows.append([PLANNER_LABEL.get(pe.name, pe.name), pe.delta("pdms", "drivever-fp32").format(),
+                         f"{100 * pe.rate('gated_fp32'):.1f}%", "n/a", "n/a",
+                         pe.delta("epdms", "drivever-fp32").format(), "n/a"])
+            continue
+        rows.append([PLANNER_LABEL.get(pe.name, pe.name), pe.delta("pdms", "drivever-fp32").format(),
+                     f"{100 * pe.rate('gated_fp32'):.1f}%", pe.delta("pdms", "residual-l1").format(),
+                     f"{100 * pe.rate('gated_residual'):.1f}%", pe.delta("epdms", "drivever-fp32").format(),
+                     pe.delta("epdms", "residual-l1").format()])
+    return _md(header, rows)
+
+
+def sweep_table(evals: list[PlannerEval], prefix: str, values, label: str) -> str:
+    """ΔPDMS [95% CI] per planner for each threshold ("thr") or alpha ("alpha")."""
+    header = ["planner"] + [f"{label} = {v:g}" for v in values]
+    rows = [[PLANNER_LABEL.get(pe.name, pe.name)] + [pe.delta("pdms", f"{prefix}-{v:g}").format() for v in values]
+            for pe in evals]
+    return _md(header, rows)
+
+
+def sweep_intervals(evals: list[PlannerEval], prefix: str, values) -> dict[str, list[Interval]]:
+    return {pe.name: [pe.delta("pdms", f"{prefix}-{v:g}") for v in values] for pe in evals}
+
+
+def image_table(evals: list[PlannerEval]) -> str:
+    """Ablation: the same verifier fed blank (mean-grey) cameras."""
+    header = ["planner", "with images: ΔPDMS", "blank cameras: ΔPDMS", "refined (images / blank)",
+              "same gate decision", "mean abs(p_images - p_blank)"]
+    rows = []
+    for pe in evals:
+        gi, gb = pe.ev["gated_fp32"][pe.valid], pe.ev["gated_blank"][pe.valid]
+        dp = np.abs(pe.ev["p_fp32"][pe.valid] - pe.ev["p_blank"][pe.valid])
+        rows.append([PLANNER_LABEL.get(pe.name, pe.name), pe.delta("pdms", "drivever-fp32").format(),
+                     pe.delta("pdms", "no-images").format(),
+                     f"{100 * gi.mean():.1f}% / {100 * gb.mean():.1f}%" if len(gi) else "n/a",
+                     f"{100 * np.mean(gi == gb):.1f}%" if len(gi) else "n/a", f"{nan_mean(dp):.3f}"])
+    return _md(header, rows)
+
+
+def _ms(lat: dict, key: str, stat=np.median) -> float:
+    v = np.asarray(lat.get(key, []), dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(stat(v)) if len(v) else math.nan
+
+
+def scaling_table(evals: list[PlannerEval], max_steps: int) -> str:
+    """Test-time scaling: iterative refinement (K steps, stop when the gate closes) and best-of-N."""
+    header = ["planner"] + [f"K = {k}: ΔPDMS" for k in range(1, max_steps + 1)] + [
+        "mean steps", "mean heads ms (K=1 / K=max)", "best-of-N select: ΔPDMS", "select + refine: ΔPDMS",
+        "oracle of N: ΔPDMS", "mean best-of-N heads ms"]
+    rows = []
+    for pe in evals:
+        ks = [pe.delta("pdms", "drivever-fp32").format()] + [pe.delta("pdms", f"iter-{k}").format()
+                                                            for k in range(2, max_steps + 1)]
+        lat = pe.ev["latency"]
+        steps = nan_mean(pe.ev["iter_steps"][pe.valid])
+        rows.append([PLANNER_LABEL.get(pe.name, pe.name), *ks, f"{steps:.2f}",
+                     f"{_ms(lat, 'iter-1/heads', np.mean):.2f} / {_ms(lat, f'iter-{max_steps}/heads', np.mean):.2f}",
+                     pe.delta("pdms", "bestofn-select").format(), pe.delta("pdms", "bestofn-refine").format(),
+                     pe.delta("pdms", pe.oracle("pdms")).format(), f"{_ms(lat, 'bestofn/heads', np.mean):.2f}"])
+    return _md(header, rows)
+
+
+def latency_table(evals: list[PlannerEval]) -> str:
+    """Median (p90) [ms] per scene and stage, over every planner's scenes (one candidate per scene)."""
+    stages = ("preprocess", "encoder", "confidence", "refinement", "total")
+    rows = []
+    for prec in ("fp32", "int8"):
+        cells = []
+        for st in stages:
+            parts = [(np.asarray(pe.ev["latency"][f"{prec}/{st}"], np.float64), pe.ev[f"gated_{prec}"])
+                     for pe in evals if f"{prec}/{st}" in pe.ev["latency"]]
+            v = np.concatenate([a for a, _ in parts]) if parts else np.zeros(0)
+            keep = np.isfinite(v)
+            if st == "refinement" and parts:  # the refinement graph runs only when the gate opens
+                keep &= np.concatenate([g for _, g in parts]).astype(bool)
+            v = v[keep]
+            cells.append(f"{np.median(v):.2f} ({np.quantile(v, 0.9):.2f})" if len(v) else "n/a")
+        if all(c == "n/a" for c in cells):
+            continue
+        rows.append([prec.upper()] + cells)
+    return _md(["precision", *[f"{s} ms" for s in stages]], rows)
+
+
+def summary_text(evals: list[PlannerEval]) -> str:
+    """The PDMS table as plain text for the terminal (quickstart)."""
+    lines = [f"{'planner':<26}{'original':>10}{'+DriveVer':>11}{'  ΔPDMS [95% CI]':<30}{'refined':>8}"]
+    for pe in evals:
+        d = pe.delta("pdms", "drivever-fp32")
+        lines.append(f"{PLANNER_LABEL.get(pe.name, pe.name):<26}{pct(pe.mean('pdms', 'original')):>10}"
+                     f"{pct(pe.mean('pdms', 'drivever-fp32')):>11}  {d.format():<28}"
+                     f"{100 * pe.rate('gated_fp32'):>7.1f}%")
+        if pe.has("drivever-int8"):
+            d8 = pe.delta("pdms", "drivever-int8")
+            lines.append(f"{'  (INT8)':<26}{'':>10}{pct(pe.mean('pdms', 'drivever-int8')):>11}  {d8.format():<28}"
+                         f"{100 * pe.rate('gated_int8'):>7.1f}%")
+    return "\n".join(lines)

@@ -1,0 +1,64 @@
+"""What a base planner is: its kind and sizes. Stored in every planner checkpoint."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from models.config import PRESETS, ModelConfig
+
+PLANNER_KINDS = ("constant-velocity", "ego-mlp", "mini-drivor")
+TRAINABLE_KINDS = ("ego-mlp", "mini-drivor")
+
+# BEV auxiliary target of mini-drivor: a local grid ahead of the ego rear axle, x forward, y left.
+BEV_X_RANGE = (-8.0, 40.0)  # [m]
+BEV_Y_RANGE = (-16.0, 16.0)  # [m]
+BEV_CELL = 4.0  # [m] per target cell (rasterised at 1 m, then averaged: soft occupancy in [0, 1])
+BEV_CHANNELS = ("drivable", "route", "objects")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """A base planner. `model` gives the scales (both kinds) and, for mini-drivor, the encoder and decoder sizes:
+    its encoder is exactly DriveVer's SceneEncoder of that config, so it can become DriveVer's frozen encoder."""
+
+    kind: str  # one of TRAINABLE_KINDS
+    model: ModelConfig
+    mlp_hidden: int = 256  # ego-mlp hidden width
+    mlp_layers: int = 3  # ego-mlp hidden layers
+    bev_weight: float = 0.5  # mini-drivor: weight of the auxiliary BEV loss (0 disables the BEV head)
+    bev_width: int = 32  # mini-drivor: per-token width before the BEV head's linear map
+
+    def __post_init__(self) -> None:
+        if self.kind not in TRAINABLE_KINDS:
+            raise ValueError(f"planner kind {self.kind!r} is not one of {TRAINABLE_KINDS}")
+        for name in ("mlp_hidden", "mlp_layers", "bev_width"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not self.bev_weight >= 0:
+            raise ValueError(f"bev_weight must be >= 0, got {self.bev_weight!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["model"] = self.model.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "PlannerConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown or "kind" not in d or "model" not in d:
+            raise ValueError(f"planner config: unknown keys {unknown}; needs 'kind' and 'model'")
+        return cls(**{**d, "model": ModelConfig.from_dict(d["model"])})
+
+
+def planner_config(kind: str, preset: str = "tiny", **overrides) -> PlannerConfig:
+    """A planner of `kind` on a model preset ("tiny" or "paper"); dropout off in the encoder-side decoder."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown config {preset!r}, expected one of {sorted(PRESETS)}")
+    return replace(PlannerConfig(kind=kind, model=PRESETS[preset]()), **overrides)
+
+
+def bev_grid() -> tuple[int, int]:
+    """(cells along x, cells along y) of the BEV target."""
+    return (round((BEV_X_RANGE[1] - BEV_X_RANGE[0]) / BEV_CELL), round((BEV_Y_RANGE[1] - BEV_Y_RANGE[0]) / BEV_CELL))

@@ -1,0 +1,36 @@
+"""Preprocessing (decode + resize + normalise of 4 JPEGs) at each profile's model input, from the world's
+640x360 JPEGs and from NAVSIM-size 1920x1080 JPEGs; plus a reduced-resolution decode (cv2.IMREAD_REDUCED_COLOR_2)
+of the large JPEGs, for information only (the runtime does not use it: training would need the same path)."""
+import pytest
+
+from conftest import PROFILES, THREADS
+
+SOURCES = ((640, 360), (1920, 1080))
+
+
+@pytest.fixture(scope="module")
+def jpegs(tmp_path_factory):
+    from calibration.stages import synthetic_jpegs
+
+    root = tmp_path_factory.mktemp("jpegs")
+    return {s: synthetic_jpegs(root / f"{s[0]}x{s[1]}", s) for s in SOURCES}
+
+
+@pytest.mark.parametrize("source", SOURCES, ids=lambda s: f"{s[0]}x{s[1]}")
+@pytest.mark.parametrize("decode", ["full", "reduced2"])
+@pytest.mark.parametrize("profile", PROFILES)
+def test_preprocess(benchmark, onnx_dirs, jpegs, profile, decode, source):
+    from calibration.profile import _reduced_preprocess
+    from runtime.manifest import read_manifest
+    from runtime.preprocess import Preprocessing
+
+    if decode == "reduced2" and source[0] < 1280:
+        pytest.skip("reduced decode only matters for large JPEGs")
+    pre = Preprocessing.from_manifest(read_manifest(onnx_dirs(profile)))
+    paths = jpegs[source]
+    fn = (lambda: pre(paths)) if decode == "full" else (lambda: _reduced_preprocess(pre, paths, 2))
+    benchmark.group = f"{profile}-preprocess"
+    benchmark.extra_info.update({"profile": profile, "source": f"{source[0]}x{source[1]}", "decode": decode,
+                                 "model_input": list(pre.image_size)})
+    x = benchmark.pedantic(fn, rounds=30, warmup_rounds=3)
+    assert x.shape == (4, 3, *pre.image_size)

@@ -1,0 +1,66 @@
+"""A tiny rendered world (2 logs, 64x36 JPEGs, metric caches with PDM-Closed) and a tiny random-weight onnx_dir."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+
+def lively_tiny(seed: int = 0):
+    """Tiny preset with random weights that make the scene tokens depend on the images (LayerScale 1 etc.)."""
+    import torch
+
+    from models.config import tiny
+    from models.verifier import DriveVer
+
+    torch.manual_seed(seed)
+    model = DriveVer(tiny()).eval()
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name.endswith(("ls1.gamma", "ls2.gamma")):
+                p.fill_(1.0)
+            elif name.endswith("scene_embeds") or ".lora_b_" in name:
+                p.normal_(0.0, 0.05)
+    return model
+
+
+@pytest.fixture(scope="session")
+def world(tmp_path_factory) -> Path:
+    from scenes.world.generate import WorldConfig, generate_split
+    from scoring.pdm_closed import add_pdm_closed_reference
+
+    root = tmp_path_factory.mktemp("calib_world")
+    generate_split(root, "mini", num_logs=2, seed=0, image_size=(64, 36), config=WorldConfig.tiny(),
+                   finalize_cache=add_pdm_closed_reference, progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_fp32(tmp_path_factory) -> Path:
+    """Checkpoint -> export.onnx_export.export_onnx (FP32 only); copy it before adding INT8."""
+    from export.onnx_export import export_onnx
+    from models.checkpoint import save_checkpoint
+
+    root = tmp_path_factory.mktemp("calib_tiny")
+    save_checkpoint(root / "V.pt", lively_tiny())
+    export_onnx(root / "V.pt", root / "onnx", "tiny", log=lambda s: None)
+    return root / "onnx"
+
+
+@pytest.fixture
+def onnx_dir(tiny_fp32, tmp_path) -> Path:
+    out = tmp_path / "onnx"
+    shutil.copytree(tiny_fp32, out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def calibrated(tiny_fp32, world, tmp_path_factory):
+    """One `calibrate` run on the tiny profile (shared by the tests that only read its results)."""
+    from calibration.calibrate import calibrate
+
+    out = tmp_path_factory.mktemp("calibrated") / "onnx"
+    shutil.copytree(tiny_fp32, out)
+    report = calibrate(out, world, "mini", samples=3, eval_samples=3, n_candidates=8, log=lambda s: None)
+    return out, report

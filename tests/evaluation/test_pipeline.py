@@ -1,0 +1,130 @@
+"""The benchmark's stage bookkeeping, and the whole pipeline at the smallest scale, end to end."""
+import json
+from pathlib import Path
+
+import pytest
+
+from evaluation.pipeline import SCALES, Output, Run, run_benchmark, tree_sha256
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_stage_skip_rerun_and_resume(tmp_path):
+    run = Run(tmp_path / "run", log=lambda m: None)
+    src = tmp_path / "in.txt"
+    src.write_text("a")
+    out = tmp_path / "run" / "out"
+    calls = []
+
+    def make(text="x", fail=False):
+        def fn():
+            calls.append(text)
+            out.mkdir(exist_ok=True)
+            (out / "part.txt").write_text(text)
+            if fail:
+                raise RuntimeError("interrupted")
+            (out / "done.txt").write_text(text)
+            return {"wrote": text}
+        return fn
+
+    r = run.stage("s", {"k": 1}, [Output(src)], [Output(out)], make())
+    assert not r.skipped and r.info == {"wrote": "x"} and calls == ["x"]
+    m = json.loads((tmp_path / "run" / "stages" / "s.json").read_text())
+    assert m["params"] == {"k": 1} and m["inputs"][str(src)] == tree_sha256(src)
+    assert run.stage("s", {"k": 1}, [Output(src)], [Output(out)], make()).skipped and calls == ["x"]
+    # a changed parameter, input or output makes it run again
+    run.stage("s", {"k": 2}, [Output(src)], [Output(out)], make("y"))
+    src.write_text("b")
+    run.stage("s", {"k": 2}, [Output(src)], [Output(out)], make("z"))
+    (out / "done.txt").write_text("tampered")
+    run.stage("s", {"k": 2}, [Output(src)], [Output(out)], make("w"))
+    assert calls == ["x", "y", "z", "w"]
+    # an interrupted attempt leaves no manifest; the same attempt again keeps its partial outputs (resume) ...
+    with pytest.raises(RuntimeError):
+        run.stage("s", {"k": 3}, [Output(src)], [Output(out)], make("v", fail=True))
+    assert not (tmp_path / "run" / "stages" / "s.json").exists() and not (out / "done.txt").exists()
+    seen = []
+    run.stage("s", {"k": 3}, [Output(src)], [Output(out)], lambda: seen.append((out / "part.txt").read_text()))
+    assert seen == ["v"]
+    # ... a different one starts clean
+    with pytest.raises(RuntimeError):
+        run.stage("s", {"k": 4}, [Output(src)], [Output(out)], make("u", fail=True))
+    run.stage("s", {"k": 5}, [Output(src)], [Output(out)], lambda: seen.append(sorted(p.name for p in out.iterdir())))
+    assert seen[-1] == []
+    with pytest.raises(FileNotFoundError, match="do not exist"):
+        run.stage("t", {}, [Output(tmp_path / "missing")], [Output(out)], lambda: None)
+
+
+def test_tree_checksum_excludes(tmp_path):
+    d = tmp_path / "d"
+    (d / "token_cache").mkdir(parents=True)
+    (d / "a.npz").write_bytes(b"1")
+    h = tree_sha256(d, exclude=("token_cache",))
+    (d / "token_cache" / "x").write_bytes(b"2")
+    assert tree_sha256(d, exclude=("token_cache",)) == h != tree_sha256(d)
+    assert tree_sha256(tmp_path / "nothing") is None
+
+
+def test_scales():
+    full = SCALES["full"]
+    assert full.min_train_scenes >= 2000 and full.min_test_scenes >= 500
+    assert SCALES["small"].tiny_world and not SCALES["quickstart"].tiny_world
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    from evaluation.commands import _standalone
+
+    root = tmp_path_factory.mktemp("bench")
+    docs = REPO / "docs" / "results.md"
+    before = docs.stat().st_mtime_ns if docs.exists() else None
+    rc = _standalone(["benchmark", "--out", str(root / "run"), "--scale", "small", "--workers", "1",
+                      "--results", str(root / "out" / "results.md")])
+    assert rc == 0
+    assert (docs.stat().st_mtime_ns if docs.exists() else None) == before  # the test never writes docs/
+    return root
+
+
+def test_small_benchmark_end_to_end(small_run):
+    text = (small_run / "out" / "results.md").read_text()
+    for heading in ("Wall time per stage", "Table 1: PDMS", "Table 2: EPDMS", "Ablation: the confidence gate",
+                    "Ablation: direction (cosine) vs. residual (L1) target", "Ablation: threshold and step sweeps",
+                    "Ablation: without images", "Test-time scaling", "Latency", "Qualitative examples"):
+        assert f"## {heading}" in text
+    for planner in ("constant velocity", "ego-mlp", "mini-drivor", "PDM-Closed", "human"):
+        assert planner in text
+    assert "drivever benchmark --out" in text and "--scale small" in text
+    figs = small_run / "out" / "results_figures"
+    assert (figs / "gain_vs_threshold.png").stat().st_size > 1000
+    assert (figs / "qualitative_0.png").stat().st_size > 1000
+    report = json.loads((small_run / "run" / "report" / "report.json").read_text())
+    ev = report["planners"]["human"]["pdms"]
+    assert set(report["planners"]) == {"constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human"}
+    assert 0 <= ev["original"] <= 1 and "drivever-fp32" in ev and "no-confidence" in ev and "iter-2" in ev
+    stages = [s["name"] for s in report["stages"]]
+    assert stages[:2] == ["world", "dataset"] and "calibrate" in stages and stages[-1] == "evaluate"
+
+
+def test_small_benchmark_resumes_without_work(small_run):
+    out = run_benchmark(small_run / "run", SCALES["small"], workers=1, results=small_run / "again.md",
+                        log=lambda m: None)
+    assert all(r.skipped for r in out["records"])
+    assert "Table 1" in (small_run / "again.md").read_text()
+    # the test split's logs are not the training split's
+    data = small_run / "run" / "data" / "navsim_logs"
+    train = {p.stem for p in (data / "navtrain").glob("*.pkl")}
+    test = {p.stem for p in (data / "navtest").glob("*.pkl")}
+    assert train and test and not train & test
+
+
+def test_quickstart_arguments():
+    import argparse
+
+    from evaluation.commands import add_benchmark_arguments, add_quickstart_arguments
+
+    q = add_quickstart_arguments(argparse.ArgumentParser()).parse_args([])
+    assert q.out.name == "drivever-quickstart" and q.workers == 2 and q.results is None
+    b = add_benchmark_arguments(argparse.ArgumentParser()).parse_args(["--out", "R"])
+    assert b.scale == "full" and str(b.results) == "docs/results.md"
+    with pytest.raises(SystemExit):
+        add_benchmark_arguments(argparse.ArgumentParser()).parse_args(["--out", "R", "--scale", "huge"])

@@ -1,0 +1,92 @@
+"""Tables on hand-made evaluation arrays, and the results document."""
+import re
+
+import numpy as np
+import pytest
+
+from evaluation import tables
+from evaluation.evaluate import EPDMS_SUBSCORES, PDMS_SUBSCORES, EvalOptions, variant_names
+from evaluation.pipeline import StageRecord
+from evaluation.results_writer import machine_info, write_results
+from evaluation.tables import PlannerEval
+
+OPTS = EvalOptions(thresholds=(0.0, 0.75), alphas=(0.5,), max_steps=2, best_of=2)
+
+
+def fake_eval(n=40, gain=0.01, seed=0):
+    """Original PDMS 0.8 per scene (+ scene noise); DriveVer adds `gain` on every scene."""
+    rng = np.random.default_rng(seed)
+    names = variant_names(OPTS, int8=False)
+    v = len(names)
+    base = 0.8 + rng.uniform(-0.1, 0.1, n)
+    score = np.repeat(base[:, None], v, axis=1)
+    col = {k: i for i, k in enumerate(names)}
+    score[:, col["drivever-fp32"]] += gain
+    score[:, col["no-confidence"]] -= 0.05
+    score[0, :] = np.nan  # one unscorable scene
+    scores = {}
+    for m, subs in (("pdms", PDMS_SUBSCORES), ("epdms", EPDMS_SUBSCORES)):
+        scores[f"{m}/score"] = score.copy()
+        for s in subs:
+            scores[f"{m}/{s}"] = np.ones((n, v))
+    gated = np.zeros(n, bool)
+    gated[: n // 4] = True
+    return {"names": names, "tokens": [f"t{i}" for i in range(n)], "scores": scores,
+            "trajectories": np.zeros((n, v, 8, 3), np.float32),
+            "gated_fp32": gated, "gated_int8": np.zeros(n, bool), "gated_blank": gated.copy(),
+            "gated_residual": gated.copy(), "p_fp32": np.full(n, 0.5), "p_blank": np.full(n, 0.4),
+            "iter_steps": np.ones(n), "latency": {"fp32/total": np.full(n, 20.0), "fp32/encoder": np.full(n, 15.0),
+                                                  "fp32/preprocess": np.full(n, 2.0),
+                                                  "fp32/confidence": np.full(n, 1.0),
+                                                  "fp32/refinement": np.where(gated, 2.0, 0.0),
+                                                  "iter-1/heads": np.full(n, 1.0), "iter-2/heads": np.full(n, 2.0),
+                                                  "bestofn/heads": np.full(n, 3.0)}}
+
+
+def test_tables_on_known_numbers():
+    pe = PlannerEval("ego-mlp", fake_eval(), n_boot=200, seed=0)
+    assert pe.n == 39 and pe.failed == 1
+    t1 = tables.main_table([pe], "pdms")
+    row = next(r for r in t1.splitlines() if "DriveVer (FP32)" in r)
+    assert "+1.00 [+1.00, +1.00]" in row and "23.1%" in row  # constant gain: zero-width CI; 9 of 39 refined
+    assert "INT8 not available" in t1
+    assert all(s in t1.splitlines()[0] for s in ("NC", "DAC", "TTC", "C", "EP", "PDMS"))
+    t2 = tables.main_table([pe], "epdms")
+    assert all(s in t2.splitlines()[0] for s in ("DDC", "TLC", "LK", "HC", "EC", "EPDMS"))
+    gate = tables.gate_table([pe])
+    assert "-5.00 [-5.00, -5.00]" in gate
+    assert "p_th = 0.75" in tables.sweep_table([pe], "thr", OPTS.thresholds, "p_th")
+    lat = tables.latency_table([pe])
+    assert "| FP32 | 2.00 (2.00) | 15.00 (15.00) | 1.00 (1.00) | 2.00 (2.00) | 20.00 (20.00) |" in lat
+    assert "K = 2" in tables.scaling_table([pe], 2)
+    assert "ego-mlp" in tables.summary_text([pe])
+    for t in (t1, t2, gate, tables.image_table([pe]), tables.target_table([pe])):  # well-formed Markdown
+        widths = {len(re.findall(r"(?<!\\)\|", line)) for line in t.splitlines()}
+        assert len(widths) == 1
+
+
+def test_results_document(tmp_path):
+    fig = tmp_path / "src" / "gain.png"
+    fig.parent.mkdir()
+    fig.write_bytes(b"\x89PNG fake")
+    out = tmp_path / "docs" / "results.md"
+    records = [StageRecord("world", False, 12.5, 12.6, ["drivever", "world", "--out", "X"]),
+               StageRecord("dataset", True, 300.0, 0.2, [])]
+    cmd = ["drivever", "benchmark", "--out", "/tmp/run dir", "--scale", "small"]
+    write_results(out, title="T", command_line=cmd, seeds={"world": 0, "bootstrap": 3}, scale={"name": "small"},
+                  records=records, sections=[("Table 1", "| a |\n|---|\n| 1 |\n\n![g](FIG:gain.png)")],
+                  figures=[fig], wall_s=312.0, notes=["a note"])
+    text = out.read_text()
+    assert "drivever benchmark --out '/tmp/run dir' --scale small" in text  # the exact, shell-quoted command
+    assert "world 0, bootstrap 3" in text and "5.2 min" in text
+    assert "| world | 12.5 s | ran | `drivever world --out X` |" in text
+    assert "| dataset | 5.0 min | reused (0.2 s check) | |" in text
+    assert "![g](results_figures/gain.png)" in text and (tmp_path / "docs" / "results_figures" / "gain.png").is_file()
+    assert "> a note" in text and "## Table 1" in text
+    assert "machine:" in text and "numpy" in text
+    assert [p.name for p in out.parent.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_machine_info():
+    m = machine_info()
+    assert m["logical_cores"] >= 1 and "numpy" in m["packages"] and m["python"]

@@ -1,0 +1,116 @@
+"""The four commands end to end on a 2-log synthetic world: train-planner -> plan -> (dataset) -> cache-tokens ->
+train, with the real tiny preset."""
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from models.commands import ENCODER_FILE, _standalone, verifier_config
+from models.config import tiny
+
+
+def run(*argv) -> int:
+    return _standalone([str(a) for a in argv])
+
+
+@pytest.fixture(scope="module")
+def planners(tiny_world, tmp_path_factory):
+    out = tmp_path_factory.mktemp("planners")
+    assert run("train-planner", "--data", tiny_world, "--split", "mini", "--planner", "ego-mlp", "--config", "tiny",
+               "--out", out / "ego.pt", "--epochs", "2", "--batch-size", "2", "--quiet") == 0
+    assert run("train-planner", "--data", tiny_world, "--split", "mini", "--planner", "mini-drivor", "--config",
+               "tiny", "--out", out / "md.pt", "--epochs", "1", "--batch-size", "2", "--val-fraction", "0.5",
+               "--quiet") == 0
+    return out
+
+
+def test_train_planner_writes_loadable_checkpoints(planners):
+    from models.planners import load_planner
+
+    ego, md = load_planner(planners / "ego.pt"), load_planner(planners / "md.pt")
+    assert ego.config.kind == "ego-mlp" and md.config.kind == "mini-drivor"
+    assert md.config.model.image_size == tiny().image_size and md.extra["val_logs"]
+    assert len(md.extra["encoder_checksum"]) == 64 and "optimizer" not in md.extra
+    assert (planners / "md.pt.run" / "last.pt").is_file() and (planners / "md.pt.run" / "metrics.csv").is_file()
+
+
+def test_plan_writes_what_score_reads(planners, tiny_world, tmp_path):
+    from scoring.split_scoring import load_trajectory_file, score_split, summarise
+
+    for name in ("constant-velocity", planners / "ego.pt", planners / "md.pt"):
+        out = tmp_path / "plans.npz"
+        assert run("plan", "--planner", name, "--data", tiny_world, "--split", "mini", "--out", out, "--quiet") == 0
+        with np.load(out, allow_pickle=False) as z:
+            tokens, traj = z["tokens"], z["trajectories"]
+        assert traj.dtype == np.float32 and traj.shape == (len(tokens), 1, 8, 3) and len(tokens) > 0
+        assert len(load_trajectory_file(out)) == len(tokens)
+        if name == "constant-velocity":  # equals the scorer's own constant-velocity agent
+            ours = summarise(score_split(tiny_world, "mini", str(out), progress=False))
+            ref = summarise(score_split(tiny_world, "mini", "constant-velocity", progress=False))
+            assert ours["scenes"] == ref["scenes"] > 0
+            assert ours["mean"]["score"] == pytest.approx(ref["mean"]["score"], abs=1e-6)
+
+
+def test_cache_tokens_then_train_driver(planners, tiny_world, tmp_path):
+    from dataset import TokenCache, build_dataset, load_dataset
+    from dataset.config import DatasetConfig
+    from models.checkpoint import load_checkpoint
+    from models.commands import TorchSceneEncoder
+    from models.planners import load_encoder
+    from scenes.loader import SceneLoader
+    from scenes.dataclasses import SceneFilter
+
+    ds = tmp_path / "ds"
+    assert build_dataset(tiny_world, "mini", ds, DatasetConfig(n_candidates=5, n_half=2, state_clusters=1, seed=0,
+                                                        exclude_same_log=False),
+                         progress=False).complete
+    assert run("cache-tokens", "--data", tiny_world, "--split", "mini", "--encoder", planners / "md.pt",
+               "--out", ds, "--quiet") == 0
+    enc, checksum = load_encoder(planners / "md.pt")
+    cache = TokenCache(ds, checksum)
+    tokens = [str(t) for t in load_dataset(ds)["tokens"]]
+    assert cache.shape == (64, tiny().d_model) and len(cache) == len(tokens)
+    loader = SceneLoader(tiny_world, "mini", SceneFilter(frame_interval=1))
+    images = loader.get_scene(tokens[0], camera_names=enc.cfg.camera_order).current_frame.cameras.images(
+        enc.cfg.camera_order)
+    np.testing.assert_allclose(cache[tokens[0]].astype(np.float32), TorchSceneEncoder(enc)(images), atol=2e-3,
+                               rtol=2e-3)  # float16 storage
+    assert load_encoder(cache_dir_of(ds, checksum) / ENCODER_FILE)[1] == checksum
+
+    out = tmp_path / "v.pt"
+    assert run("train", "--dataset", ds, "--config", "tiny", "--out", out, "--epochs", "2", "--batch-size", "2",
+               "--val-fraction", "0.5", "--target", "residual") == 0
+    ck = load_checkpoint(out)
+    assert ck.config.refine_target == "residual" and ck.extra["encoder_checksum"] == checksum
+    for k, v in enc.state_dict().items():  # DriveVer carries the encoder that made the cached tokens
+        torch.testing.assert_close(ck.model.encoder.state_dict()[k], v, rtol=0, atol=0)
+    with open(str(out) + ".run/metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and {"val_auroc", "val_acc75", "val_cos", "seconds"} <= set(rows[0])
+    # resume: one epoch now, the rest later -> the same weights as two straight
+    run_dir = tmp_path / "r"
+    args = ["train", "--dataset", ds, "--config", "tiny", "--out", tmp_path / "v2.pt", "--epochs", "2",
+            "--batch-size", "2", "--val-fraction", "0.5", "--target", "residual", "--run-dir", run_dir]
+    assert run(*args, "--stop-after", "1") == 0 and not (tmp_path / "v2.pt").exists()
+    assert run(*args, "--resume") == 0
+    a, b = load_checkpoint(out).model.state_dict(), load_checkpoint(tmp_path / "v2.pt").model.state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+
+
+def cache_dir_of(ds, checksum):
+    from dataset.token_cache import cache_dir
+
+    return cache_dir(ds, checksum)
+
+
+def test_verifier_config_checks_the_encoder():
+    from dataclasses import replace
+
+    cfg = verifier_config("tiny", replace(tiny(), layerscale_init=0.1), "direction")
+    assert cfg.layerscale_init == 0.1 and cfg.refine_target == "direction"
+    with pytest.raises(ValueError, match="d_model"):
+        verifier_config("tiny", replace(tiny(), d_model=64, n_heads=4), "direction")

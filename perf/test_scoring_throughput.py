@@ -30,4 +30,5 @@ def test_score_candidates(benchmark, n, metric):
     result = benchmark(score_candidates, scene.cache, cands, metric)
     assert result.score.shape == (n,)
     benchmark.extra_info["n_candidates"] = n
-    benchmark.extra_info["candidate_scores_per_s"] = n / benchmark.stats.stats.median
+    if benchmark.stats is not None:  # None under --benchmark-disable (the quick functional pass in CI)
+        benchmark.extra_info["candidate_scores_per_s"] = n / benchmark.stats.stats.median

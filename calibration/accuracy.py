@@ -41,6 +41,7 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
     th = ver[reference].threshold
     gate_eq, conf_err, cos, token_cos, l2, l2_open = [], [], [], [], [], []
     gin: dict[str, list] = {reference: [], precision: []}
+    p_all: dict[str, list] = {reference: [], precision: []}
     pdms: dict[str, list[float]] = {k: [] for k in ("input", f"{reference}", f"{precision}",
                                                     f"{reference}_open", f"{precision}_open")}
     pdms_failed = 0
@@ -54,6 +55,7 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
         gate_eq.append((p[reference] > th) == (p[precision] > th))
         for k in gin:
             gin[k].append(p[k] > th)
+            p_all[k].append(p[k])
         conf_err.append(np.abs(p[reference] - p[precision]))
         d = {k: refine_sess[k].run(None, head_feeds(tok[k], s, cands))[0] for k in ver}
         cos.append(np.sum(d[reference] * d[precision], axis=(1, 2)) /
@@ -79,6 +81,10 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
         "threshold": th,
         "gate_agreement": float(gate_eq.mean()),
         "gated_in_rate": {k: float(np.concatenate(v).mean()) for k, v in gin.items()},
+        # A random-weight (or well-calibrated) gate may sit far from p_th: agreement at the reference's median p is
+        # the hardest threshold (half the candidates on each side); informative, not part of the acceptance.
+        "gate_agreement_at_median_p": _agreement_at_median(np.concatenate(p_all[reference]),
+                                                           np.concatenate(p_all[precision])),
         "confidence_mae": float(conf_err.mean()), "confidence_max_abs": float(conf_err.max()),
         "direction_cosine_mean": float(cos.mean()), "direction_cosine_min": float(cos.min()),
         "direction_cosine_p01": float(np.percentile(cos, 1)),
@@ -91,6 +97,11 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
     out["accepted"] = bool(out["gate_agreement"] >= MIN_GATE_AGREEMENT
                            and out["direction_cosine_mean"] >= MIN_DIRECTION_COSINE)
     return out
+
+
+def _agreement_at_median(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    t = float(np.median(a))
+    return {"threshold": t, "agreement": float(np.mean((a > t) == (b > t)))}
 
 
 def _score_scene(s: SceneSample, ver, tok, reference: str, precision: str, metric: str) -> dict[str, float]:
@@ -127,6 +138,7 @@ def markdown(report: dict[str, Any]) -> str:
         f"| metric ({prec} vs {ref}, {r['scenes']} held-out scenes x {r['candidates_per_scene']} candidates) | value | threshold |",
         "|---|---|---|",
         f"| gate-decision agreement (p > {r['threshold']}) | {f(100 * r['gate_agreement'], '{:.2f}')} % | >= {100 * MIN_GATE_AGREEMENT:.0f} % |",
+        f"| gate agreement at the {ref} median p = {r['gate_agreement_at_median_p']['threshold']:.4f} (hardest threshold; informative) | {100 * r['gate_agreement_at_median_p']['agreement']:.2f} % | |",
         f"| gated-in rate {ref} / {prec} | {f(r['gated_in_rate'][ref], '{:.3f}')} / {f(r['gated_in_rate'][prec], '{:.3f}')} | |",
         f"| confidence mean abs error (max) | {f(r['confidence_mae'])} ({f(r['confidence_max_abs'])}) | |",
         f"| direction cosine mean (p01, min) | {f(r['direction_cosine_mean'], '{:.5f}')} ({f(r['direction_cosine_p01'], '{:.5f}')}, {f(r['direction_cosine_min'], '{:.5f}')}) | >= {MIN_DIRECTION_COSINE} |",

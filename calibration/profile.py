@@ -241,7 +241,8 @@ def markdown(report, png_name: str) -> str:
             for b in report["backends"]:
                 vals = [_get(report, b, t, stage, n) for n in report["n_values"]]
                 lines.append(f"| {stage} | {b} | " + " | ".join("-" if v is None else f"{v['p50']:.2f}" for v in vals) + " |")
-    lines += ["", "## Roofline (analytic MACs per call / p50, against the measured peak of the same dtype)", "",
+        lines.append("")
+    lines += ["## Roofline (analytic MACs per call / p50, against the measured peak of the same dtype)", "",
               "| graph | N | backend | threads | GMAC per call | p50 ms | GMAC/s | % of peak |", "|---|---|---|---|---|---|---|---|"]
     for r in report["roofline"]:
         lines.append(f"| {r['graph']} | {r['n'] or ''} | {r['backend']} | {r['threads']} | {r['gmacs']:.3f} | "

@@ -91,21 +91,3 @@ def main_profile(args: argparse.Namespace) -> int:
             checkpoint=args.checkpoint, data=args.data, split=args.split, max_seconds=args.max_seconds,
             stages=stages, warmup=args.warmup)
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m calibration.commands calibrate|profile ...` (the same handlers as `drivever`)."""
-    p = argparse.ArgumentParser(prog="calibration")
-    sub = p.add_subparsers(dest="cmd", required=True)
-    add_calibrate_arguments(sub.add_parser("calibrate")).set_defaults(fn=main_calibrate)
-    add_profile_arguments(sub.add_parser("profile")).set_defaults(fn=main_profile)
-    args = p.parse_args(argv)
-    try:
-        return args.fn(args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"drivever {args.cmd}: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -14,11 +14,10 @@ import logging
 import os
 import tempfile
 import warnings
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import onnx
 
 QUANT_OPS = ("MatMul", "Gemm")

@@ -40,7 +40,6 @@ def graph_macs(cfg: dict[str, Any], graph: str, n: int = 1) -> int:
 
 
 def _matmul_model(dtype: str, m: int, k: int, n: int):
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     rng = np.random.default_rng(0)

@@ -7,8 +7,6 @@ JPEG paths with the gate closed: no candidate refined) and e2e_open (every candi
 from __future__ import annotations
 
 import os
-import tempfile
-from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 

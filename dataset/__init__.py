@@ -1,14 +1,20 @@
 """Condition-driven verification dataset: primitive library, retrieval, balanced sampling, labels, shards,
-token cache (design.md section 3, steps 3-4)."""
-from dataset.build import build_dataset, export_candidates, finalize_dataset, merge_datasets
-from dataset.config import DatasetConfig
-from dataset.library import PrimitiveLibrary, build_library
-from dataset.reader import load_dataset, read_manifest
-from dataset.stats import dataset_stats, format_stats
-from dataset.token_cache import TokenCache, build_token_cache
+token cache (design.md section 3, steps 3-4).
 
-__all__ = [
-    "DatasetConfig", "PrimitiveLibrary", "TokenCache", "build_dataset", "build_library", "build_token_cache",
-    "dataset_stats", "export_candidates", "finalize_dataset", "format_stats", "load_dataset", "merge_datasets",
-    "read_manifest",
-]
+The names below are imported on first use, so the argument parsers stay quick to load."""
+import importlib
+
+_EXPORTS = {
+    "build_dataset": "dataset.build", "export_candidates": "dataset.build", "finalize_dataset": "dataset.build",
+    "merge_datasets": "dataset.build", "DatasetConfig": "dataset.config", "PrimitiveLibrary": "dataset.library",
+    "build_library": "dataset.library", "load_dataset": "dataset.reader", "read_manifest": "dataset.reader",
+    "dataset_stats": "dataset.stats", "format_stats": "dataset.stats", "TokenCache": "dataset.token_cache",
+    "build_token_cache": "dataset.token_cache",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'dataset' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)

@@ -8,18 +8,9 @@ import argparse
 from pathlib import Path
 
 from dataset.config import DatasetConfig
+from drivever.argtypes import positive_int
 
 _D = DatasetConfig()
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return v
 
 
 def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -27,11 +18,11 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser
     p.add_argument("--data", type=Path, help="data root with navsim_logs/, sensor_blobs/ and metric_cache/")
     p.add_argument("--split", help="split to build from, e.g. navtrain")
     p.add_argument("--out", required=True, type=Path, help="dataset folder (shards, manifest); resumed if it exists")
-    p.add_argument("--n-candidates", type=_positive_int, default=_D.n_candidates,
+    p.add_argument("--n-candidates", type=positive_int, default=_D.n_candidates,
                    help=f"N_c: candidates retrieved and scored per scene (default {_D.n_candidates})")
-    p.add_argument("--n-half", type=_positive_int, default=_D.n_half,
+    p.add_argument("--n-half", type=positive_int, default=_D.n_half,
                    help=f"N_half: sampled per side; N_d = 2 N_half + 1 rows per scene (default {_D.n_half})")
-    p.add_argument("--state-clusters", type=_positive_int, default=_D.state_clusters,
+    p.add_argument("--state-clusters", type=positive_int, default=_D.state_clusters,
                    help=f"k-means clusters of (speed, acceleration) per command (default {_D.state_clusters})")
     p.add_argument("--primitives-per-cluster", type=int, default=_D.primitives_per_cluster,
                    help="reduce each state cluster to this many trajectory medoids (default 0: keep all)")
@@ -46,7 +37,7 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser
                    help=f"scorer metric (default {_D.metric})")
     p.add_argument("--library", type=Path, default=None,
                    help="use this primitive library (e.g. the train split's) instead of building one from --split")
-    p.add_argument("--workers", type=_positive_int, default=1, help="parallel processes over logs (default 1)")
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
     p.add_argument("--shard", default="0/1",
                    help="build part i of n (0-based, logs with index %% n == i); the last part writes the manifest")
     p.add_argument("--scores-csv", type=Path, default=None,
@@ -118,17 +109,3 @@ def main_dataset_stats(args: argparse.Namespace) -> int:
         write_json(args.json, st)
         print(f"wrote {args.json}")
     return 0
-
-
-def _standalone(argv=None) -> int:
-    """`python -m dataset.dataset_commands {dataset,dataset-stats} ...` until the lead mounts the subcommands."""
-    p = argparse.ArgumentParser(prog="python -m dataset.dataset_commands")
-    sub = p.add_subparsers(dest="command", required=True)
-    add_dataset_arguments(sub.add_parser("dataset")).set_defaults(func=main_dataset)
-    add_stats_arguments(sub.add_parser("dataset-stats")).set_defaults(func=main_dataset_stats)
-    args = p.parse_args(argv)
-    return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    raise SystemExit(_standalone())

@@ -5,6 +5,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from drivever.argtypes import positive_int
+
 
 def _image_size(text: str) -> tuple[int, int]:
     try:
@@ -14,13 +16,6 @@ def _image_size(text: str) -> tuple[int, int]:
     if w < 16 or h < 16:
         raise argparse.ArgumentTypeError(f"image size {text!r} is too small (at least 16x16)")
     return w, h
-
-
-def _positive_int(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return v
 
 
 def cmd_world(args: argparse.Namespace) -> int:
@@ -92,10 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("world", help="write a synthetic split in the NAVSIM format (logs, camera JPEGs, metric cache)")
     w.add_argument("--out", required=True, type=Path, help="data root; gets navsim_logs/, sensor_blobs/, metric_cache/, maps/")
     w.add_argument("--split", required=True, help="split name, e.g. navtrain or navtest")
-    w.add_argument("--logs", required=True, type=_positive_int, help="number of logs (episodes) to simulate")
+    w.add_argument("--logs", required=True, type=positive_int, help="number of logs (episodes) to simulate")
     w.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same bytes (default 0)")
     w.add_argument("--image-size", type=_image_size, default=(640, 360), help="camera image WxH (default 640x360)")
-    w.add_argument("--workers", type=_positive_int, default=1, help="parallel processes over logs (default 1)")
+    w.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_world)
 
@@ -117,9 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sc.add_argument("--metric", choices=("pdms", "epdms"), default="pdms", help="pdms = NAVSIM v1.1, epdms = NAVSIM v2")
     sc.add_argument("--out", required=True, type=Path, help="CSV with one row per (token, candidate)")
-    sc.add_argument("--frame-interval", type=_positive_int, default=1,
+    sc.add_argument("--frame-interval", type=positive_int, default=1,
                     help="a scene every K frames, as NAVSIM's scene filter (navtrain/navtest: 1, the default)")
-    sc.add_argument("--workers", type=_positive_int, default=1, help="parallel processes over logs (default 1)")
+    sc.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
     sc.add_argument("--quiet", action="store_true", help="no progress bar")
     sc.set_defaults(func=cmd_score)
 

@@ -10,18 +10,10 @@ import sys
 import time
 from pathlib import Path
 
+from drivever.argtypes import positive_int
+
 DEFAULT_RESULTS = Path("docs/results.md")
 QUICKSTART_DIR = Path("drivever-quickstart")
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return v
 
 
 def add_benchmark_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -32,7 +24,7 @@ def add_benchmark_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
     p.add_argument("--scale", default="full", choices=sorted(SCALES),
                    help="full: >= 2,000 navtrain / 500 navtest scenes (default); quickstart: <= 15 min on 2 cores; "
                         "small: a few minutes (tests)")
-    p.add_argument("--workers", type=_positive_int, default=2, help="parallel processes (world, dataset, scoring)")
+    p.add_argument("--workers", type=positive_int, default=2, help="parallel processes (world, dataset, scoring)")
     p.add_argument("--results", type=Path, default=DEFAULT_RESULTS,
                    help=f"the results document to write (default {DEFAULT_RESULTS}; figures go beside it)")
     p.add_argument("--progress", action="store_true", help="progress bars for every stage")
@@ -41,7 +33,7 @@ def add_benchmark_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
 
 def add_quickstart_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=QUICKSTART_DIR, help=f"run folder (default ./{QUICKSTART_DIR})")
-    p.add_argument("--workers", type=_positive_int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="parallel processes (default 2)")
     p.add_argument("--results", type=Path, default=None, help="results document (default RUN_DIR/report/results.md)")
     p.add_argument("--progress", action="store_true", help="progress bars for every stage")
     return p
@@ -87,16 +79,3 @@ COMMANDS = {
     "quickstart": (add_quickstart_arguments, main_quickstart,
                    "the benchmark at a scale that finishes within 15 minutes on 2 CPU cores; prints the PDMS table"),
 }
-
-
-def _standalone(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m evaluation.commands")
-    sub = ap.add_subparsers(dest="command", required=True)
-    for name, (add, main, help_) in COMMANDS.items():
-        add(sub.add_parser(name, help=help_)).set_defaults(func=main)
-    args = ap.parse_args(argv)
-    return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    raise SystemExit(_standalone())

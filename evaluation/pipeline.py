@@ -14,7 +14,6 @@ import hashlib
 import json
 import os
 import shutil
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -72,15 +71,16 @@ SCALES = {
                    evaluation=EvalOptions(thresholds=(0.0, 0.5, 0.75, 0.9), alphas=(0.25, 0.5, 1.0), max_steps=2,
                                           best_of=4),
                    bootstrap=200, figure_scenes=1),
-    # a fresh machine, 2 CPU cores, <= 15 minutes
-    "quickstart": Scale("quickstart", train_logs=24, test_logs=8, image_size=(320, 180), tiny_world=False,
+    # a fresh machine, 2 CPU cores, <= 15 minutes (5-9 min measured on an idle 2-core VM)
+    "quickstart": Scale("quickstart", train_logs=32, test_logs=10, image_size=(320, 180), tiny_world=False,
                         n_candidates=32, n_half=4, state_clusters=4,
-                        planner_epochs=(("ego-mlp", 20), ("mini-drivor", 6)), verifier_epochs=10,
+                        planner_epochs=(("ego-mlp", 20), ("mini-drivor", 10)), verifier_epochs=12,
                         verifier_batch=16, calib_samples=16, calib_eval_samples=16),
-    # the benchmark: >= 2,000 navtrain and >= 500 navtest scenes
-    "full": Scale("full", train_logs=140, test_logs=36, image_size=(640, 360), tiny_world=False,
+    # the benchmark: >= 2,000 navtrain and >= 500 navtest scenes (about 14 navtrain / 17 navtest scenes per log;
+    # 320x180 cameras, since the tiny encoder reads 196x112)
+    "full": Scale("full", train_logs=150, test_logs=34, image_size=(320, 180), tiny_world=False,
                   n_candidates=64, n_half=8, state_clusters=8,
-                  planner_epochs=(("ego-mlp", 30), ("mini-drivor", 15)), verifier_epochs=30, verifier_batch=32,
+                  planner_epochs=(("ego-mlp", 30), ("mini-drivor", 12)), verifier_epochs=15, verifier_batch=32,
                   calib_samples=32, calib_eval_samples=64, min_train_scenes=2000, min_test_scenes=500),
 }
 
@@ -434,18 +434,3 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
                           started=t_start, log=log)
     log(f"[report] done in {time.perf_counter() - t_report:.1f} s; total {time.perf_counter() - t_start:.1f} s")
     return {"records": run.records, "report": report}
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evaluation.pipeline")
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--scale", default="small", choices=sorted(SCALES))
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--results", type=Path, default=None)
-    a = p.parse_args(argv)
-    run_benchmark(a.out, SCALES[a.scale], a.workers, a.results, command_line=sys.argv)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

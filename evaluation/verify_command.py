@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 from pathlib import Path
 
@@ -124,16 +123,3 @@ def main_verify(args: argparse.Namespace) -> int:
     print("median ms per scene: " + ", ".join(f"{k} {v:.1f}" for k, v in s["median_ms"].items()))
     print(f"wrote {args.out}")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = add_verify_arguments(argparse.ArgumentParser(prog="drivever verify")).parse_args(argv)
-    try:
-        return main_verify(args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"drivever verify: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

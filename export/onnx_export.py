@@ -6,6 +6,7 @@ onnx_dir with the runtime's own `Verifier`, which checks the manifest against th
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 import platform
@@ -190,11 +191,18 @@ def export_graph(model: DriveVer, graph: str, path: Path, opset: int = OPSET) ->
         dynamic = ({0: "B"},)
     else:
         dynamic = (None, {0: "N"}, None, None)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        prog = torch.onnx.export(_graph_module(model, graph), args, input_names=[s.name for s in ins],
-                                 output_names=[s.name for s in outs], dynamo=True, dynamic_shapes=dynamic,
-                                 opset_version=opset, optimize=True, verbose=False)
+    # the exporter logs a warning per torchvision op it cannot register; our graphs use none of them
+    registration_log = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registration_log.level
+    registration_log.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            prog = torch.onnx.export(_graph_module(model, graph), args, input_names=[s.name for s in ins],
+                                     output_names=[s.name for s in outs], dynamo=True, dynamic_shapes=dynamic,
+                                     opset_version=opset, optimize=True, verbose=False)
+    finally:
+        registration_log.setLevel(level)
     tmp = path.with_name(path.name + ".tmp")
     prog.save(str(tmp))  # one file: external data only above 2 GB
     os.replace(tmp, path)

@@ -1,13 +1,20 @@
-"""DriveVer's torch model: encoder, trajectory encoder, confidence and refinement branches, losses, checkpoints."""
-from models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from models.config import ModelConfig, paper, tiny
-from models.losses import LossTerms, verifier_loss
-from models.pretrained import load_dinov2, load_drivor_encoder
-from models.refine import RefineOptions, refine
-from models.verifier import DriveVer, VerifierOutput, parameter_breakdown
+"""DriveVer's torch model: encoder, trajectory encoder, confidence and refinement branches, losses, checkpoints.
 
-__all__ = [
-    "Checkpoint", "DriveVer", "LossTerms", "ModelConfig", "RefineOptions", "VerifierOutput", "load_checkpoint",
-    "load_dinov2", "load_drivor_encoder", "paper", "parameter_breakdown", "refine", "save_checkpoint", "tiny",
-    "verifier_loss",
-]
+The names below are imported on first use, so `drivever --help` and the argument parsers do not load torch."""
+import importlib
+
+_EXPORTS = {
+    "Checkpoint": "models.checkpoint", "load_checkpoint": "models.checkpoint", "save_checkpoint": "models.checkpoint",
+    "ModelConfig": "models.config", "paper": "models.config", "tiny": "models.config",
+    "LossTerms": "models.losses", "verifier_loss": "models.losses",
+    "load_dinov2": "models.pretrained", "load_drivor_encoder": "models.pretrained",
+    "RefineOptions": "models.refine", "refine": "models.refine",
+    "DriveVer": "models.verifier", "VerifierOutput": "models.verifier", "parameter_breakdown": "models.verifier",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'models' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)

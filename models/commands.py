@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivever.argtypes import positive_int
 from models.config import PRESETS
 from models.const import REFINE_TARGETS
 
@@ -23,16 +24,6 @@ ENCODER_FIELDS = ("image_size", "patch_size", "vit_dim", "vit_depth", "vit_heads
                   "scene_registers", "camera_order", "lora_rank", "d_model")
 ENCODER_FILE = "encoder.pt"
 MINI_DRIVOR_LAYERSCALE = 0.1  # LayerScale init of an encoder trained from scratch (1e-5 suits pretrained ViTs)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return v
 
 
 def _fraction(text: str) -> float:
@@ -60,18 +51,18 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--config", default="tiny", choices=sorted(PRESETS), help="model size preset (default tiny)")
     p.add_argument("--out", required=True, type=Path, help="the planner checkpoint to write (P.pt)")
     p.add_argument("--run-dir", type=Path, default=None, help="per-epoch checkpoint + metrics.csv (default OUT.run)")
-    p.add_argument("--epochs", type=_positive_int, default=20, help="default 20")
-    p.add_argument("--batch-size", type=_positive_int, default=16, help="global batch, scenes (default 16)")
+    p.add_argument("--epochs", type=positive_int, default=20, help="default 20")
+    p.add_argument("--batch-size", type=positive_int, default=16, help="global batch, scenes (default 16)")
     p.add_argument("--lr", type=float, default=1e-3, help="AdamW peak learning rate, cosine to 0 (default 1e-3)")
     p.add_argument("--weight-decay", type=float, default=0.01)
     p.add_argument("--bev-weight", type=float, default=0.5,
                    help="mini-drivor: weight of the auxiliary BEV loss (0 disables it; default 0.5)")
     p.add_argument("--val-fraction", type=_fraction, default=0.0,
                    help="hold out this fraction of the logs for per-epoch ADE/FDE (default 0: train on all)")
-    p.add_argument("--frame-interval", type=_positive_int, default=1, help="a scene every K frames (default 1)")
+    p.add_argument("--frame-interval", type=positive_int, default=1, help="a scene every K frames (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR/last.pt")
-    p.add_argument("--stop-after", type=_positive_int, default=None, help="run at most this many epochs now")
+    p.add_argument("--stop-after", type=positive_int, default=None, help="run at most this many epochs now")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -134,8 +125,8 @@ def add_plan_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, type=Path, help="data root")
     p.add_argument("--split", required=True, help="split to plan, e.g. navtest")
     p.add_argument("--out", required=True, type=Path, help="PLANS.npz: tokens (S,), trajectories (S, 1, 8, 3)")
-    p.add_argument("--batch-size", type=_positive_int, default=16)
-    p.add_argument("--frame-interval", type=_positive_int, default=1, help="a scene every K frames (default 1)")
+    p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--frame-interval", type=positive_int, default=1, help="a scene every K frames (default 1)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -207,7 +198,7 @@ def main_cache_tokens(args: argparse.Namespace) -> int:
 
 
 def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    from models.train import TrainOptions
+    from models.train_options import TrainOptions
 
     d = TrainOptions()
     p.add_argument("--dataset", required=True, type=Path, help="verification dataset folder with a token cache")
@@ -217,8 +208,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="which token cache: the encoder (P.pt) that made it (default: the dataset's only cache)")
     p.add_argument("--target", choices=REFINE_TARGETS, default="direction",
                    help="refinement target: unit direction (cosine loss) or residual (L1) (default direction)")
-    p.add_argument("--epochs", type=_positive_int, default=d.epochs, help=f"default {d.epochs}")
-    p.add_argument("--batch-size", type=_positive_int, default=d.batch_size, help=f"global batch (default {d.batch_size})")
+    p.add_argument("--epochs", type=positive_int, default=d.epochs, help=f"default {d.epochs}")
+    p.add_argument("--batch-size", type=positive_int, default=d.batch_size, help=f"global batch (default {d.batch_size})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"AdamW peak learning rate (default {d.lr})")
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--lam", type=float, default=d.lam, help=f"L = lam L_dir + (1 - lam) L_conf (default {d.lam})")
@@ -227,7 +218,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--run-dir", type=Path, default=None, help="per-epoch checkpoint + metrics.csv (default OUT.run)")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR/last.pt")
-    p.add_argument("--stop-after", type=_positive_int, default=None, help="run at most this many epochs now")
+    p.add_argument("--stop-after", type=positive_int, default=None, help="run at most this many epochs now")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
     return p
 
@@ -353,16 +344,3 @@ COMMANDS = {
                      "encode every dataset scene once with a frozen encoder (the token cache)"),
     "train": (add_train_arguments, main_train, "train DriveVer on a verification dataset and its token cache"),
 }
-
-
-def _standalone(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m models.commands")
-    sub = ap.add_subparsers(dest="command", required=True)
-    for name, (add, main, help_) in COMMANDS.items():
-        add(sub.add_parser(name, help=help_)).set_defaults(func=main)
-    args = ap.parse_args(argv)
-    return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    raise SystemExit(_standalone())

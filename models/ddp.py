@@ -83,7 +83,6 @@ def init_distributed(device: str | None = None) -> DistContext:
     available). The backend is nccl on cuda and gloo on cpu; each rank takes GPU LOCAL_RANK.
     """
     world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     use_cuda = torch.cuda.is_available() if device is None else device.startswith("cuda")
     if use_cuda and not torch.cuda.is_available():

@@ -23,31 +23,15 @@ import torch
 
 from models.checkpoint import load_checkpoint, save_checkpoint
 from models.config import PRESETS
-from models.const import DEFAULT_LOSS_LAMBDA, DEFAULT_THRESHOLD
+from models.const import DEFAULT_THRESHOLD
 from models.ddp import DistContext, epoch_indices, init_distributed, local_batch_size, shutdown, unwrap
 from models.losses import LossTerms, verifier_loss
+from models.train_options import TrainOptions
 from models.verifier import DriveVer
 
 DATA_KEYS = ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target", "target_mask")
 CHECKPOINT_NAME = "last.pt"
 METRICS_NAME = "metrics.csv"
-
-
-@dataclass(frozen=True)
-class TrainOptions:
-    epochs: int = 30
-    batch_size: int = 32  # scenes per step (each with its K candidates)
-    lr: float = 1e-4  # AdamW peak learning rate; cosine to 0 over all steps
-    weight_decay: float = 0.01
-    lam: float = DEFAULT_LOSS_LAMBDA  # L = lam * L_dir + (1 - lam) * L_conf
-    seed: int = 0  # shuffling; epoch e uses seed + e, so a resumed run sees the same order
-
-    def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError(f"epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}")
-        if not self.lr > 0 or self.weight_decay < 0 or not 0.0 <= self.lam <= 1.0:
-            raise ValueError(f"need lr > 0, weight_decay >= 0, lam in [0, 1]; got {self.lr}, {self.weight_decay}, "
-                             f"{self.lam}")
 
 
 @dataclass

@@ -5,8 +5,6 @@ filter runs), so every sub-metric does real work; candidates are its own candida
     python -m pytest perf/test_scoring_throughput.py --benchmark-json=scoring.json
 and read `candidate_scores_per_s` in each benchmark's extra_info.
 """
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest

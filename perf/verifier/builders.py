@@ -8,7 +8,6 @@ depend on its scales; `drivever calibrate` is the real path, on rendered scenes)
 from __future__ import annotations
 
 import hashlib
-import os
 import sys
 from dataclasses import replace
 from pathlib import Path

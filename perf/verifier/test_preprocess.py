@@ -3,7 +3,7 @@
 of the large JPEGs, for information only (the runtime does not use it: training would need the same path)."""
 import pytest
 
-from conftest import PROFILES, THREADS
+from conftest import PROFILES
 
 SOURCES = ((640, 360), (1920, 1080))
 

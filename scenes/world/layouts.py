@@ -337,6 +337,7 @@ def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = No
     heading = 0.0
     pos = np.array([float(rng.uniform(60.0, 120.0)), 0.0])
     pts.append(pos.copy())
+    prev_sweep = 0.0
     for k in range(int(rng.integers(1, 3))):
         radius = float(rng.uniform(50.0, 150.0))
         sweep = float(rng.uniform(np.radians(40), np.radians(110))) * (1 if rng.random() < 0.5 else -1)

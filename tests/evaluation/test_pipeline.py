@@ -73,12 +73,12 @@ def test_scales():
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    from evaluation.commands import _standalone
+    from drivever.cli import main
 
     root = tmp_path_factory.mktemp("bench")
     docs = REPO / "docs" / "results.md"
     before = docs.stat().st_mtime_ns if docs.exists() else None
-    rc = _standalone(["benchmark", "--out", str(root / "run"), "--scale", "small", "--workers", "1",
+    rc = main(["benchmark", "--out", str(root / "run"), "--scale", "small", "--workers", "1",
                       "--results", str(root / "out" / "results.md")])
     assert rc == 0
     assert (docs.stat().st_mtime_ns if docs.exists() else None) == before  # the test never writes docs/

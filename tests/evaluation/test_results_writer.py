@@ -2,7 +2,6 @@
 import re
 
 import numpy as np
-import pytest
 
 from evaluation import tables
 from evaluation.evaluate import EPDMS_SUBSCORES, PDMS_SUBSCORES, EvalOptions, variant_names

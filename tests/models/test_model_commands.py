@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from models.commands import ENCODER_FILE, _standalone, verifier_config
+from drivever.cli import main
+from models.commands import ENCODER_FILE, verifier_config
 from models.config import tiny
 
 
 def run(*argv) -> int:
-    return _standalone([str(a) for a in argv])
+    return main([str(a) for a in argv])
 
 
 @pytest.fixture(scope="module")

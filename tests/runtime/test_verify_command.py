@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evaluation.verify_command import main
+from drivever.cli import main as drivever_main
 from scenes.loader import SceneLoader
 from scenes.world.generate import generate_split
 
@@ -31,7 +31,7 @@ def plans(world, tmp_path_factory):
 def test_verify_writes_refined_plans_and_a_summary(tiny_dir, world, plans, tmp_path, capsys):
     path, tokens, traj = plans
     out = tmp_path / "refined.npz"
-    rc = main(["--onnx", str(tiny_dir), "--data", str(world), "--split", "mini", "--plans", str(path),
+    rc = drivever_main(["verify", "--onnx", str(tiny_dir), "--data", str(world), "--split", "mini", "--plans", str(path),
                "--out", str(out), "--threads", "2", "--threshold", "0.5", "--quiet"])
     assert rc == 0
     text = capsys.readouterr().out
@@ -50,7 +50,7 @@ def test_verify_writes_refined_plans_and_a_summary(tiny_dir, world, plans, tmp_p
 
 def test_verify_rejects_bad_plans(tiny_dir, world, tmp_path, capsys):
     def run(plans_path):
-        return main(["--onnx", str(tiny_dir), "--data", str(world), "--split", "mini", "--plans", str(plans_path),
+        return drivever_main(["verify", "--onnx", str(tiny_dir), "--data", str(world), "--split", "mini", "--plans", str(plans_path),
                      "--out", str(tmp_path / "o.npz"), "--quiet"])
 
     assert run(tmp_path / "missing.npz") == 2

@@ -216,8 +216,10 @@ class MapBuilder:
                     for lid in self.blocks[blocks[0 if end == 0 else -1]]["lanes"]:
                         pts.append(self.lanes[lid]["left"][[end]])
                         pts.append(self.lanes[lid]["right"][[end]])
-        # grown by the shoulder width, like the roadblocks, so turning cars that off-track stay on the pavement
-        hull = MultiPoint(np.concatenate(pts)).convex_hull.buffer(SHOULDER_M, join_style="mitre")
+        # grown by the shoulder width, like the roadblocks, so turning cars that off-track stay on the pavement;
+        # near-collinear hull vertices are dropped first (a mitre at a straight angle divides by zero in GEOS)
+        hull = MultiPoint(np.concatenate(pts)).convex_hull.simplify(1e-6)
+        hull = hull.buffer(SHOULDER_M, join_style="mitre")
         self.areas[jid] = ("intersection", np.asarray(hull.exterior.coords)[:-1])
         # stop lines, crosswalks, signal heads
         phases = []

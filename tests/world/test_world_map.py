@@ -102,3 +102,19 @@ def test_layouts_are_seeded():
     b = build_layout("cross", "same", np.random.default_rng(5)).map.to_dict()
     c = build_layout("cross", "same", np.random.default_rng(6)).map.to_dict()
     assert a == b and a != c
+
+
+
+def test_junction_area_builds_without_floating_point_errors(tmp_path):
+    """navtrain seed 0 log 6 is a T junction whose convex hull has straight-angle vertices; its mitred shoulder
+    buffer divided by zero in GEOS (a RuntimeWarning and a slightly wrong polygon) until they were dropped."""
+    import warnings
+
+    from scenes.world.generate import WorldConfig, generate_log
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        generate_log(tmp_path, "navtrain", 0, 6, image_size=(32, 18), config=WorldConfig(render=False))
+    (map_file,) = (tmp_path / "maps").glob("*.json")
+    for area in RoadMap.load(tmp_path, map_file.stem).areas.values():
+        assert Polygon(area.polygon).is_valid

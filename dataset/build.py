@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from dataset.config import DATASET_FORMAT, DatasetConfig, fingerprint
-from dataset.io import read_json, read_npz, sha256_file, str_array, token_seed, write_json, write_npz
+from dataset.io import read_json, read_npz, str_array, token_seed, write_json, write_npz
 from dataset.library import PrimitiveLibrary, build_library, ego_state_features
 from dataset.sampling import (
     FILL_HIGH_SHORT,
@@ -49,6 +49,7 @@ from dataset.sampling import (
     direction_labels,
 )
 from dataset.scores import HUMAN_NAME, human_threshold_from_official, read_candidate_csv, read_candidate_file
+from runtime.manifest import sha256_file
 
 COMMAND_NAMES = ("left", "straight", "right", "unknown")
 STAGES = ("read_log", "load_cache", "retrieve", "score", "sample_label", "write")

@@ -80,12 +80,6 @@ def read_json(path: str | os.PathLike) -> dict:
         raise ValueError(f"corrupt JSON file {path}: {e}") from e
 
 
-def sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def token_seed(seed: int, token: str, stream: str) -> np.random.Generator:

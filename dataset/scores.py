@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dataset.io import read_npz, sha256_file
+from dataset.io import read_npz
+from runtime.manifest import sha256_file
 
 HUMAN_NAME = "human"
 

@@ -16,8 +16,9 @@ from typing import Callable
 import numpy as np
 
 from dataset.config import TOKEN_CACHE_FORMAT, DatasetConfig
-from dataset.io import read_json, read_npz, sha256_file, str_array, write_json, write_npz
+from dataset.io import read_json, read_npz, str_array, write_json, write_npz
 from dataset.reader import read_manifest
+from runtime.manifest import sha256_file
 
 TOKEN_SHAPE = (64, 256)
 CACHE_CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")

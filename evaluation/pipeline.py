@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Callable
 
 from evaluation.evaluate import EvalOptions
+from runtime.manifest import sha256_file
 
 STAGE_FORMAT = "drivever-benchmark-stage/1"
 PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human")
@@ -91,14 +92,11 @@ _HASH_MEMO: dict[tuple, str] = {}
 
 
 def file_sha256(path: Path) -> str:
+    """sha256 of a file, memoised by (path, size, mtime): a stage's outputs are hashed again at every check."""
     st = path.stat()
     key = (str(path), st.st_size, st.st_mtime_ns)
     if key not in _HASH_MEMO:
-        h = hashlib.sha256()
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        _HASH_MEMO[key] = h.hexdigest()
+        _HASH_MEMO[key] = sha256_file(path)
     return _HASH_MEMO[key]
 
 

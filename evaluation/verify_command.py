@@ -12,8 +12,6 @@ from pathlib import Path
 
 import numpy as np
 
-CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
-
 
 def add_verify_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--onnx", required=True, type=Path, help="onnx_dir written by export/to_onnx.py")
@@ -55,21 +53,15 @@ def verify_plans(verifier, loader, tokens: np.ndarray, trajectories: np.ndarray,
     """Run `verifier.refine` on every scene; returns the output arrays and the per-scene timings."""
     from tqdm import tqdm
 
-    sensor_root = loader.data_root / "sensor_blobs" / loader.split
+    from evaluation.evaluate import scene_inputs
+
     s, n = trajectories.shape[:2]
     out = {"trajectories": np.empty_like(trajectories), "confidence": np.zeros((s, n), np.float32),
            "refined": np.zeros((s, n), bool), "failed": np.zeros((s, n), bool)}
     timings = []
     for i, token in enumerate(tqdm(tokens, desc="verify", unit="scene", disable=not progress)):
-        frame = loader.get_scene(str(token)).current_frame
-        images = {}
-        for c in CAMERAS:
-            path = frame.cameras[c].camera_path
-            if path is None:
-                raise FileNotFoundError(f"scene {token}: no {c} image in the log")
-            images[c] = sensor_root / path
-        ego = frame.ego_status
-        r = verifier.refine(images, ego.as_vector(), ego.command, trajectories[i])
+        images, ego_status, command = scene_inputs(loader, token)
+        r = verifier.refine(images, ego_status, command, trajectories[i])
         out["trajectories"][i], out["confidence"][i] = r.trajectory, r.confidence
         out["refined"][i], out["failed"][i] = r.refined, r.failed
         timings.append(r.timings)

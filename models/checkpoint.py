@@ -59,14 +59,33 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return Checkpoint(model=model, config=config, extra=extra)
 
 
-def load_state_dict_checked(model: torch.nn.Module, state: dict[str, torch.Tensor], what: str) -> None:
-    """load_state_dict(strict) with one error that names every missing, unexpected and mis-shaped key."""
-    own = model.state_dict()
-    missing = sorted(set(own) - set(state))
-    unexpected = sorted(set(state) - set(own))
-    mismatched = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
-                  for k in sorted(set(own) & set(state)) if state[k].shape != own[k].shape]
+def check_state_dict(state: dict[str, torch.Tensor], expected: dict[str, torch.Tensor], what: str) -> None:
+    """One ValueError that names every missing, unexpected and mis-shaped key of `state` against `expected`."""
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    mismatched = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(expected[k].shape)}"
+                  for k in sorted(set(expected) & set(state)) if state[k].shape != expected[k].shape]
     if missing or unexpected or mismatched:
         raise ValueError(f"{what} does not match the model: missing keys {missing}, unexpected keys {unexpected}, "
                          f"shape mismatches {mismatched}")
+
+
+def load_state_dict_checked(model: torch.nn.Module, state: dict[str, torch.Tensor], what: str) -> None:
+    """load_state_dict(strict) after `check_state_dict`, so a bad file fails with every bad key named."""
+    check_state_dict(state, model.state_dict(), what)
     model.load_state_dict(state, strict=True)
+
+
+def resume_state(ck, ckpt_path: Path, model: torch.nn.Module, config, options) -> tuple[int, list, dict]:
+    """Load a run's last checkpoint `ck` into `model` and restore torch's RNG; returns (next epoch, metric rows,
+    optimizer state). A checkpoint of another config or other options is refused rather than silently mixed."""
+    from dataclasses import asdict
+
+    if ck.config != config:
+        raise ValueError(f"{ckpt_path} holds a different config than the one requested")
+    if ck.extra.get("options") != asdict(options):
+        raise ValueError(f"{ckpt_path} was trained with options {ck.extra.get('options')}, not {asdict(options)}")
+    model.load_state_dict(ck.model.state_dict())
+    torch.set_rng_state(ck.extra["rng"])  # dropout continues exactly where it stopped
+    return ck.extra["epoch"] + 1, list(ck.extra["metrics"]), ck.extra["optimizer"]
+

@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from models.checkpoint import check_state_dict
 from models.const import DRIVOR_CAMERA_ORDER
 from models.encoder import SceneEncoder
 from models.safetensors_io import read_safetensors
@@ -129,13 +130,7 @@ def load_drivor_encoder(encoder: SceneEncoder, path: str | os.PathLike) -> dict:
 def _copy_checked(module: torch.nn.Module, sd: dict[str, torch.Tensor], expected: dict[str, torch.Tensor],
                   what: str) -> None:
     """Copy sd into module's parameters after checking its key set and every shape against expected."""
-    missing = sorted(set(expected) - set(sd))
-    unexpected = sorted(set(sd) - set(expected))
-    mismatched = [f"{k}: file {tuple(sd[k].shape)} vs model {tuple(expected[k].shape)}"
-                  for k in sorted(set(sd) & set(expected)) if sd[k].shape != expected[k].shape]
-    if missing or unexpected or mismatched:
-        raise ValueError(f"{what} does not match the model: missing keys {missing}, unexpected keys {unexpected}, "
-                         f"shape mismatches {mismatched}")
+    check_state_dict(sd, expected, what)
     own = module.state_dict(keep_vars=True)
     with torch.no_grad():
         for k in expected:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models.checkpoint import load_checkpoint, save_checkpoint
+from models.checkpoint import load_checkpoint, resume_state, save_checkpoint
 from models.config import PRESETS
 from models.const import DEFAULT_THRESHOLD
 from models.ddp import DistContext, epoch_indices, init_distributed, local_batch_size, shutdown, unwrap
@@ -153,17 +153,9 @@ def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike, options:
     if ctx.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / CHECKPOINT_NAME
-    start_epoch, rows = 0, []
-    state = None
+    start_epoch, rows, state = 0, [], None
     if resume:
-        ck = load_checkpoint(ckpt_path)
-        if ck.config != model.cfg:
-            raise ValueError(f"{ckpt_path} holds a different model config than the one requested")
-        if ck.extra.get("options") != asdict(options):
-            raise ValueError(f"{ckpt_path} was trained with options {ck.extra.get('options')}, not {asdict(options)}")
-        model.load_state_dict(ck.model.state_dict())
-        start_epoch, rows, state = ck.extra["epoch"] + 1, list(ck.extra["metrics"]), ck.extra["optimizer"]
-        torch.set_rng_state(ck.extra["rng"])  # dropout continues exactly where it stopped
+        start_epoch, rows, state = resume_state(load_checkpoint(ckpt_path), ckpt_path, model, model.cfg, options)
     model.to(ctx.device)
     net = ctx.wrap(model)
     params = [p for p in model.parameters() if p.requires_grad]

@@ -126,3 +126,19 @@ def parameter_breakdown(model: DriveVer) -> dict[str, int]:
     parts["heads total (trainable in DriveVer)"] = count(model) - parts["encoder total"]
     parts["total"] = count(model)
     return parts
+
+
+def liven_random_weights(model: DriveVer, std: float = 0.05) -> DriveVer:
+    """Random weights whose scene tokens depend on the images, for benchmarks and parity tests of untrained models.
+
+    At their init values (LayerScale 1e-5, zero LoRA-B, tiny scene registers) the encoder is almost constant,
+    so INT8 and export checks on it would prove little: LayerScale goes to 1, LoRA-B and registers to N(0, std).
+    """
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name.endswith(("ls1.gamma", "ls2.gamma")):
+                p.fill_(1.0)
+            elif name.endswith("scene_embeds") or ".lora_b_" in name:
+                p.normal_(0.0, std)
+    return model
+

@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from models.checkpoint import resume_state
 from models.ddp import DistContext, epoch_indices, local_batch_size, unwrap
 from models.planners.checkpoint import load_planner, save_planner
 from models.planners.data import PlannerData
@@ -88,14 +89,7 @@ def train_planner(model: torch.nn.Module, data: PlannerData, out_dir, options: P
     ckpt_path = out_dir / CHECKPOINT_NAME
     start_epoch, rows, state = 0, [], None
     if resume:
-        ck = load_planner(ckpt_path)
-        if ck.config != model.pc:
-            raise ValueError(f"{ckpt_path} holds a different planner config than the one requested")
-        if ck.extra.get("options") != asdict(options):
-            raise ValueError(f"{ckpt_path} was trained with options {ck.extra.get('options')}, not {asdict(options)}")
-        model.load_state_dict(ck.model.state_dict())
-        start_epoch, rows, state = ck.extra["epoch"] + 1, list(ck.extra["metrics"]), ck.extra["optimizer"]
-        torch.set_rng_state(ck.extra["rng"])
+        start_epoch, rows, state = resume_state(load_planner(ckpt_path), ckpt_path, model, model.pc, options)
     model.to(ctx.device)
     net = ctx.wrap(model)
     opt = torch.optim.AdamW(model.parameters(), lr=options.lr, weight_decay=options.weight_decay)

@@ -33,20 +33,14 @@ def random_model(preset: str, image_size=None, seed: int = 0):
     import torch
 
     from models.config import PRESETS
-    from models.verifier import DriveVer
+    from models.verifier import DriveVer, liven_random_weights
 
     cfg = PRESETS[preset]()
     if image_size is not None:
         cfg = replace(cfg, image_size=tuple(image_size))
     torch.manual_seed(seed)
     model = DriveVer(cfg).eval()
-    with torch.no_grad():
-        for name, p in model.named_parameters():
-            if name.endswith(("ls1.gamma", "ls2.gamma")):
-                p.fill_(1.0)
-            elif name.endswith("scene_embeds") or ".lora_b_" in name:
-                p.normal_(0.0, 0.05)
-    return model
+    return liven_random_weights(model)
 
 
 def synthetic_samples(camera_order, n: int, size=(640, 360), out_dir=None):

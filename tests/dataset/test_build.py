@@ -6,10 +6,11 @@ import pytest
 
 from dataset.build import build_dataset, finalize_dataset, merge_datasets, parse_shard
 from dataset.config import DatasetConfig
-from dataset.io import read_npz, sha256_file
+from dataset.io import read_npz
 from dataset.library import PrimitiveLibrary
 from dataset.reader import load_dataset, read_manifest
 from dataset.sampling import FILL_NONE, SIDE_HIGH, SIDE_HUMAN, SIDE_LOW
+from runtime.manifest import sha256_file
 from scenes.loader import SceneLoader
 
 

@@ -22,17 +22,11 @@ def lively_model(refine_target: str = "direction", seed: int = 0):
     import torch
 
     from models.config import tiny
-    from models.verifier import DriveVer
+    from models.verifier import DriveVer, liven_random_weights
 
     torch.manual_seed(seed)
     model = DriveVer(replace(tiny(), refine_target=refine_target)).eval()
-    with torch.no_grad():
-        for name, p in model.named_parameters():
-            if name.endswith(("ls1.gamma", "ls2.gamma")):
-                p.fill_(1.0)
-            elif name.endswith("scene_embeds") or ".lora_b_" in name:
-                p.normal_(0.0, 0.05)
-    return model
+    return liven_random_weights(model)
 
 
 def rendered_images(size=RENDER_SIZE) -> dict:

@@ -55,16 +55,24 @@ def machine_info() -> dict:
     return info
 
 
-def code_revision(repo: str | os.PathLike | None = None) -> str:
-    """`git describe`-like revision of the checkout (read only), '+ local changes' when dirty; 'unknown' without git."""
+def code_revision(repo: str | os.PathLike | None = None, ignore: tuple[str | os.PathLike, ...] = ()) -> str:
+    """`git describe`-like revision of the checkout (read only), '+ local changes' when dirty; 'unknown' without git.
+
+    `ignore`: paths whose changes do not count (the results document and figures being written)."""
     repo = Path(repo) if repo else Path(__file__).resolve().parents[1]
+    excludes = []
+    for p in ignore:
+        try:
+            excludes.append(f":(exclude){Path(p).resolve().relative_to(repo.resolve()).as_posix()}")
+        except ValueError:  # outside the checkout: cannot make it dirty
+            pass
     try:
         head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=repo, capture_output=True, text=True,
                               timeout=10)
         if head.returncode != 0:
             return "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
-                               capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."] + excludes,
+                               cwd=repo, capture_output=True, text=True, timeout=10)
         return head.stdout.strip() + (" + local changes" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -109,7 +117,7 @@ def write_results(path: str | os.PathLike, *, title: str, command_line: list[str
            "_Written by the command below; nothing here is typed by hand. Rerun it to regenerate this file._", "",
            "```bash", " ".join(shlex.quote(a) for a in command_line), "```", "",
            f"- finished: {now}; total wall time of this invocation: **{_fmt_s(wall_s)}**",
-           f"- code revision: `{code_revision()}`",
+           f"- code revision: `{code_revision(ignore=(path, fig_dir))}`",
            "- seeds: " + ", ".join(f"{k} {v}" for k, v in seeds.items()),
            f"- machine: {machine.get('cpu')}, {machine.get('available_cores', machine.get('logical_cores'))} cores "
            f"available ({machine.get('logical_cores')} logical), {machine.get('memory_gib', '?')} GiB, "

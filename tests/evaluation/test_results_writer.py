@@ -2,6 +2,7 @@
 import re
 
 import numpy as np
+import pytest
 
 from evaluation import tables
 from evaluation.evaluate import EPDMS_SUBSCORES, PDMS_SUBSCORES, EvalOptions, variant_names
@@ -89,3 +90,26 @@ def test_results_document(tmp_path):
 def test_machine_info():
     m = machine_info()
     assert m["logical_cores"] >= 1 and "numpy" in m["packages"] and m["python"]
+
+
+def test_code_revision_ignores_the_document_being_written(tmp_path):
+    import shutil
+    import subprocess
+
+    from evaluation.results_writer import code_revision
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false"]
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "docs" / "results.md").write_text("old\n")
+    subprocess.run(git + ["add", "-A"], cwd=tmp_path, check=True)
+    subprocess.run(git + ["commit", "-qm", "init"], cwd=tmp_path, check=True)
+    assert "local changes" not in code_revision(tmp_path)
+    (tmp_path / "docs" / "results.md").write_text("new\n")
+    assert code_revision(tmp_path).endswith(" + local changes")
+    assert "local changes" not in code_revision(tmp_path, ignore=(tmp_path / "docs" / "results.md",))
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert code_revision(tmp_path, ignore=(tmp_path / "docs" / "results.md",)).endswith(" + local changes")

@@ -200,8 +200,8 @@ class _ScoreJob:
 
 def _score_log(job: _ScoreJob) -> dict:
     """Scores of every variant of every scene of one log, for both metrics; scenes in time order (EC)."""
-    from scenes.metric_cache import cache_path, load_metric_cache
     from scoring.pdm_score import score_candidates
+    from scoring.split_scoring import load_log_caches
 
     n, v = job.trajectories.shape[:2]
     out = {}
@@ -210,13 +210,7 @@ def _score_log(job: _ScoreJob) -> dict:
         for k in subs:
             out[f"{m}/{k}"] = np.full((n, v), np.nan)
     out["error"] = [""] * n
-    caches = []
-    for t in job.tokens:
-        try:
-            caches.append(load_metric_cache(cache_path(job.data_root, job.log_name, t)))
-        except (ValueError, FileNotFoundError) as e:
-            caches.append(e)
-    order = sorted(range(n), key=lambda j: getattr(caches[j], "t0_us", 0))
+    caches, order = load_log_caches(job.data_root, job.log_name, job.tokens)
     prev_states: dict[str, tuple[int, np.ndarray]] = {}
     for j in order:
         cache = caches[j]

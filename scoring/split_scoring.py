@@ -76,17 +76,24 @@ class _Job:
     trajectories: dict | None
 
 
+def load_log_caches(data_root: str | os.PathLike, log_name: str, tokens) -> tuple[list, list[int]]:
+    """Metric caches of one log's scenes (an exception in place of a missing or corrupt one) and the indices in
+    time order, so EPDMS's EC can see the previous scene's plan."""
+    caches = []
+    for token in tokens:
+        try:
+            caches.append(load_metric_cache(cache_path(data_root, log_name, token)))
+        except (ValueError, FileNotFoundError) as e:
+            caches.append(e)
+    order = sorted(range(len(caches)), key=lambda i: caches[i].t0_us if isinstance(caches[i], MetricCache) else 0)
+    return caches, order
+
+
 def _score_log(job: _Job) -> list[dict]:
     """Score the scenes of one log in time order (so EC can see the previous scene's plan)."""
     from scoring.pdm_score import score_candidates
 
-    caches = []
-    for token in job.tokens:
-        try:
-            caches.append(load_metric_cache(cache_path(job.data_root, job.log_name, token)))
-        except (ValueError, FileNotFoundError) as e:
-            caches.append(e)
-    order = sorted(range(len(caches)), key=lambda i: caches[i].t0_us if isinstance(caches[i], MetricCache) else 0)
+    caches, order = load_log_caches(job.data_root, job.log_name, job.tokens)
     plans: dict[str, tuple[int, np.ndarray]] = {}  # token -> (t0_us, simulated candidate states)
     rows = []
     for i in order:

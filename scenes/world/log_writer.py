@@ -28,7 +28,7 @@ from scenes.world.traffic import STATIC_KINDS
 VEHICLE_NAME = "synthetic-pacifica"
 FRAME_INTERVAL_US = 500_000  # 2 Hz
 # cameras without an image: (name, yaw [deg]) on the same roof mount as the rendered ones
-PLACEHOLDER_CAMERAS = (("CAM_L1", 90.0), ("CAM_L2", 135.0), ("CAM_R1", -90.0), ("CAM_R2", -135.0))
+IMAGELESS_CAMERAS = (("CAM_L1", 90.0), ("CAM_L2", 135.0), ("CAM_R1", -90.0), ("CAM_R2", -135.0))
 
 
 def yaw_quaternion(yaw: float) -> np.ndarray:
@@ -53,13 +53,13 @@ def camera_entries(rig, log_name: str, token: str) -> dict:
     rendered = {c.name: c for c in rig}
     ref = rig[0]
     out = {}
-    placeholders = dict(PLACEHOLDER_CAMERAS)
+    imageless = dict(IMAGELESS_CAMERAS)
     for name in CAMERA_NAMES:
         if name in rendered:
             cal = rendered[name].navsim_calibration()
             path = f"{log_name}/{name}/{token}.jpg"
         else:
-            cam = make_camera(name, ref.width, ref.height, 1.0, 0.0, float(ref.translation[2]), placeholders[name],
+            cam = make_camera(name, ref.width, ref.height, 1.0, 0.0, float(ref.translation[2]), imageless[name],
                               3.0)
             cal = cam.navsim_calibration()
             path = None

@@ -181,11 +181,14 @@ def _kmeans(x: np.ndarray, k: int, config: DatasetConfig) -> tuple[np.ndarray, n
     """(labels, centres) with k capped at the number of distinct points; clusters relabelled in sorted
     centre order so that ids do not depend on k-means' internal order."""
     from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
 
     k = min(k, len(np.unique(x, axis=0)))
     if k <= 1:
         return np.zeros(len(x), dtype=np.int64), x.mean(axis=0, keepdims=True)
-    with warnings.catch_warnings():
+    # One thread: k-means sums cluster members per thread and adds the partial sums in completion order, so the
+    # centres (and the library's bytes) would depend on the thread count; at these sizes one thread is enough.
+    with warnings.catch_warnings(), threadpool_limits(limits=1):
         warnings.simplefilter("ignore")  # ConvergenceWarning on near-duplicate points
         km = KMeans(n_clusters=k, n_init=config.kmeans_n_init, random_state=config.seed).fit(x)
     centres = km.cluster_centers_

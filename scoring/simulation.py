@@ -86,14 +86,6 @@ def _profile_matrix(num_displacements: int, dt: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _strictly_before(horizon: int) -> np.ndarray:
-    """(H, H) matrix with ones where row < column: (x @ M)[j] = Σ_{i<j} x_i."""
-    matrix = np.triu(np.ones((horizon, horizon)), k=1)
-    matrix.setflags(write=False)
-    return matrix
-
-
-@lru_cache(maxsize=8)
 def _speed_fit_operator(num_displacements: int, dt: float, jerk_penalty: float) -> np.ndarray:
     """Constant matrix (M, M) mapping along-heading displacements to the fitted speed profile.
 
@@ -110,6 +102,24 @@ def _speed_fit_operator(num_displacements: int, dt: float, jerk_penalty: float) 
     operator = _profile_matrix(num_displacements, dt) @ solution_operator
     operator.setflags(write=False)
     return operator
+
+
+def rowwise_apply(x: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``x @ matrix.T`` for rows x (..., K) and a constant (J, K) matrix, with a fixed summation order.
+
+    BLAS picks its kernel (gemv for one row, gemm blocks for many) and its SIMD path by shape and CPU, so a
+    row's result would depend on the other rows in the batch by a few ulps on some machines. Here every row
+    is reduced on its own by numpy's pairwise sum over K, whatever the batch size or CPU (batch invariance,
+    README "Numerical guarantees"); the cost is negligible at these sizes (K <= 40).
+    """
+    return np.sum(x[..., None, :] * matrix, axis=-1)
+
+
+def _exclusive_cumsum(x: np.ndarray) -> np.ndarray:
+    """Σ_{i<j} x_i along the last axis (sequential order, so independent of the batch)."""
+    out = np.zeros_like(x)
+    np.cumsum(x[..., :-1], axis=-1, out=out[..., 1:])
+    return out
 
 
 def _solve_stacked_batch(design_rows: np.ndarray, targets: np.ndarray, penalty_sqrt: np.ndarray) -> np.ndarray:
@@ -155,7 +165,7 @@ def fit_reference_profiles(
     headings = poses[:, :-1, 2]
     displacements = np.diff(poses[:, :, :2], axis=1)
     along_heading = displacements[..., 0] * np.cos(headings) + displacements[..., 1] * np.sin(headings)
-    speed_profile = along_heading @ _speed_fit_operator(num_displacements, dt, params.jerk_penalty).T
+    speed_profile = rowwise_apply(along_heading, _speed_fit_operator(num_displacements, dt, params.jerk_penalty))
 
     # Curvature fit: one row per displacement, A = diag(v)·S, unknowns [κ0, κ̇_0 .. κ̇_{M-2}]; each heading
     # increment is wrapped on its own (so a reference crossing ±π gives a small increment, navsim-reference.md §2.2).
@@ -165,7 +175,7 @@ def fit_reference_profiles(
         np.concatenate([[params.initial_curvature_penalty], np.full(num_rates, params.curvature_rate_penalty)])
     )
     curvature_solution = _solve_stacked_batch(curvature_design, heading_displacements, penalty_sqrt)
-    curvature_profile = curvature_solution @ _profile_matrix(num_displacements, dt).T
+    curvature_profile = rowwise_apply(curvature_solution, _profile_matrix(num_displacements, dt))
     return speed_profile, curvature_profile
 
 
@@ -185,7 +195,6 @@ def _lateral_lqr(
     """
     dt, wheel_base, horizon = params.dt, params.wheel_base, params.horizon
     step_length = speed_profile * dt  # (N, H): v_j·dt
-    before = _strictly_before(horizon)  # (H, H): [i, j] = 1 if i < j, so x @ before sums x_i over i < j
 
     # Row 0: zero-input response A·x0 + g (steering stays δ0; heading error integrates v·dt·δ0/L - v·κ·dt).
     # Row 1: unit-input response B (steering before step j is j·dt; heading error integrates v·dt·δ/L).
@@ -195,7 +204,7 @@ def _lateral_lqr(
             step_length * (dt / wheel_base * np.arange(horizon, dtype=np.float64)),
         ]
     )  # (2, N, H)
-    paths = increments @ before  # heading-error change accumulated before each step j (excluding e_head0)
+    paths = _exclusive_cumsum(increments)  # heading-error change accumulated before each step j (excl. e_head0)
     lateral = np.sum(step_length * paths, axis=2)  # (2, N)
     final_heading = np.sum(increments, axis=2)
 

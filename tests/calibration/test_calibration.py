@@ -83,8 +83,12 @@ def test_calibrate_tiny_int8_loads_and_agrees(calibrated, world):
     s = load_samples(world, "mini", v8.camera_order)[0]
     r8 = v8.refine(s.images, s.ego_status, s.command, s.candidates)
     r32 = v32.refine(s.images, s.ego_status, s.command, s.candidates)
-    assert np.array_equal(r8.refined, r32.refined)
     np.testing.assert_allclose(r8.confidence, r32.confidence, atol=0.05)
+    # INT8 kernels differ between CPU classes (VNNI, AMX, AVX2), so only candidates whose FP32 confidence is
+    # farther from the threshold than that tolerance must take the same gate decision.
+    clear = np.abs(r32.confidence - v32.threshold) > 0.05
+    assert clear.any()
+    assert np.array_equal(r8.refined[clear], r32.refined[clear])
     x = report["accepted"]["metrics"]
     assert x["gate_agreement"] >= MIN_GATE_AGREEMENT and x["direction_cosine_mean"] >= MIN_DIRECTION_COSINE
 

@@ -200,3 +200,15 @@ def test_an_existing_library_can_be_given(reference_build, fake_root, small_conf
     assert m["library"]["version"] == read_manifest(reference_build)["library"]["version"]
     assert not (tmp_path / "ds" / "library.npz").exists()
     np.testing.assert_array_equal(load_dataset(tmp_path / "ds")["pdms"], load_dataset(reference_build)["pdms"])
+
+
+def test_blas_thread_count_does_not_change_the_dataset(reference_build, fake_root, small_config, tmp_path):
+    """Byte-identical shards, library and manifest whether BLAS/OpenMP run 1 or 2 threads."""
+    from threadpoolctl import threadpool_limits
+
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads):
+            build_dataset(fake_root, "mini", tmp_path / f"t{threads}", small_config, progress=False)
+    _same_dataset(tmp_path / "t1", tmp_path / "t2")
+    _same_dataset(reference_build, tmp_path / "t1")
+    assert sha256_file(tmp_path / "t1" / "library.npz") == sha256_file(tmp_path / "t2" / "library.npz")

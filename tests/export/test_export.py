@@ -139,7 +139,12 @@ def test_runtime_refine_matches_torch_refine(tiny_dir, model, images):
     _, traj, status, cmd = ox.example_inputs(model.cfg, "confidence", n=32, seed=5)
     p = v.confidence(tokens, status.numpy()[0], int(cmd.argmax()), traj.numpy())
     q = np.sort(p)
-    th = float(q[15] + q[16]) / 2  # half the candidates gated in, none within rounding of the threshold
+    # Threshold in the widest gap between the middle candidates, so that no confidence lies within the ONNX vs
+    # torch tolerance (1e-4, asserted below) of it and both sides take the same gate decisions on any CPU.
+    gaps = np.diff(q[8:25])
+    k = 8 + int(np.argmax(gaps))
+    th = float(q[k] + q[k + 1]) / 2
+    assert gaps.max() > 2e-4
     ref = torch_refine(model, torch.from_numpy(tokens)[None], traj, status, cmd, RefineOptions(threshold=th, alpha=0.7))
     v2 = Verifier(tiny_dir, threads=2, threshold=th, alpha=0.7)
     got = v2.refine(None, status.numpy()[0], int(cmd.argmax()), traj.numpy(), scene_tokens=tokens)

@@ -1,5 +1,8 @@
 """Scoring N candidates in one call gives each candidate exactly the score of its own [reference, candidate]
-pair: EP is normalised within that pair only, never across the N candidates (design.md section 3)."""
+pair: EP is normalised within that pair only, never across the N candidates (design.md section 3).
+
+"Exactly" is bit-for-bit on every CPU class: nothing in the scorer reduces across candidates or lets BLAS pick
+a kernel by batch shape (scoring.simulation.rowwise_apply), so these equalities hold by construction."""
 
 import numpy as np
 import pytest

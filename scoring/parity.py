@@ -22,6 +22,7 @@ from scoring.comfort import COMFORT_CHECKS
 from scoring.config import METRIC_V1, METRIC_V2, config_for
 from scoring.golden import GoldenScene, load_golden_dir
 from scoring.pdm_score import ScoreResult, score_candidates, score_simulated
+from scenes.vehicle import StateIndex
 
 NAVSIM_VERSIONS = {
     METRIC_V1: "navsim v1.1 (branch v1.1, commit 3e8291b)",
@@ -61,6 +62,7 @@ class ParityReport:
     candidates: dict[str, int] = field(default_factory=dict)
     disagreements: list[Disagreement] = field(default_factory=list)
     mode: str = "pipeline"
+    metrics: dict[str, str] = field(default_factory=dict)  # set label -> metric (a label names its folder)
 
     @property
     def ok(self) -> bool:
@@ -80,7 +82,7 @@ class ParityReport:
             lines += [f"Produced by `{command}` (run from the repository root).", ""]
         lines += [f"- {h}" for h in self._header()]
         for metric, stats in self.sets.items():
-            lines += ["", f"## {metric}: {NAVSIM_VERSIONS[metric]}", "",
+            lines += ["", f"## {metric}: {NAVSIM_VERSIONS[self.metrics.get(metric, metric)]}", "",
                       f"{self.scenes[metric]} scenes, {self.candidates[metric]} candidates, "
                       f"`{self.directories[metric]}`", "",
                       "| quantity | tolerance | cases | agreements | largest diff |", "|---|---|---|---|---|"]
@@ -98,7 +100,7 @@ class ParityReport:
     def to_text(self) -> str:
         lines = ["PDM score parity with the official NAVSIM results"] + self._header()
         for metric, stats in self.sets.items():
-            lines += ["", f"{metric}: {NAVSIM_VERSIONS[metric]} - {self.scenes[metric]} scenes, "
+            lines += ["", f"{metric}: {NAVSIM_VERSIONS[self.metrics.get(metric, metric)]} - {self.scenes[metric]} scenes, "
                       f"{self.candidates[metric]} candidates ({self.directories[metric]})"]
             lines.append(f"  {'quantity':<34}{'tol':>8}{'cases':>8}{'agree':>8}  largest diff")
             for name, s in stats.items():
@@ -285,6 +287,25 @@ def _compare_v2(chk: _Checker, g: GoldenScene, r: ScoreResult) -> None:
             chk("history_comfort.ok", bool(d.history_comfort.ok[check][row]), bool(hc["ok"][check]), EXACT)
 
 
+def golden_reference_knots(g: GoldenScene) -> np.ndarray:
+    """(51, 11) reference knots as the official run that made a v1.1 golden file held them.
+
+    Only the poses change the scores; the other columns reproduce the informational `input_states`. In
+    ``pdms-v1.1`` knot 0 is the ego pose and the harness used the initial ego state there, with the file's
+    informational ``vx`` / ``ax`` at the other knots (README `reference_trajectory`). Where knot 0 is off the
+    ego pose (``pdms-v1.1-knot0``), the knots were a real cache's: poses with zero velocity and acceleration.
+    """
+    c = g.cache
+    knots = np.zeros((len(c.pdm_closed_trajectory), c.ego_state.shape[0]))
+    knots[:, :3] = c.pdm_closed_trajectory
+    if np.array_equal(c.pdm_closed_trajectory[0], c.ego_state[:3]):
+        rt = g.raw["inputs"]["reference_trajectory"]
+        knots[:, StateIndex.VELOCITY_X] = rt["vx"]
+        knots[:, StateIndex.ACCELERATION_X] = rt["ax"]
+        knots[0] = c.ego_state
+    return knots
+
+
 def run_parity(*golden_dirs: str | Path, use_golden_states: bool = False) -> ParityReport:
     """Score every scene of one or more golden directories and compare with the official values."""
     if not golden_dirs:
@@ -293,11 +314,14 @@ def run_parity(*golden_dirs: str | Path, use_golden_states: bool = False) -> Par
     for directory in golden_dirs:
         scenes = load_golden_dir(directory)
         for g in scenes:
-            chk = _Checker(report, g.metric)
+            name = Path(directory).name
+            label = g.metric if name == g.metric else f"{g.metric} ({name})"
+            report.metrics[label] = g.metric
+            chk = _Checker(report, label)
             chk.scene = g.scene_id
-            report.directories.setdefault(g.metric, str(directory))
-            report.scenes[g.metric] = report.scenes.get(g.metric, 0) + 1
-            report.candidates[g.metric] = report.candidates.get(g.metric, 0) + len(g.names)
+            report.directories.setdefault(label, str(directory))
+            report.scenes[label] = report.scenes.get(label, 0) + 1
+            report.candidates[label] = report.candidates.get(label, 0) + len(g.names)
             r = _score(g, use_golden_states)
             if g.metric == METRIC_V1:
                 inputs = None
@@ -305,10 +329,7 @@ def run_parity(*golden_dirs: str | Path, use_golden_states: bool = False) -> Par
                     from scoring.trajectory import candidate_input_states, reference_input_states
 
                     c = g.cache
-                    rt = g.raw["inputs"]["reference_trajectory"]  # informational vx / ax fill columns 3 / 5
-                    ref_in = reference_input_states(c.ego_state, c.t0_us, c.pdm_closed_trajectory,
-                                                    velocity_x=np.asarray(rt["vx"]),
-                                                    acceleration_x=np.asarray(rt["ax"]))
+                    ref_in = reference_input_states(c.t0_us, golden_reference_knots(g))
                     inputs = np.concatenate([ref_in[None],
                                              candidate_input_states(c.ego_state, c.t0_us, g.candidate_array())])
                 _compare_v1(chk, g, r, inputs)

@@ -231,7 +231,7 @@ def score_proposal_set(cache: MetricCache, proposals: np.ndarray, metric: str = 
     from scoring.trajectory import reference_input_states
 
     cfg = config_for(metric)
-    inputs = np.stack([reference_input_states(cache.ego_state, cache.t0_us, p) for p in proposals])
+    inputs = np.stack([reference_input_states(cache.t0_us, p) for p in proposals])
     pm = evaluate_proposals(prepare_scene(cache, cfg), simulate(cache.ego_state, inputs))
     ep, _, _ = M.pair_ep(pm.progress_m, pm.multiplier(cfg), cfg.progress_distance_threshold, cfg.ep_masked)
     if cfg.is_v2:

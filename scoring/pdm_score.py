@@ -326,7 +326,7 @@ def score_candidates(cache: MetricCache, candidates_local: np.ndarray, metric: s
             raise ScoringError(f"scene {cache.token!r} is original but has no human trajectory for the v2 filter")
         local.append(cache.human_trajectory[None])
     scene = prepare_scene(cache, cfg)
-    ref_in = reference_input_states(cache.ego_state, cache.t0_us, cache.pdm_closed_trajectory)
+    ref_in = reference_input_states(cache.t0_us, cache.pdm_closed_trajectory)  # knots as stored, knot 0 too
     cand_in = candidate_input_states(cache.ego_state, cache.t0_us, np.concatenate(local, axis=0))
     sim = simulate(cache.ego_state, np.concatenate([ref_in[None], cand_in], axis=0))
     N = len(cand)

@@ -175,44 +175,23 @@ def candidate_input_states(ego_state: np.ndarray, t0_us: int, poses_local: np.nd
     return interpolate_states(knots, knot_states, sample_times_us(t0))
 
 
-def reference_input_states(
-    ego_state: np.ndarray,
-    t0_us: int,
-    reference_poses_global: np.ndarray,
-    velocity_x: np.ndarray | None = None,
-    acceleration_x: np.ndarray | None = None,
-) -> np.ndarray:
-    """Interpolated simulator input (41, 11) for the PDM-Closed reference (51, 3) global rear-axle poses.
+def reference_input_states(t0_us: int, reference_knots: np.ndarray) -> np.ndarray:
+    """Interpolated simulator input (41, 11) for the cached PDM-Closed reference, its knots taken as stored.
 
-    Knots at t0 + 100000·k µs exactly; knot 0 and sample 0 are the initial ego state (golden README
-    `reference_trajectory` / `timing`; the golden `input_states` confirm knot 0). The optional `velocity_x` /
-    `acceleration_x` (51,) fill columns 3 / 5 of the other knots; they only reproduce the informational columns
-    of the golden `input_states`: the simulator reads poses only (navsim-reference.md §7), so leaving them out
-    (zeros) does not change simulated states.
+    ``reference_knots`` (K, 3) global rear-axle poses, or (K, 11) full states, at t0 + 100000·k µs exactly
+    (golden README `timing`). Knot 0 is used as it is: in a real NAVSIM cache it is the ego rear axle projected
+    onto PDM-Closed's path, not the ego pose, and the official scorer samples the cached trajectory without
+    substituting the ego state (navsim-cache-v1.1 README, caveats; golden set pdms-v1.1-knot0). Poses given
+    without states get zero velocity / acceleration, as every knot of a real cache has; the simulator reads only
+    the poses (navsim-reference.md §7), so the other columns only shape the informational input columns.
     """
-    state0 = _check_ego_state(ego_state)
-    poses = _as_float_array("reference_poses_global", reference_poses_global, (None, 3), "(K, 3)")
-    _check_ndim("reference_poses_global", poses, 2, "(K, 3)")
-    if poses.shape[0] < 2:
-        raise ValueError(f"reference_poses_global must have shape (K, 3) with K >= 2, got {poses.shape}")
     t0 = _as_int("t0_us", t0_us)
-    num_knots = poses.shape[0]
-
+    knots_in = _as_float_array("reference_knots", reference_knots, (None,), "(K, 3) or (K, 11)")
+    if knots_in.ndim != 2 or knots_in.shape[1] not in (3, STATE_DIM) or knots_in.shape[0] < 2:
+        raise ValueError(f"reference_knots must have shape (K, 3) or (K, {STATE_DIM}) with K >= 2, "
+                         f"got {knots_in.shape}")
+    num_knots = knots_in.shape[0]
     knot_states = np.zeros((1, num_knots, STATE_DIM), dtype=np.float64)
-    knot_states[0, :, : StateIndex.HEADING + 1] = poses
-    for name, values, column in (
-        ("velocity_x", velocity_x, StateIndex.VELOCITY_X),
-        ("acceleration_x", acceleration_x, StateIndex.ACCELERATION_X),
-    ):
-        if values is not None:
-            array = _as_float_array(name, values, (num_knots,), f"({num_knots},)")
-            _check_ndim(name, array, 1, f"({num_knots},)")
-            knot_states[0, :, column] = array
-    # Knot 0 is the initial ego state itself: the golden sample at t0 + 99999 µs interpolates towards the ego's
-    # ax, not towards the informational reference ax[0]. Sample 0 (stamp t0 or t0 - 1 clipped to t0) is then the
-    # ego state, as the golden README states.
-    knot_states[0, 0] = state0
+    knot_states[0, :, : knots_in.shape[1]] = knots_in
     knots = t0 + REFERENCE_INTERVAL_US * np.arange(num_knots, dtype=np.int64)
-    states = interpolate_states(knots, knot_states, sample_times_us(t0))[0]
-    states[0] = state0
-    return states
+    return interpolate_states(knots, knot_states, sample_times_us(t0))[0]

@@ -86,3 +86,15 @@ def test_discrete_outcomes_robust_to_a_small_shift(d):
                 assert r.ttc_violation_step[i] == (-1 if step is None else step), (g.scene_id, name)
                 if g.metric == "epdms-v2":
                     assert round(float(r.score[i]), 3) == round(exp["EPDMS_without_EC"], 3), (g.scene_id, name)
+
+
+def test_reference_knot0_off_the_ego_pose_agrees():
+    """pdms-v1.1-knot0: the reference starts off the ego pose, as in a real cache; its knots are used as stored."""
+    rep = run_parity(require_golden_dir("pdms-v1.1-knot0"))
+    assert rep.ok, rep.to_text()
+    label = "pdms-v1.1 (pdms-v1.1-knot0)"
+    assert rep.scenes == {label: 8} and rep.candidates == {label: 56}
+    stats = rep.sets[label]
+    for q in ("EP", "PDMS", "reference_in_pair.simulated_states", "reference_in_pair.progress_raw_m",
+              "input_states", "simulated_states"):
+        assert stats[q].cases > 0 and stats[q].agreements == stats[q].cases, q

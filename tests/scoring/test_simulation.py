@@ -30,6 +30,7 @@ STATE_TOLERANCE = 1e-6
 
 V1_FILES = sorted(require_golden_dir("pdms-v1.1").glob("*.json"))
 V2_FILES = sorted(require_golden_dir("epdms-v2").glob("*.json"))
+KNOT0_FILES = sorted(require_golden_dir("pdms-v1.1-knot0").glob("*.json"))
 
 
 @lru_cache(maxsize=None)
@@ -89,18 +90,35 @@ def test_v11_reference_input_states(path: Path) -> None:
     data = _load(path)
     inputs = data["inputs"]
     reference = inputs["reference_trajectory"]
-    states = reference_input_states(
-        _ego_state(inputs),
-        inputs["t0_us"],
-        _reference_poses(inputs),
-        velocity_x=np.asarray(reference["vx"]),
-        acceleration_x=np.asarray(reference["ax"]),
-    )
+    # The golden run's knots: the initial ego state at knot 0 (its pose is the ego pose), informational vx / ax.
+    knots = np.zeros((51, STATE_DIM))
+    knots[:, :3] = _reference_poses(inputs)
+    knots[:, StateIndex.VELOCITY_X], knots[:, StateIndex.ACCELERATION_X] = reference["vx"], reference["ax"]
+    knots[0] = _ego_state(inputs)
+    states = reference_input_states(inputs["t0_us"], knots)
     assert _max_error(states, data["reference"]["input_states"]) <= INPUT_TOLERANCE
-    # Without the informational vx / ax only columns 3 and 5 change; the poses are the same.
-    poses_only = reference_input_states(_ego_state(inputs), inputs["t0_us"], _reference_poses(inputs))
+    # Poses alone (a real cache's knots have zero velocity / acceleration): the poses are the same.
+    poses_only = reference_input_states(inputs["t0_us"], _reference_poses(inputs))
     expected = np.asarray(data["reference"]["input_states"])
     assert _max_error(poses_only[:, :3], expected[:, :3]) <= INPUT_TOLERANCE
+    np.testing.assert_array_equal(poses_only[:, 3:], 0.0)
+
+
+@pytest.mark.parametrize("path", KNOT0_FILES, ids=_ids(KNOT0_FILES))
+def test_v11_reference_knot0_off_the_ego_pose(path: Path) -> None:
+    """A real cache's knot 0 is PDM-Closed's path pose, not the ego pose: it is tracked as stored."""
+    data = _load(path)
+    inputs = data["inputs"]
+    poses = _reference_poses(inputs)
+    ego = _ego_state(inputs)
+    assert not np.array_equal(poses[0], ego[:3])
+    states = reference_input_states(inputs["t0_us"], poses)
+    assert _max_error(states, data["reference"]["input_states"]) <= INPUT_TOLERANCE
+    names, cand = _candidates(data)
+    simulated = simulate(ego, np.concatenate([states[None], candidate_input_states(ego, inputs["t0_us"], cand)]))
+    for name in names:
+        ref_states = data["results"][name]["reference_in_pair"]["simulated_states"]
+        assert _max_error(simulated[0], ref_states) <= STATE_TOLERANCE, name
 
 
 @pytest.mark.parametrize("path", V1_FILES, ids=_ids(V1_FILES))
@@ -109,7 +127,7 @@ def test_v11_simulated_states_from_our_interpolation(path: Path) -> None:
     inputs = data["inputs"]
     ego = _ego_state(inputs)
     names, poses = _candidates(data)
-    reference = reference_input_states(ego, inputs["t0_us"], _reference_poses(inputs))
+    reference = reference_input_states(inputs["t0_us"], _reference_poses(inputs))
     proposals = np.concatenate([reference[None], candidate_input_states(ego, inputs["t0_us"], poses)])
     simulated = simulate(ego, proposals)
     for index, name in enumerate(names):
@@ -143,7 +161,7 @@ def test_v2_simulated_states(path: Path) -> None:
     inputs = data["inputs"]
     ego, t0 = _ego_state(inputs), inputs["t0_us"]
     names, poses = _candidates(data)
-    reference = reference_input_states(ego, t0, _reference_poses(inputs))
+    reference = reference_input_states(t0, _reference_poses(inputs))
     proposals = np.concatenate([reference[None], candidate_input_states(ego, t0, poses)])
     simulated = simulate(ego, proposals)
     human = None
@@ -319,8 +337,9 @@ def test_interpolation_unwraps_heading_and_clips_times() -> None:
         (lambda: candidate_input_states(np.zeros(11), 0, np.zeros((8, 3))), "poses_local"),
         (lambda: candidate_input_states(np.zeros(11), 0, np.full((1, 8, 3), np.nan)), "poses_local"),
         (lambda: candidate_input_states(np.zeros(11), 0.5, np.zeros((1, 8, 3))), "t0_us"),
-        (lambda: reference_input_states(np.zeros(11), 0, np.zeros((51, 2))), "reference_poses_global"),
-        (lambda: reference_input_states(np.zeros(11), 0, np.zeros((51, 3)), velocity_x=np.zeros(50)), "velocity_x"),
+        (lambda: reference_input_states(0, np.zeros((51, 2))), "reference_knots"),
+        (lambda: reference_input_states(0, np.zeros((1, 3))), "reference_knots"),
+        (lambda: reference_input_states(0.5, np.zeros((51, 3))), "t0_us"),
         (lambda: local_to_global(np.zeros((4, 3)), np.zeros(2)), "origin"),
         (lambda: interpolate_states(np.array([0, 0]), np.zeros((1, 2, 11)), np.array([0])), "knot_times_us"),
         (lambda: simulate(np.zeros(11), np.zeros((2, 40, 11))), "reference_states"),

@@ -61,9 +61,15 @@ def cmd_score(args: argparse.Namespace) -> int:
 
 
 def cmd_parity(args: argparse.Namespace) -> int:
-    from scoring.parity import run_parity
+    from scoring.parity import ParityReport, run_cache_parity, run_parity
 
-    report = run_parity(*args.golden)
+    if not args.golden and not args.cache:
+        raise ValueError("give --golden DIR..., or --cache DIR --plans FILE --official CSV...")
+    if args.cache and not (args.plans and args.official):
+        raise ValueError("--cache needs --plans (the candidates) and --official (the official score CSVs)")
+    report = run_parity(*args.golden) if args.golden else ParityReport()
+    if args.cache:
+        report = run_cache_parity(args.cache, args.plans, args.official, report)
     print(report.to_text())
     if args.out:
         out = Path(args.out)
@@ -149,8 +155,21 @@ def build_parser() -> argparse.ArgumentParser:
         add_arguments(sp)
         sp.set_defaults(func=handler)
 
+    from navsim_import.importer import add_import_arguments, main_import
+
+    im = sub.add_parser("import-navsim-cache", help="convert official NAVSIM v1.1 metric caches into DriveVer's "
+                        "metric cache (no navsim / nuPlan needed)")
+    add_import_arguments(im)
+    im.set_defaults(func=main_import)
+
     pa = sub.add_parser("parity", help="score golden scenes from the official NAVSIM code and compare, case by case")
-    pa.add_argument("--golden", required=True, nargs="+", type=Path, help="golden folder(s), e.g. ../shared/golden/pdms-v1.1")
+    pa.add_argument("--golden", nargs="+", type=Path, default=[], help="golden folder(s), e.g. ../shared/golden/pdms-v1.1")
+    pa.add_argument("--cache", type=Path, default=None,
+                    help="a NAVSIM v1.1 metric cache folder to score (read in place, nothing written)")
+    pa.add_argument("--plans", type=Path, default=None,
+                    help="with --cache: candidates .npz (`tokens`, `trajectories` (S, N, 8, 3), optional `names`)")
+    pa.add_argument("--official", nargs="+", default=[],
+                    help="with --cache: official run_pdm_score CSVs, one per candidate: scores_<NAME>.csv or NAME=FILE")
     pa.add_argument("--out", type=Path, default=None, help="write the Markdown parity report here")
     pa.set_defaults(func=cmd_parity)
     return p

@@ -66,7 +66,8 @@ class ParityReport:
 
     @property
     def ok(self) -> bool:
-        return not self.disagreements and all(s.cases > 0 for q in self.sets.values() for s in q.values())
+        return (not self.disagreements and all(s.cases > 0 for q in self.sets.values() for s in q.values())
+                and all(self.candidates.get(k, 0) > 0 for k in self.scenes))
 
     def _header(self) -> list[str]:
         return [
@@ -335,6 +336,90 @@ def run_parity(*golden_dirs: str | Path, use_golden_states: bool = False) -> Par
                 _compare_v1(chk, g, r, inputs)
             else:
                 _compare_v2(chk, g, r)
+    return report
+
+
+CACHE_SET = "pdms-v1.1 (NAVSIM cache)"
+CSV_PREFIX = "scores_"
+
+
+def _official_csv_names(csv_paths, names: list[str]) -> dict[str, Path]:
+    """candidate name -> official CSV: `NAME=PATH`, a `scores_<NAME>.csv` file, or the only candidate."""
+    out: dict[str, Path] = {}
+    for item in csv_paths:
+        text = str(item)
+        if "=" in text and text.split("=", 1)[0] in names:
+            name, path = text.split("=", 1)
+        else:
+            path = text
+            stem = Path(path).stem
+            name = stem[len(CSV_PREFIX):] if stem.startswith(CSV_PREFIX) else None
+            if name not in names:
+                if len(names) != 1:
+                    raise ValueError(f"official CSV {path}: cannot tell which candidate it scores; name it "
+                                     f"scores_<NAME>.csv or pass NAME={path}, with NAME one of {names}")
+                name = names[0]
+        if name in out:
+            raise ValueError(f"two official CSVs for candidate {name!r}: {out[name]} and {path}")
+        out[name] = Path(path)
+    return out
+
+
+def run_cache_parity(cache_dir: str | Path, plans: str | Path, official_csvs, report: ParityReport | None = None
+                     ) -> ParityReport:
+    """Score a NAVSIM v1.1 metric cache folder (read with the restricted importer, nothing written) with the
+    plans file's candidates and compare with official `run_pdm_score` CSVs: sub-scores exactly, EP / PDMS 1e-6."""
+    from navsim_import.convert import convert_metric_cache
+    from navsim_import.importer import find_cache_files
+    from navsim_import.unpickler import read_cache_file
+    from scoring.official_csv import read_official_csv
+    from scoring.split_scoring import load_trajectory_file
+
+    report = report if report is not None else ParityReport()
+    table = load_trajectory_file(plans)
+    with np.load(plans, allow_pickle=False) as z:
+        n = next(iter(table.values())).shape[0] if table else 0
+        names = [str(x) for x in z["names"]] if "names" in z.files else [str(i) for i in range(n)]
+    if len(names) != n:
+        raise ValueError(f"{plans}: {len(names)} names for {n} candidates per token")
+    csvs = {name: read_official_csv(path) for name, path in _official_csv_names(official_csvs, names).items()}
+    for name, off in csvs.items():
+        if off.metric != METRIC_V1:
+            raise ValueError(f"official CSV for {name!r} is {off.metric}; NAVSIM cache parity is v1.1 only")
+    files, _ = find_cache_files(cache_dir)
+    by_token = {f.parts[-2]: f for f in files}
+    report.metrics[CACHE_SET] = METRIC_V1
+    report.directories[CACHE_SET] = str(cache_dir)
+    chk = _Checker(report, CACHE_SET)
+    tokens = sorted({t for off in csvs.values() for t in off.scores}, key=lambda t: (t not in table, t))
+    for token in tokens:
+        chk.scene = token
+        try:
+            if token not in table:
+                raise ValueError(f"token is not in {plans}")
+            if token not in by_token:
+                raise FileNotFoundError(f"no metric cache file for this token under {cache_dir}")
+            cache = convert_metric_cache(read_cache_file(by_token[token]))
+            r = score_candidates(cache, table[token], METRIC_V1)
+        except (ValueError, FileNotFoundError) as e:
+            chk.cand = "<scene>"
+            chk("scored", str(e), "scored", EXACT)
+            continue
+        chk.cand = "<scene>"
+        chk("scored", "scored", "scored", EXACT)
+        report.scenes[CACHE_SET] = report.scenes.get(CACHE_SET, 0) + 1
+        for i, name in enumerate(names):
+            if name not in csvs or token not in csvs[name].scores:
+                continue
+            report.candidates[CACHE_SET] = report.candidates.get(CACHE_SET, 0) + 1
+            exp = csvs[name].scores[token]
+            chk.cand = name
+            for k in ("NC", "DAC", "DDC", "TTC", "C"):
+                chk(k, float(r.subscores[k][i]), exp[k], EXACT)
+            chk("EP", r.subscores["EP"][i], exp["EP"], 1e-6)
+            chk("PDMS", r.score[i], exp["PDMS"], 1e-6)
+    report.scenes.setdefault(CACHE_SET, 0)
+    report.candidates.setdefault(CACHE_SET, 0)
     return report
 
 

@@ -59,8 +59,10 @@ STAGES = ("read_log", "load_cache", "retrieve", "score", "sample_label", "write"
 
 
 def split_logs(data_root: str | os.PathLike, split: str) -> list[str]:
-    """Sorted log names of a split (`navsim_logs/<split>/*.pkl`)."""
-    d = Path(data_root) / "navsim_logs" / split
+    """Sorted log names of a split (`navsim_logs/<split>/*.pkl`; navtest also `navsim_logs/test`)."""
+    from scenes.navsim_io import logs_dir
+
+    d = logs_dir(data_root, split)
     if not d.is_dir():
         raise FileNotFoundError(f"no NAVSIM logs folder for split {split!r}: {d}")
     logs = sorted(p.stem for p in d.glob("*.pkl"))

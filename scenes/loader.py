@@ -24,7 +24,7 @@ from scenes.dataclasses import (
     Trajectory,
     wrap_angle,
 )
-from scenes.navsim_io import read_jpeg, read_log, sensor_root
+from scenes.navsim_io import logs_dir, read_jpeg, read_log, sensor_root
 
 # NAVSIM's scenario wrapper remaps this legacy map name.
 _MAP_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}
@@ -122,7 +122,7 @@ class SceneLoader:
         self.data_root = Path(data_root)
         self.split = split
         self.scene_filter = scene_filter
-        log_dir = self.data_root / "navsim_logs" / split
+        log_dir = logs_dir(self.data_root, split)  # navtest: navsim_logs/navtest, else a NAVSIM install's test
         if not log_dir.is_dir():
             raise FileNotFoundError(f"no NAVSIM logs folder for split {split!r}: {log_dir}")
         paths = sorted(log_dir.glob("*.pkl"))

@@ -49,6 +49,11 @@ _ALLOWED_GLOBALS = {
 }
 
 
+# numpy scalar types a log may hold, pickled by their public names (see _PortablePickler).
+_ALLOWED_GLOBALS |= {("numpy", t) for t in ("float64", "float32", "int64", "int32", "uint8", "bool_", "bool", "str_")}
+_NUMPY2 = hasattr(np, "_core")
+
+
 class ForbiddenGlobalError(pickle.UnpicklingError):
     """A pickle asked for a class or function outside the allow-list."""
 
@@ -56,6 +61,8 @@ class ForbiddenGlobalError(pickle.UnpicklingError):
 class _RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str):
         if (module, name) in _ALLOWED_GLOBALS:
+            if _NUMPY2 and module.startswith("numpy.core."):  # numpy 1.x name: resolve without the shim's warning
+                module = "numpy._core." + module[len("numpy.core."):]
             return super().find_class(module, name)
         raise ForbiddenGlobalError(f"global '{module}.{name}' is not allowed in a NAVSIM log")
 
@@ -95,6 +102,65 @@ def validate_frame_dict(frame: dict, where: str = "frame") -> None:
             raise ValueError(f"{where} annotations lack keys {missing}")
 
 
+class _PortablePickler(pickle.Pickler):
+    """Pickles numpy data by names that numpy 1.x and 2.x both resolve, so NAVSIM (numpy 1.23) can read our logs.
+
+    numpy 2 pickles arrays through ``numpy._core.multiarray._reconstruct``, which numpy < 1.26 lacks. Here an array
+    becomes ``numpy.ndarray(shape, dtype, bytearray)`` (a writable array over its C-order bytes), a scalar
+    ``numpy.<type>(value)`` (a numpy bool a Python bool); ``numpy.dtype`` pickles as itself in both versions.
+    """
+
+    def reducer_override(self, obj):
+        if type(obj) is np.ndarray:
+            if obj.dtype.hasobject:
+                raise ValueError(f"NAVSIM logs hold no object arrays, got one of shape {obj.shape}")
+            return np.ndarray, (obj.shape, obj.dtype, bytearray(np.ascontiguousarray(obj).tobytes()))
+        if isinstance(obj, np.bool_):  # numpy 2 names it `numpy.bool`, which numpy 1.24-1.26 lack
+            return bool, (bool(obj),)
+        if isinstance(obj, np.generic):
+            return type(obj), (obj.item(),)
+        return NotImplemented
+
+
+def portable_pickle_dumps(obj, protocol: int = 4) -> bytes:
+    """``pickle.dumps`` whose numpy globals name no ``numpy._core`` (readable by numpy 1.x and 2.x)."""
+    buf = io.BytesIO()
+    _PortablePickler(buf, protocol=protocol).dump(obj)
+    return buf.getvalue()
+
+
+_STRING_OPS = {"SHORT_BINUNICODE", "BINUNICODE", "BINUNICODE8", "UNICODE", "STRING", "BINSTRING",
+               "SHORT_BINSTRING"}
+_NON_PUSH_OPS = {"MEMOIZE", "FRAME", "PROTO", "PUT", "BINPUT", "LONG_BINPUT"}
+
+
+def pickle_globals(data: bytes) -> set[str]:
+    """'module.name' of every global a pickle references, read with pickletools (nothing is unpickled)."""
+    import pickletools
+
+    pushed: list[str | None] = []  # values pushed by the ops so far (strings, else None)
+    memo: dict[int, str | None] = {}
+    found: set[str] = set()
+    for op, arg, _ in pickletools.genops(data):
+        if op.name == "GLOBAL":
+            found.add(arg.replace(" ", "."))
+            pushed.append(None)
+        elif op.name == "STACK_GLOBAL":
+            found.add(f"{pushed[-2]}.{pushed[-1]}")
+            pushed.append(None)
+        elif op.name == "MEMOIZE":
+            memo[len(memo)] = pushed[-1] if pushed else None
+        elif op.name in ("PUT", "BINPUT", "LONG_BINPUT"):
+            memo[int(arg)] = pushed[-1] if pushed else None
+        elif op.name in ("GET", "BINGET", "LONG_BINGET"):
+            pushed.append(memo.get(int(arg)))
+        elif op.name in _STRING_OPS:
+            pushed.append(arg if isinstance(arg, str) else None)
+        elif op.name not in _NON_PUSH_OPS:
+            pushed.append(None)
+    return found
+
+
 def read_log(path: str | os.PathLike) -> list[dict]:
     """Load one log pickle: a list of per-frame dicts in time order."""
     frames = safe_load_pickle(path)
@@ -106,12 +172,30 @@ def read_log(path: str | os.PathLike) -> list[dict]:
 
 
 
+# NAVSIM scene splits whose logs a NAVSIM install keeps under the data split's name (`train_test_split.data_split`)
+DATA_SPLIT_FOLDERS = {"navtest": "test"}
+
+
+def split_folder(data_root: str | os.PathLike, split: str) -> str:
+    """The folder name of a split under `navsim_logs/` and `sensor_blobs/`: the split's own name, or, where only
+    that exists, NAVSIM's data split (real navtest logs live in `navsim_logs/test`)."""
+    logs = Path(data_root) / "navsim_logs"
+    alias = DATA_SPLIT_FOLDERS.get(split)
+    if alias is not None and not (logs / split).is_dir() and (logs / alias).is_dir():
+        return alias
+    return split
+
+
+def logs_dir(data_root: str | os.PathLike, split: str) -> Path:
+    return Path(data_root) / "navsim_logs" / split_folder(data_root, split)
+
+
 def log_path(data_root: str | os.PathLike, split: str, log_name: str) -> Path:
-    return Path(data_root) / "navsim_logs" / split / f"{log_name}.pkl"
+    return logs_dir(data_root, split) / f"{log_name}.pkl"
 
 
 def sensor_root(data_root: str | os.PathLike, split: str) -> Path:
-    return Path(data_root) / "sensor_blobs" / split
+    return Path(data_root) / "sensor_blobs" / split_folder(data_root, split)
 
 
 def write_log(data_root: str | os.PathLike, split: str, log_name: str, frames: Iterable[dict]) -> Path:
@@ -120,7 +204,7 @@ def write_log(data_root: str | os.PathLike, split: str, log_name: str, frames: I
     for i, f in enumerate(frames):
         validate_frame_dict(f, f"frame {i} of log {log_name}")
     path = log_path(data_root, split, log_name)
-    atomic_write_bytes(path, pickle.dumps(frames, protocol=4))
+    atomic_write_bytes(path, portable_pickle_dumps(frames))
     return path
 
 

@@ -13,7 +13,7 @@ def test_help_lists_every_subcommand(capsys):
         main(["--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    for cmd in ("world", "show", "score", "parity", "dataset", "dataset-stats", "verify"):
+    for cmd in ("world", "show", "score", "parity", "dataset", "dataset-stats", "verify", "import-navsim-cache"):
         assert cmd in out
 
 

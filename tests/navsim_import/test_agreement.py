@@ -169,3 +169,15 @@ def test_summary_written_by_the_command(fixture, tmp_path, capsys):
     summary = json.loads((out / "navsim_import_summary.json").read_text())
     assert (summary["files"], summary["imported"], summary["skipped"], summary["failed"]) == (24, 24, 0, 0)
     assert "24 imported, 0 skipped, 0 failed" in capsys.readouterr().out
+
+
+def test_dataset_builds_on_imported_caches_and_real_logs(imported, tmp_path, capsys):
+    """`drivever dataset` on the imported caches: every scene with a cache becomes rows, scored by our scorer;
+    the log's other scenes (no cache in this fixture) are counted as failed, not silently dropped."""
+    root, _ = imported
+    out = tmp_path / "ds"
+    code = main(["dataset", "--data", str(root), "--split", "navtest", "--out", str(out), "--n-candidates", "8",
+                 "--n-half", "2", "--state-clusters", "2", "--quiet"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "scenes 24  rows 120 (5 per scene)  failed 231" in text

@@ -2,7 +2,8 @@
 
 `navsim_logs/<split>/<log>.pkl` is a pickled list of per-frame dicts; `sensor_blobs/<split>/<log>/CAM_*/*.jpg`
 are the images. Pickles can run code when loaded, so logs are read with an unpickler that admits only plain
-containers, numbers, strings and numpy arrays. Writes go to a temp file that is renamed into place.
+containers, numbers, strings and numpy arrays. Logs are written with numpy names that numpy 1.x resolves too
+(NAVSIM pins numpy 1.23), never `numpy._core`. Writes go to a temp file that is renamed into place.
 """
 from __future__ import annotations
 

@@ -22,6 +22,7 @@ from scoring.comfort import COMFORT_CHECKS
 from scoring.config import METRIC_V1, METRIC_V2, config_for
 from scoring.golden import GoldenScene, load_golden_dir
 from scoring.pdm_score import ScoreResult, score_candidates, score_simulated
+from scenes.vehicle import StateIndex
 
 NAVSIM_VERSIONS = {
     METRIC_V1: "navsim v1.1 (branch v1.1, commit 3e8291b)",
@@ -61,10 +62,12 @@ class ParityReport:
     candidates: dict[str, int] = field(default_factory=dict)
     disagreements: list[Disagreement] = field(default_factory=list)
     mode: str = "pipeline"
+    metrics: dict[str, str] = field(default_factory=dict)  # set label -> metric (a label names its folder)
 
     @property
     def ok(self) -> bool:
-        return not self.disagreements and all(s.cases > 0 for q in self.sets.values() for s in q.values())
+        return (not self.disagreements and all(s.cases > 0 for q in self.sets.values() for s in q.values())
+                and all(self.candidates.get(k, 0) > 0 for k in self.scenes))
 
     def _header(self) -> list[str]:
         return [
@@ -80,7 +83,7 @@ class ParityReport:
             lines += [f"Produced by `{command}` (run from the repository root).", ""]
         lines += [f"- {h}" for h in self._header()]
         for metric, stats in self.sets.items():
-            lines += ["", f"## {metric}: {NAVSIM_VERSIONS[metric]}", "",
+            lines += ["", f"## {metric}: {NAVSIM_VERSIONS[self.metrics.get(metric, metric)]}", "",
                       f"{self.scenes[metric]} scenes, {self.candidates[metric]} candidates, "
                       f"`{self.directories[metric]}`", "",
                       "| quantity | tolerance | cases | agreements | largest diff |", "|---|---|---|---|---|"]
@@ -98,7 +101,7 @@ class ParityReport:
     def to_text(self) -> str:
         lines = ["PDM score parity with the official NAVSIM results"] + self._header()
         for metric, stats in self.sets.items():
-            lines += ["", f"{metric}: {NAVSIM_VERSIONS[metric]} - {self.scenes[metric]} scenes, "
+            lines += ["", f"{metric}: {NAVSIM_VERSIONS[self.metrics.get(metric, metric)]} - {self.scenes[metric]} scenes, "
                       f"{self.candidates[metric]} candidates ({self.directories[metric]})"]
             lines.append(f"  {'quantity':<34}{'tol':>8}{'cases':>8}{'agree':>8}  largest diff")
             for name, s in stats.items():
@@ -285,6 +288,25 @@ def _compare_v2(chk: _Checker, g: GoldenScene, r: ScoreResult) -> None:
             chk("history_comfort.ok", bool(d.history_comfort.ok[check][row]), bool(hc["ok"][check]), EXACT)
 
 
+def golden_reference_knots(g: GoldenScene) -> np.ndarray:
+    """(51, 11) reference knots as the official run that made a v1.1 golden file held them.
+
+    Only the poses change the scores; the other columns reproduce the informational `input_states`. In
+    ``pdms-v1.1`` knot 0 is the ego pose and the harness used the initial ego state there, with the file's
+    informational ``vx`` / ``ax`` at the other knots (README `reference_trajectory`). Where knot 0 is off the
+    ego pose (``pdms-v1.1-knot0``), the knots were a real cache's: poses with zero velocity and acceleration.
+    """
+    c = g.cache
+    knots = np.zeros((len(c.pdm_closed_trajectory), c.ego_state.shape[0]))
+    knots[:, :3] = c.pdm_closed_trajectory
+    if np.array_equal(c.pdm_closed_trajectory[0], c.ego_state[:3]):
+        rt = g.raw["inputs"]["reference_trajectory"]
+        knots[:, StateIndex.VELOCITY_X] = rt["vx"]
+        knots[:, StateIndex.ACCELERATION_X] = rt["ax"]
+        knots[0] = c.ego_state
+    return knots
+
+
 def run_parity(*golden_dirs: str | Path, use_golden_states: bool = False) -> ParityReport:
     """Score every scene of one or more golden directories and compare with the official values."""
     if not golden_dirs:
@@ -293,11 +315,14 @@ def run_parity(*golden_dirs: str | Path, use_golden_states: bool = False) -> Par
     for directory in golden_dirs:
         scenes = load_golden_dir(directory)
         for g in scenes:
-            chk = _Checker(report, g.metric)
+            name = Path(directory).name
+            label = g.metric if name == g.metric else f"{g.metric} ({name})"
+            report.metrics[label] = g.metric
+            chk = _Checker(report, label)
             chk.scene = g.scene_id
-            report.directories.setdefault(g.metric, str(directory))
-            report.scenes[g.metric] = report.scenes.get(g.metric, 0) + 1
-            report.candidates[g.metric] = report.candidates.get(g.metric, 0) + len(g.names)
+            report.directories.setdefault(label, str(directory))
+            report.scenes[label] = report.scenes.get(label, 0) + 1
+            report.candidates[label] = report.candidates.get(label, 0) + len(g.names)
             r = _score(g, use_golden_states)
             if g.metric == METRIC_V1:
                 inputs = None
@@ -305,15 +330,96 @@ def run_parity(*golden_dirs: str | Path, use_golden_states: bool = False) -> Par
                     from scoring.trajectory import candidate_input_states, reference_input_states
 
                     c = g.cache
-                    rt = g.raw["inputs"]["reference_trajectory"]  # informational vx / ax fill columns 3 / 5
-                    ref_in = reference_input_states(c.ego_state, c.t0_us, c.pdm_closed_trajectory,
-                                                    velocity_x=np.asarray(rt["vx"]),
-                                                    acceleration_x=np.asarray(rt["ax"]))
+                    ref_in = reference_input_states(c.t0_us, golden_reference_knots(g))
                     inputs = np.concatenate([ref_in[None],
                                              candidate_input_states(c.ego_state, c.t0_us, g.candidate_array())])
                 _compare_v1(chk, g, r, inputs)
             else:
                 _compare_v2(chk, g, r)
+    return report
+
+
+CACHE_SET = "pdms-v1.1 (NAVSIM cache)"
+CSV_PREFIX = "scores_"
+
+
+def _official_csv_names(csv_paths, names: list[str]) -> dict[str, Path]:
+    """candidate name -> official CSV: `NAME=PATH`, a `scores_<NAME>.csv` file, or the only candidate."""
+    out: dict[str, Path] = {}
+    for item in csv_paths:
+        text = str(item)
+        if "=" in text and text.split("=", 1)[0] in names:
+            name, path = text.split("=", 1)
+        else:
+            path = text
+            stem = Path(path).stem
+            name = stem[len(CSV_PREFIX):] if stem.startswith(CSV_PREFIX) else None
+            if name not in names:
+                if len(names) != 1:
+                    raise ValueError(f"official CSV {path}: cannot tell which candidate it scores; name it "
+                                     f"scores_<NAME>.csv or pass NAME={path}, with NAME one of {names}")
+                name = names[0]
+        if name in out:
+            raise ValueError(f"two official CSVs for candidate {name!r}: {out[name]} and {path}")
+        out[name] = Path(path)
+    return out
+
+
+def run_cache_parity(cache_dir: str | Path, plans: str | Path, official_csvs, report: ParityReport | None = None
+                     ) -> ParityReport:
+    """Score a NAVSIM v1.1 metric cache folder (read with the restricted importer, nothing written) with the
+    plans file's candidates and compare with official `run_pdm_score` CSVs: sub-scores exactly, EP / PDMS 1e-6."""
+    from navsim_import.convert import convert_metric_cache
+    from navsim_import.importer import find_cache_files
+    from navsim_import.unpickler import read_cache_file
+    from scoring.official_csv import read_official_csv
+    from scoring.split_scoring import load_trajectory_file
+
+    report = report if report is not None else ParityReport()
+    table = load_trajectory_file(plans)
+    with np.load(plans, allow_pickle=False) as z:
+        n = next(iter(table.values())).shape[0] if table else 0
+        names = [str(x) for x in z["names"]] if "names" in z.files else [str(i) for i in range(n)]
+    if len(names) != n:
+        raise ValueError(f"{plans}: {len(names)} names for {n} candidates per token")
+    csvs = {name: read_official_csv(path) for name, path in _official_csv_names(official_csvs, names).items()}
+    for name, off in csvs.items():
+        if off.metric != METRIC_V1:
+            raise ValueError(f"official CSV for {name!r} is {off.metric}; NAVSIM cache parity is v1.1 only")
+    files, _ = find_cache_files(cache_dir)
+    by_token = {f.parts[-2]: f for f in files}
+    report.metrics[CACHE_SET] = METRIC_V1
+    report.directories[CACHE_SET] = str(cache_dir)
+    chk = _Checker(report, CACHE_SET)
+    tokens = sorted({t for off in csvs.values() for t in off.scores}, key=lambda t: (t not in table, t))
+    for token in tokens:
+        chk.scene = token
+        try:
+            if token not in table:
+                raise ValueError(f"token is not in {plans}")
+            if token not in by_token:
+                raise FileNotFoundError(f"no metric cache file for this token under {cache_dir}")
+            cache = convert_metric_cache(read_cache_file(by_token[token]))
+            r = score_candidates(cache, table[token], METRIC_V1)
+        except (ValueError, FileNotFoundError) as e:
+            chk.cand = "<scene>"
+            chk("scored", str(e), "scored", EXACT)
+            continue
+        chk.cand = "<scene>"
+        chk("scored", "scored", "scored", EXACT)
+        report.scenes[CACHE_SET] = report.scenes.get(CACHE_SET, 0) + 1
+        for i, name in enumerate(names):
+            if name not in csvs or token not in csvs[name].scores:
+                continue
+            report.candidates[CACHE_SET] = report.candidates.get(CACHE_SET, 0) + 1
+            exp = csvs[name].scores[token]
+            chk.cand = name
+            for k in ("NC", "DAC", "DDC", "TTC", "C"):
+                chk(k, float(r.subscores[k][i]), exp[k], EXACT)
+            chk("EP", r.subscores["EP"][i], exp["EP"], 1e-6)
+            chk("PDMS", r.score[i], exp["PDMS"], 1e-6)
+    report.scenes.setdefault(CACHE_SET, 0)
+    report.candidates.setdefault(CACHE_SET, 0)
     return report
 
 

@@ -44,23 +44,13 @@ def _candidates(n: int, seed: int = 0) -> np.ndarray:
     return cands.astype(np.float32).astype(np.float64)
 
 
-# Continuous values may differ in the last bits: BLAS products over batches of different sizes are not
-# bit-reproducible (blocking / alignment), so "independent of the other candidates" is checked to 1e-9;
-# discrete outcomes must be identical.
-CONTINUOUS = {"EP", "EC"}
-CONTINUOUS_TOLERANCE = 1e-9
-
-
 def _assert_same(batch, alone, i):
     for k, v in batch.subscores.items():
         a, b = v[i], alone.subscores[k][0]
-        if k in CONTINUOUS:
-            assert (np.isnan(a) and np.isnan(b)) or abs(a - b) <= CONTINUOUS_TOLERANCE, (k, a, b)
-        else:
-            assert (a == b) or (np.isnan(a) and np.isnan(b)), (k, a, b)
-    for name in ("score", "progress_m", "ep_max_progress_m"):
-        a, b = getattr(batch, name)[i], getattr(alone, name)[0]
-        assert abs(a - b) <= CONTINUOUS_TOLERANCE, (name, a, b)
+        assert (a == b) or (np.isnan(a) and np.isnan(b)), (k, a, b)
+    assert batch.score[i] == alone.score[0]
+    assert batch.progress_m[i] == alone.progress_m[0]
+    assert batch.ep_max_progress_m[i] == alone.ep_max_progress_m[0]
     assert batch.at_fault_collision_step[i] == alone.at_fault_collision_step[0]
     assert batch.ttc_violation_step[i] == alone.ttc_violation_step[0]
 

@@ -17,7 +17,7 @@ from navsim_import.unpickler import ALLOWED_GLOBALS, loads_cache_pickle, read_ca
 from scenes.metric_cache import cache_path
 from scenes.navsim_io import pickle_globals
 
-from conftest import copy_tree, fixture_dir
+from _cache_fixture import copy_tree, fixture_dir
 
 LOG, TOKEN = "synth_navtest_s123_00002", "11023861ca85e965"
 

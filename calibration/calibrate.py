@@ -35,7 +35,7 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
               per_channel: bool = False, eval_split: str | None = None, eval_samples: int = 64,
               n_candidates: int = 16, heads: str = "auto", threads: int = 2, seed: int = 0,
               report: str | os.PathLike | None = None, debug_layers: bool = False,
-              log: Callable[[str], None] = print) -> dict[str, Any]:
+              scene_filter: str | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown)."""
     from runtime.manifest import add_precision_variant, read_manifest
     from runtime.preprocess import Preprocessing
@@ -45,13 +45,14 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
     if heads not in ("auto", "int8", "fp32"):
         raise ValueError(f"heads {heads!r} is not auto, int8 or fp32")
     t_start = time.perf_counter()
-    tokens = split_scene_tokens(data_root, split)
+    tokens = split_scene_tokens(data_root, split, scene_filter=scene_filter)
     if eval_split is None or eval_split == split:
         calib_tok, eval_tok = split_tokens(tokens, samples, eval_samples, seed)
         eval_split = split
     else:
         calib_tok = pick_tokens(tokens, samples, seed)
-        eval_tok = pick_tokens(split_scene_tokens(data_root, eval_split), eval_samples, seed + 1)
+        eval_tok = pick_tokens(split_scene_tokens(data_root, eval_split, scene_filter=scene_filter), eval_samples,
+                               seed + 1)
     if not eval_tok:
         raise ValueError(f"no held-out scenes: split {split!r} has {len(tokens)} scenes, all used for calibration "
                          "(lower --samples or pass --eval-split)")

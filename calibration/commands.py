@@ -5,6 +5,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
+
 
 def _ints(text: str) -> list[int]:
     try:
@@ -27,6 +29,7 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
     p.add_argument("--eval-split", default=None,
                    help="held-out split for the accuracy report (default: other scenes of --split)")
     p.add_argument("--eval-samples", type=int, default=64, help="held-out scenes (default 64)")
+    p.add_argument("--scene-filter", default=DEFAULT_SPEC, help=SPEC_HELP + " (calibration and held-out splits)")
     p.add_argument("--candidates", type=int, default=16,
                    help="fixed candidate count per scene for the heads' calibration and the report (default 16)")
     p.add_argument("--heads", choices=("auto", "int8", "fp32"), default="auto",
@@ -47,7 +50,7 @@ def main_calibrate(args: argparse.Namespace) -> int:
     r = calibrate(args.onnx, args.data, args.split, method=args.method, samples=args.samples,
                   per_channel=args.per_channel, eval_split=args.eval_split, eval_samples=args.eval_samples,
                   n_candidates=args.candidates, heads=args.heads, threads=args.threads, seed=args.seed,
-                  report=args.report, debug_layers=args.debug_layers)
+                  report=args.report, debug_layers=args.debug_layers, scene_filter=args.scene_filter)
     if not r["accepted"]:
         print("drivever calibrate: no INT8 configuration met gate agreement >= 99 % and direction cosine >= 0.99",
               file=sys.stderr)

@@ -24,11 +24,15 @@ class SceneSample:
     cache_path: Path | None  # the scene's metric cache, None when missing
 
 
-def split_scene_tokens(data_root: str | os.PathLike, split: str, frame_interval: int = 1) -> list[str]:
+def split_scene_tokens(data_root: str | os.PathLike, split: str, frame_interval: int = 1,
+                       scene_filter: str | None = None) -> list[str]:
+    """The split's scene tokens that pass `scene_filter` (a `--scene-filter` spec, scenes.scene_filters)."""
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
+    from scenes.scene_filters import resolve_scene_filter
 
-    return SceneLoader(data_root, split, SceneFilter(frame_interval=frame_interval)).tokens
+    kept = resolve_scene_filter(data_root, split, scene_filter).tokens
+    return SceneLoader(data_root, split, SceneFilter(frame_interval=frame_interval, tokens=kept)).tokens
 
 
 def load_samples(data_root: str | os.PathLike, split: str, camera_order, tokens=None,

@@ -4,6 +4,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
 
 from scoring.config import METRICS
 
@@ -30,6 +31,7 @@ class DatasetConfig:
     direction_eps: float = 1e-6  # ||tau_gt - tau|| below this leaves u_gt undefined (masked out)
     frame_interval: int = 1  # scenes start every this many frames (NAVSIM navtrain: 1); 0 = non-overlapping
     exclude_same_log: bool = True  # also never retrieve primitives of the scene's own log (near-copies at interval 1)
+    scene_filter_file: str = ""  # scene-filter JSON whose kept scenes are built ("" = every scene; scenes.scene_filters)
 
     def __post_init__(self) -> None:
         for name in ("n_candidates", "n_half", "state_clusters", "kmeans_n_init"):
@@ -52,6 +54,8 @@ class DatasetConfig:
             raise ValueError(f"frame_interval must be an integer >= 0 (0 = non-overlapping), got {self.frame_interval!r}")
         if not isinstance(self.exclude_same_log, bool):
             raise ValueError(f"exclude_same_log must be a bool, got {self.exclude_same_log!r}")
+        if not isinstance(self.scene_filter_file, str):
+            raise ValueError(f"scene_filter_file must be a path string ('' = every scene), got {self.scene_filter_file!r}")
         if not self.direction_eps > 0:
             raise ValueError(f"direction_eps must be > 0, got {self.direction_eps!r}")
 
@@ -65,7 +69,8 @@ class DatasetConfig:
         from scenes.dataclasses import SceneFilter
 
         return SceneFilter(frame_interval=self.frame_interval or None,
-                           log_names=tuple(log_names) if log_names is not None else None)
+                           log_names=tuple(log_names) if log_names is not None else None,
+                           tokens=_filter_tokens(self.scene_filter_file) if self.scene_filter_file else None)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,7 +86,14 @@ class DatasetConfig:
     def library_dict(self) -> dict:
         """The fields the primitive library depends on."""
         return {k: getattr(self, k) for k in ("state_clusters", "primitives_per_cluster", "kmeans_n_init", "seed",
-                                              "frame_interval")}
+                                              "frame_interval", "scene_filter_file")}
+
+
+@lru_cache(maxsize=4)
+def _filter_tokens(path: str) -> tuple[str, ...]:
+    from scenes.scene_filters import read_scene_filter
+
+    return tuple(read_scene_filter(path)["tokens"])
 
 
 def fingerprint(obj) -> str:

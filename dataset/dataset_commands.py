@@ -9,6 +9,7 @@ from pathlib import Path
 
 from dataset.config import DatasetConfig
 from drivever.argtypes import positive_int
+from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
 
 _D = DatasetConfig()
 
@@ -32,6 +33,7 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser
     p.add_argument("--include-same-log", dest="exclude_same_log", action="store_false",
                    help="also retrieve primitives from the scene's own log (by default they are excluded: with "
                         "overlapping scenes they are near-copies of the scene's human trajectory)")
+    p.add_argument("--scene-filter", default=DEFAULT_SPEC, help=SPEC_HELP)
     p.add_argument("--seed", type=int, default=_D.seed, help=f"random seed (default {_D.seed})")
     p.add_argument("--metric", default=_D.metric, choices=("pdms-v1.1", "epdms-v2"),
                    help=f"scorer metric (default {_D.metric})")
@@ -63,9 +65,17 @@ def add_stats_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def _config(args) -> DatasetConfig:
+    scene_filter = ""
+    if args.data is not None and args.split is not None:
+        from scenes.scene_filters import resolve_scene_filter
+
+        resolved = resolve_scene_filter(args.data, args.split, args.scene_filter)
+        print(resolved.describe())
+        scene_filter = str(resolved.path.resolve()) if resolved.path is not None else ""
     return DatasetConfig(n_candidates=args.n_candidates, n_half=args.n_half, state_clusters=args.state_clusters,
                          primitives_per_cluster=args.primitives_per_cluster, seed=args.seed, metric=args.metric,
-                         frame_interval=args.frame_interval, exclude_same_log=args.exclude_same_log)
+                         frame_interval=args.frame_interval, exclude_same_log=args.exclude_same_log,
+                         scene_filter_file=scene_filter)
 
 
 def main_dataset(args: argparse.Namespace) -> int:

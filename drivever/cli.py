@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 
 from drivever.argtypes import positive_int
+from scenes.scene_filters import DEFAULT_SPEC, RULE_NAMES, SPEC_HELP
+from scoring.scene_filter import ChallengingRule
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -42,6 +44,8 @@ def cmd_world(args: argparse.Namespace) -> int:
         if k != "logs":
             print(f"{k}: {v}")
     print(f"wrote {out} (per-log details)")
+    if not args.no_scene_filter:
+        print(f"wrote {write_challenging_filter(Path(args.out), args.split, args.workers, not args.quiet)}")
     return 0
 
 
@@ -57,7 +61,32 @@ def cmd_score(args: argparse.Namespace) -> int:
     from scoring.split_scoring import score_split_command
 
     return score_split_command(args.data, args.split, args.trajectories, args.metric, args.out,
-                               workers=args.workers, progress=not args.quiet, frame_interval=args.frame_interval)
+                               workers=args.workers, progress=not args.quiet, frame_interval=args.frame_interval,
+                               scene_filter=args.scene_filter)
+
+
+def cmd_scene_filter(args: argparse.Namespace) -> int:
+    from scenes.scene_filters import filter_path, write_scene_filter
+    from scoring.scene_filter import compute_scene_filter, format_keep_table, make_rule
+
+    rule = make_rule(args.rule, cv_max=args.cv_max, human_min=args.human_min)
+    document = compute_scene_filter(args.data, args.split, rule, workers=args.workers, progress=not args.quiet)
+    out = args.out or filter_path(args.data, args.split, rule.name)
+    write_scene_filter(out, document)
+    print(format_keep_table(document))
+    print(f"wrote {out}")
+    return 0 if document["tokens"] else 1
+
+
+def write_challenging_filter(data_root: Path, split: str, workers: int, progress: bool) -> Path:
+    """The split's default `challenging` filter, as `drivever world` writes it after generating the split."""
+    from scenes.scene_filters import filter_path, write_scene_filter
+    from scoring.scene_filter import ChallengingRule, compute_scene_filter, format_keep_table
+
+    document = compute_scene_filter(data_root, split, ChallengingRule(), workers=workers, progress=progress)
+    out = write_scene_filter(filter_path(data_root, split, "challenging"), document)
+    print(format_keep_table(document))
+    return out
 
 
 def cmd_parity(args: argparse.Namespace) -> int:
@@ -91,6 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same bytes (default 0)")
     w.add_argument("--image-size", type=_image_size, default=(640, 360), help="camera image WxH (default 640x360)")
     w.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
+    w.add_argument("--no-scene-filter", action="store_true",
+                   help="do not write the split's challenging scene filter (scene_filters/SPLIT/challenging.json)")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_world)
 
@@ -114,9 +145,25 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", required=True, type=Path, help="CSV with one row per (token, candidate)")
     sc.add_argument("--frame-interval", type=positive_int, default=1,
                     help="a scene every K frames, as NAVSIM's scene filter (navtrain/navtest: 1, the default)")
+    sc.add_argument("--scene-filter", default=DEFAULT_SPEC, help=SPEC_HELP)
     sc.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
     sc.add_argument("--quiet", action="store_true", help="no progress bar")
     sc.set_defaults(func=cmd_score)
+
+    sf = sub.add_parser("scene-filter", help="keep a split's challenging scenes (NAVSIM-style filtered split): "
+                        "writes DATA/scene_filters/SPLIT/RULE.json")
+    sf.add_argument("--data", required=True, type=Path, help="data root with navsim_logs/ and metric_cache/")
+    sf.add_argument("--split", required=True, help="split name")
+    sf.add_argument("--rule", default="challenging", choices=RULE_NAMES,
+                    help="challenging: drop scenes constant velocity solves and scenes whose human fails")
+    sf.add_argument("--cv-max", type=float, default=ChallengingRule.cv_max,
+                    help=f"drop scenes where constant velocity reaches this PDMS (default {ChallengingRule.cv_max})")
+    sf.add_argument("--human-min", type=float, default=ChallengingRule.human_min,
+                    help=f"drop scenes where the human scores below this PDMS (default {ChallengingRule.human_min})")
+    sf.add_argument("--out", type=Path, default=None, help="filter file (default DATA/scene_filters/SPLIT/RULE.json)")
+    sf.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
+    sf.add_argument("--quiet", action="store_true", help="no progress bar")
+    sf.set_defaults(func=cmd_scene_filter)
 
     from dataset.dataset_commands import add_dataset_arguments, add_stats_arguments, main_dataset, main_dataset_stats
 

@@ -12,11 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
+from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
+
 
 def add_verify_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--onnx", required=True, type=Path, help="onnx_dir written by export/to_onnx.py")
     p.add_argument("--data", required=True, type=Path, help="data root with navsim_logs/ and sensor_blobs/")
     p.add_argument("--split", required=True, help="split name")
+    p.add_argument("--scene-filter", default=DEFAULT_SPEC, help=SPEC_HELP)
     p.add_argument("--plans", required=True, type=Path,
                    help="an .npz with `tokens` (S,) and `trajectories` (S, N, 8, 3), as `drivever score` reads")
     p.add_argument("--out", required=True, type=Path, help="refined plans .npz (same format, plus confidence/refined)")
@@ -96,12 +99,19 @@ def write_npz(path: Path, **arrays) -> None:
 
 def main_verify(args: argparse.Namespace) -> int:
     from runtime import Verifier
+    from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
+    from scenes.scene_filters import resolve_scene_filter
 
     tokens, trajectories = read_plans(args.plans)
     verifier = Verifier(args.onnx, precision=args.precision, threads=args.threads, threshold=args.threshold,
                         alpha=args.alpha, providers=args.providers)
-    loader = SceneLoader(args.data, args.split)
+    scenes = resolve_scene_filter(args.data, args.split, args.scene_filter)
+    print(scenes.describe())
+    if scenes.tokens is not None:  # plans of scenes the filter drops are not verified
+        keep = np.isin(tokens, np.asarray(scenes.tokens))
+        tokens, trajectories = tokens[keep], trajectories[keep]
+    loader = SceneLoader(args.data, args.split, SceneFilter(frame_interval=1, tokens=scenes.tokens))
     unknown = [t for t in tokens if t not in set(loader.tokens)]
     if unknown:
         raise ValueError(f"{len(unknown)} plan tokens are not scenes of split {args.split!r}, e.g. {unknown[:3]}")

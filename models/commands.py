@@ -17,6 +17,7 @@ import numpy as np
 from drivever.argtypes import positive_int
 from models.config import PRESETS
 from models.const import REFINE_TARGETS
+from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP, resolve_scene_filter
 
 # Fields that must agree between the cached tokens' encoder and the DriveVer config (the tokens' shape and
 # the encoder weights' shapes); the encoder's init-only values (layerscale_init, vit_ln_eps) are taken from it.
@@ -60,6 +61,7 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--val-fraction", type=_fraction, default=0.0,
                    help="hold out this fraction of the logs for per-epoch ADE/FDE (default 0: train on all)")
     p.add_argument("--frame-interval", type=positive_int, default=1, help="a scene every K frames (default 1)")
+    p.add_argument("--scene-filter", default=DEFAULT_SPEC, help=SPEC_HELP)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR/last.pt")
     p.add_argument("--stop-after", type=positive_int, default=None, help="run at most this many epochs now")
@@ -84,9 +86,11 @@ def main_train_planner(args: argparse.Namespace) -> int:
                          model=replace(pc.model, layerscale_init=MINI_DRIVOR_LAYERSCALE))
         images = pc.kind == "mini-drivor"
         t0 = time.time()
+        scenes = resolve_scene_filter(args.data, args.split, args.scene_filter)
+        log(scenes.describe())
         data = load_planner_data(args.data, args.split, pc.model, with_images=images,
                                  with_bev=images and pc.bev_weight > 0, frame_interval=args.frame_interval,
-                                 progress=ctx.is_main and not args.quiet)
+                                 progress=ctx.is_main and not args.quiet, scene_tokens=scenes.tokens)
         is_val, val_logs = split_by_log(data.log_names, args.val_fraction, args.seed)
         train_data, val_data = data.subset(~is_val), (data.subset(is_val) if is_val.any() else None)
         log(f"{args.split}: {len(train_data)} training scenes, {0 if val_data is None else len(val_data)} held out "
@@ -127,6 +131,7 @@ def add_plan_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="PLANS.npz: tokens (S,), trajectories (S, 1, 8, 3)")
     p.add_argument("--batch-size", type=positive_int, default=16)
     p.add_argument("--frame-interval", type=positive_int, default=1, help="a scene every K frames (default 1)")
+    p.add_argument("--scene-filter", default=DEFAULT_SPEC, help=SPEC_HELP)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -136,8 +141,10 @@ def main_plan(args: argparse.Namespace) -> int:
     from models.planners import plan_split, write_plans
 
     t0 = time.time()
+    scenes = resolve_scene_filter(args.data, args.split, args.scene_filter)
+    print(scenes.describe())
     tokens, traj = plan_split(args.planner, args.data, args.split, args.batch_size, args.frame_interval,
-                              args.device, progress=not args.quiet)
+                              args.device, progress=not args.quiet, scene_tokens=scenes.tokens)
     write_plans(args.out, tokens, traj)
     print(f"wrote {args.out}: {len(tokens)} scenes of {args.split} planned by {args.planner} in "
           f"{time.time() - t0:.1f} s")

@@ -154,6 +154,10 @@ class SceneLoader:
     def log_name(self, token: str) -> str:
         return self._window(token)[0]
 
+    def scene_name(self, token: str) -> str:
+        """The current frame's `scene_name` (our world writes its scenario label there)."""
+        return str(self._window(token)[1][self.scene_filter.num_history_frames - 1].get("scene_name", ""))
+
     def get_scene(self, token: str, camera_names=()) -> Scene:
         """The scene's frames; images loaded only for `camera_names` of the current frame."""
         log_name, window = self._window(token)

@@ -123,23 +123,26 @@ def _score_log(job: _Job) -> list[dict]:
 
 
 def score_split(data_root: str | os.PathLike, split: str, trajectories: str, metric: str = "pdms",
-                workers: int = 1, progress: bool = True, frame_interval: int = 1) -> list[dict]:
+                workers: int = 1, progress: bool = True, frame_interval: int = 1,
+                scene_tokens: tuple[str, ...] | None = None) -> list[dict]:
     """One row per (token, candidate) for every scene of the split (windows every `frame_interval` frames,
-    as navtrain/navtest cut them) that has a metric cache."""
+    as navtrain/navtest cut them) that has a metric cache; only `scene_tokens` if given (a scene filter's)."""
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
 
     if metric not in METRIC_NAMES:
         raise ValueError(f"metric {metric!r} is not one of {tuple(METRIC_NAMES)}")
     loader = SceneLoader(data_root, split, SceneFilter(frame_interval=frame_interval))
+    kept = set(loader.tokens) if scene_tokens is None else set(scene_tokens)
     if trajectories in BUILTIN_AGENTS:
         agent, table = trajectories, None
-        tokens = loader.tokens
+        tokens = [t for t in loader.tokens if t in kept]
     else:
         agent, table = None, load_trajectory_file(trajectories)
         unknown = sorted(set(table) - set(loader.tokens))
         if unknown:
             raise ValueError(f"{len(unknown)} tokens of {trajectories} are not scenes of {split}, e.g. {unknown[:3]}")
+        table = {t: v for t, v in table.items() if t in kept}  # plans of scenes the filter drops are not scored
         tokens = list(table)
     by_log: dict[str, list[str]] = defaultdict(list)
     for t in tokens:
@@ -206,8 +209,13 @@ def format_summary(summary: dict, metric: str) -> str:
 
 
 def score_split_command(data_root, split, trajectories, metric, out, workers=1, progress=True,
-                        frame_interval=1) -> int:
-    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval)
+                        frame_interval=1, scene_filter: str | None = None) -> int:
+    from scenes.scene_filters import resolve_scene_filter
+
+    resolved = resolve_scene_filter(data_root, split, scene_filter)
+    print(resolved.describe())
+    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval,
+                       scene_tokens=resolved.tokens)
     write_csv(rows, out)
     summary = summarise(rows)
     print(format_summary(summary, metric))

@@ -13,7 +13,7 @@ def test_help_lists_every_subcommand(capsys):
         main(["--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    for cmd in ("world", "show", "score", "parity", "dataset", "dataset-stats", "verify"):
+    for cmd in ("world", "show", "score", "parity", "dataset", "dataset-stats", "verify", "scene-filter"):
         assert cmd in out
 
 
@@ -43,7 +43,7 @@ def test_world_show_and_score(world, tmp_path, capsys):
     for metric in ("pdms", "epdms"):
         out = tmp_path / f"{metric}.csv"
         assert main(["score", "--data", str(world), "--split", "mini", "--trajectories", "human",
-                     "--metric", metric, "--out", str(out), "--quiet"]) == 0
+                     "--metric", metric, "--out", str(out), "--scene-filter", "all", "--quiet"]) == 0
         rows = list(csv.DictReader(open(out)))
         assert len(rows) == summary["num_scenes"] and all(r["error"] == "" for r in rows)
         assert all(0.0 <= float(r["score"]) <= 1.0 for r in rows)
@@ -56,11 +56,22 @@ def test_world_show_and_score(world, tmp_path, capsys):
                      for t, lg in zip(tokens, logs)])
     np.savez(tmp_path / "c.npz", tokens=np.array(tokens), trajectories=traj)
     assert main(["score", "--data", str(world), "--split", "mini", "--trajectories", str(tmp_path / "c.npz"),
-                 "--metric", "pdms", "--out", str(tmp_path / "c.csv"), "--quiet"]) == 0
+                 "--metric", "pdms", "--out", str(tmp_path / "c.csv"), "--scene-filter", "all", "--quiet"]) == 0
     rows2 = list(csv.DictReader(open(tmp_path / "c.csv")))
     assert len(rows2) == 2 * len(tokens)
     assert rows2[0]["score"] == rows2[1]["score"]
     assert "PDMS" in capsys.readouterr().out
+
+
+def test_world_writes_the_challenging_filter_that_score_uses_by_default(world, tmp_path):
+    doc = json.loads((world / "scene_filters" / "mini" / "challenging.json").read_text())
+    assert doc["rule"]["name"] == "challenging" and doc["split"] == "mini"
+    summary = json.loads((world / "world_summary_mini.json").read_text())
+    assert len(doc["scenes"]) == summary["num_scenes"]
+    out = tmp_path / "cv.csv"
+    assert main(["score", "--data", str(world), "--split", "mini", "--trajectories", "constant-velocity",
+                 "--out", str(out), "--quiet"]) == (0 if doc["tokens"] else 1)
+    assert [r["token"] for r in csv.DictReader(open(out))] == doc["tokens"]
 
 
 def test_score_rejects_unknown_tokens(world, tmp_path, capsys):

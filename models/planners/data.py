@@ -93,16 +93,19 @@ def split_by_log(log_names: list[str], val_fraction: float, seed: int = 0) -> tu
     return np.array([lg in set(val) for lg in log_names], dtype=bool), val
 
 
-def scene_loader(data_root: str | os.PathLike, split: str, frame_interval: int = 1):
+def scene_loader(data_root: str | os.PathLike, split: str, frame_interval: int = 1,
+                 scene_tokens: tuple[str, ...] | None = None):
+    """The split's scenes, a window every `frame_interval` frames, only `scene_tokens` if given (a scene filter)."""
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
 
-    return SceneLoader(data_root, split, SceneFilter(frame_interval=frame_interval))
+    return SceneLoader(data_root, split, SceneFilter(frame_interval=frame_interval, tokens=scene_tokens))
 
 
 def load_planner_data(data_root: str | os.PathLike, split: str, cfg: ModelConfig | None = None,
                       with_images: bool = False, with_bev: bool = False, frame_interval: int = 1,
-                      max_scenes: int | None = None, progress: bool = True) -> PlannerData:
+                      max_scenes: int | None = None, progress: bool = True,
+                      scene_tokens: tuple[str, ...] | None = None) -> PlannerData:
     """Every scene of the split (NAVSIM's filter, a scene every `frame_interval` frames) with its human future."""
     from tqdm import tqdm
 
@@ -110,7 +113,7 @@ def load_planner_data(data_root: str | os.PathLike, split: str, cfg: ModelConfig
 
     if (with_images or with_bev) and cfg is None:
         raise ValueError("images and BEV targets need the model config")
-    loader = scene_loader(data_root, split, frame_interval)
+    loader = scene_loader(data_root, split, frame_interval, scene_tokens)
     tokens = loader.tokens[:max_scenes] if max_scenes else loader.tokens
     if not tokens:
         raise ValueError(f"split {split!r} under {data_root} has no scenes")

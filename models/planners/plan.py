@@ -15,7 +15,7 @@ from models.planners.nets import constant_velocity
 @torch.no_grad()
 def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: str, batch_size: int = 16,
                frame_interval: int = 1, device: str = "cpu", max_scenes: int | None = None,
-               progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+               progress: bool = True, scene_tokens: tuple[str, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(tokens (S,), trajectories (S, 1, 8, 3) float32) for a planner checkpoint or "constant-velocity"."""
     from tqdm import tqdm
 
@@ -23,7 +23,7 @@ def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: 
     model = None if builtin else load_planner(planner).model.to(device)
     if not builtin and not Path(planner).is_file():
         raise FileNotFoundError(f"planner checkpoint not found: {planner}")
-    loader = scene_loader(data_root, split, frame_interval)
+    loader = scene_loader(data_root, split, frame_interval, scene_tokens)
     tokens = loader.tokens[:max_scenes] if max_scenes else loader.tokens
     if not tokens:
         raise ValueError(f"split {split!r} under {data_root} has no scenes")

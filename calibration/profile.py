@@ -10,6 +10,7 @@ import json
 import os
 import platform
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,7 @@ def profile(onnx_dir, out_md, *, n_values=(1, 16, 64, 256), threads=(2,), rounds
             warmup: int | None = None, log=print) -> dict[str, Any]:
     """Measure every stage for every backend (FP32 ORT, INT8 ORT if listed, torch eager if `checkpoint`)."""
     from runtime.manifest import read_manifest
+    from runtime.preprocess import Preprocessing
 
     onnx_dir, out_md = Path(onnx_dir), Path(out_md)
     m = read_manifest(onnx_dir)
@@ -88,20 +90,14 @@ def profile(onnx_dir, out_md, *, n_values=(1, 16, 64, 256), threads=(2,), rounds
                                     **percentiles(times)}
                     log(f"  {key}: p50 {results[key]['p50']:.2f} ms ({len(times)} rounds)")
             if b != "torch":
-                from runtime.preprocess import Preprocessing
-
-                pre = Preprocessing.from_manifest(m)
                 for s, paths in jpegs.items():
-                    key = f"pre|{t}|preprocess@{s[0]}x{s[1]}|"
-                    if key not in results:
-                        times = time_calls(lambda: pre(paths), rounds, 3, max_seconds)
-                        results[key] = {"backend": "numpy/OpenCV", "threads": t, "stage": f"preprocess@{s[0]}x{s[1]}",
-                                        "n": None, "times_s": times, **percentiles(times)}
-                    key = f"pre|{t}|preprocess@{s[0]}x{s[1]} reduced-2 decode|"
-                    if s[0] >= 1280 and key not in results:
-                        times = time_calls(lambda: _reduced_preprocess(pre, paths, 2), rounds, 3, max_seconds)
-                        results[key] = {"backend": "numpy/OpenCV", "threads": t, "stage": key.split("|")[2],
-                                        "n": None, "times_s": times, **percentiles(times)}
+                    for mode in ("reduced", "full"):  # the JPEG decode modes of runtime.preprocess, side by side
+                        key = f"pre|{t}|preprocess@{s[0]}x{s[1]} {mode} decode|"
+                        if key not in results:
+                            pre = replace(Preprocessing.from_manifest(m), jpeg_decode=mode)
+                            times = time_calls(lambda: pre(paths), rounds, 3, max_seconds)
+                            results[key] = {"backend": "numpy/OpenCV", "threads": t, "stage": key.split("|")[2],
+                                            "n": None, "times_s": times, **percentiles(times)}
             del st
     info["load_average_after"] = list(os.getloadavg())
     report = {"onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "image_size": list(m.image_size),
@@ -117,18 +113,6 @@ def profile(onnx_dir, out_md, *, n_values=(1, 16, 64, 256), threads=(2,), rounds
     out_md.with_suffix(".json").write_text(json.dumps(report, indent=1))
     log(f"wrote {out_md}, {png.name} and {out_md.with_suffix('.json').name}: {report['verdict']['text']}")
     return report
-
-
-def _reduced_preprocess(pre, paths, factor: int):
-    """Decode at 1/factor (cv2.IMREAD_REDUCED_COLOR_*), then the usual resize + normalise (timing only)."""
-    import cv2
-
-    flag = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4}[factor]
-    out = []
-    for c in pre.camera_order:
-        img = cv2.imdecode(np.fromfile(paths[c], np.uint8), flag)
-        out.append(pre.image(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)))
-    return np.stack(out)
 
 
 def _get(report, backend, threads, stage, n=None):

@@ -43,7 +43,7 @@ from runtime.manifest import (
     sha256_file,
     write_manifest,
 )
-from runtime.preprocess import DEFAULT_INTERPOLATION, Preprocessing
+from runtime.preprocess import DEFAULT_INTERPOLATION, DEFAULT_JPEG_DECODE, Preprocessing
 
 OPSET = 20  # torchlib's ops are written for 18; 20 keeps SDPA as MatMul/Softmax, which the INT8 pipeline needs
 EXAMPLE_N = 64  # candidates in the traced example: >= 2 so the axis stays symbolic (0/1 specialisation)
@@ -128,11 +128,43 @@ def export_onnx(checkpoint: str | os.PathLike, out_dir: str | os.PathLike, profi
                         check_encoder=check_encoder, source=source, realtime_budget_ms=realtime_budget_ms, log=log)
 
 
+def export_random(out_dir: str | os.PathLike, profile: str, seed: int = 0, *, threshold: float | None = None,
+                  alpha: float | None = None, check_encoder: bool = True, realtime_budget_ms: float | None = None,
+                  log: Callable[[str], None] = print) -> dict[str, Any]:
+    """A complete onnx_dir of `profile` with seeded random weights, so `drivever profile` can be run on a target
+    machine before any training; the manifest says `trained: false` and the Verifier warns when it loads one.
+
+    The weights are "lively" (models.verifier.liven_random_weights: LayerScale 1, visible scene registers,
+    non-zero LoRA-B) so the scene tokens depend on the image, as a trained model's do; latency does not depend on
+    the values.
+    """
+    model = random_weights_model(profile, seed)
+    log(f"random weights (seed {seed}) for profile {profile!r}: untrained, for profiling only")
+    source = {"random_weights": True, "seed": seed}
+    return export_model(model, out_dir, profile, threshold=threshold, alpha=alpha, check_encoder=check_encoder,
+                        source=source, realtime_budget_ms=realtime_budget_ms, trained=False, log=log)
+
+
+def random_weights_model(profile: str, seed: int = 0) -> DriveVer:
+    """The profile preset's architecture with seeded "lively" random weights (same seed, same weights)."""
+    from models.verifier import liven_random_weights
+
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}, expected one of {sorted(PROFILES)}")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    torch.manual_seed(seed)
+    return liven_random_weights(DriveVer(PRESETS[PROFILES[profile].preset]()).eval())
+
+
 def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | None = None, *,
                  threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
                  images: np.ndarray | None = None, source: dict | None = None,
-                 realtime_budget_ms: float | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check."""
+                 realtime_budget_ms: float | None = None, trained: bool = True,
+                 log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check.
+
+    `trained=False` marks the manifest as untrained (random weights: latency profiling only)."""
     threshold = DEFAULT_THRESHOLD if threshold is None else check_threshold(threshold)
     budget = DEFAULT_REALTIME_BUDGET_MS if realtime_budget_ms is None else float(realtime_budget_ms)
     if not (math.isfinite(budget) and budget > 0):
@@ -151,6 +183,7 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
         onnx.checker.check_model(str(out_dir / FILES[g]), full_check=True)
     manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source)
     manifest["realtime_budget_ms"] = budget  # read by `drivever profile` for its verdict
+    manifest["trained"] = bool(trained)  # False: random weights; runtime.Verifier warns on load
     if original_size != tuple(cfg.image_size):
         manifest["image_size_override"] = {"from": list(original_size), "to": list(cfg.image_size),
                                            "pos_embed": "bicubic, antialiased"}
@@ -241,7 +274,9 @@ def build_manifest(model: DriveVer, out_dir: Path, profile: str, threshold: floa
         "image_size": base["image_size"],
         "camera_order": base["camera_order"],
         "normalization": {"scale": 1.0 / 255.0, "mean": list(IMAGE_MEAN), "std": list(IMAGE_STD)},
-        "preprocessing": {"decode": "cv2.imdecode IMREAD_COLOR, BGR -> RGB", "resize": "cv2.resize of the uint8 image",
+        "preprocessing": {"decode": "cv2.imdecode, BGR -> RGB; JPEG files at the largest DCT reduction "
+                                    "(IMREAD_REDUCED_COLOR_2/4/8) that covers image_size when jpeg_decode is reduced",
+                          "jpeg_decode": DEFAULT_JPEG_DECODE, "resize": "cv2.resize of the uint8 image",
                           "interpolation": DEFAULT_INTERPOLATION, "layout": "(cameras, 3, H, W) float32"},
         "threshold": threshold,
         "alpha": alpha,

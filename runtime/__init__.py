@@ -7,6 +7,6 @@
 """
 from runtime.navsim import VerifiedAgent
 from runtime.preprocess import Preprocessing, read_rgb
-from runtime.verifier import RefineResult, Verifier
+from runtime.verifier import RefineResult, UntrainedModelWarning, Verifier
 
-__all__ = ["Preprocessing", "RefineResult", "VerifiedAgent", "Verifier", "read_rgb"]
+__all__ = ["Preprocessing", "RefineResult", "UntrainedModelWarning", "VerifiedAgent", "Verifier", "read_rgb"]

@@ -21,6 +21,7 @@ MANIFEST_FORMAT = "drivever-onnx/1"
 GRAPH_NAMES = ("encoder", "confidence", "refinement")
 REFINE_TARGETS = ("direction", "residual")  # "direction": tau + alpha * u; "residual": tau + r (no alpha)
 INTERPOLATIONS = ("INTER_AREA", "INTER_LINEAR")  # cv2.resize flags the preprocessing may name
+JPEG_DECODES = ("reduced", "full")  # preprocessing.jpeg_decode (runtime/preprocess.py); absent = "full" (older exports)
 
 _REQUIRED = (
     "format", "profile", "model_config", "image_size", "camera_order", "normalization", "preprocessing",
@@ -70,6 +71,7 @@ class Manifest:
     mean: tuple[float, float, float]  # applied after /255
     std: tuple[float, float, float]
     interpolation: str  # one of INTERPOLATIONS
+    jpeg_decode: str  # one of JPEG_DECODES
     threshold: float  # default p_th: refine when p > p_th
     alpha: float  # default step along u ("direction" models)
     refine_target: str  # one of REFINE_TARGETS
@@ -155,6 +157,9 @@ def read_manifest(onnx_dir: str | os.PathLike) -> Manifest:
     interp = raw["preprocessing"]["interpolation"]
     if interp not in INTERPOLATIONS:
         raise ValueError(f"{where}: preprocessing.interpolation {interp!r} is not one of {INTERPOLATIONS}")
+    jpeg_decode = raw["preprocessing"].get("jpeg_decode", "full")
+    if jpeg_decode not in JPEG_DECODES:
+        raise ValueError(f"{where}: preprocessing.jpeg_decode {jpeg_decode!r} is not one of {JPEG_DECODES}")
     threshold, alpha = float(raw["threshold"]), float(raw["alpha"])
     check_threshold(threshold, f"{where}: threshold")
     check_alpha(alpha, f"{where}: alpha")
@@ -188,7 +193,7 @@ def read_manifest(onnx_dir: str | os.PathLike) -> Manifest:
 
     m = Manifest(
         path=path, image_size=(int(image_size[0]), int(image_size[1])), camera_order=cams, mean=mean, std=std,
-        interpolation=interp, threshold=threshold, alpha=alpha, refine_target=raw["refine_target"],
+        interpolation=interp, jpeg_decode=jpeg_decode, threshold=threshold, alpha=alpha, refine_target=raw["refine_target"],
         n_poses=contract["n_poses"], pose_dim=contract["pose_dim"], status_dim=contract["status_dim"],
         n_commands=contract["n_commands"], n_scene_tokens=contract["n_scene_tokens"],
         token_dim=contract["token_dim"], graphs=graphs, raw=raw,

@@ -6,6 +6,13 @@ averages like PIL's antialiased resize, which DrivoR used when shrinking 1920x10
 ImageNet mean/std, HWC -> CHW, cameras stacked in the manifest's order. A torch pipeline that needs these
 tensors should call `Preprocessing.__call__` and wrap the result (`torch.from_numpy`), not re-implement it:
 torch's resize kernels do not reproduce cv2's.
+
+JPEG decode (`jpeg_decode`, recorded in the manifest's preprocessing): "reduced" decodes a JPEG file in the DCT
+domain at 1/2, 1/4 or 1/8 of its size (`cv2.IMREAD_REDUCED_COLOR_*`, libjpeg's scaled IDCT), taking the largest
+reduction whose output still covers the model's (H, W), and then resizes as above; a 1920x1080 NAVSIM frame for a
+126x224 model input is decoded at 240x135, so the pixels the encoder never sees are never made. "full" decodes
+every pixel first (the behaviour of onnx_dirs exported before the key existed). Arrays and non-JPEG files are
+always taken at full size.
 """
 from __future__ import annotations
 
@@ -17,26 +24,89 @@ from typing import Mapping, Union
 import cv2
 import numpy as np
 
-from runtime.manifest import INTERPOLATIONS
+from runtime.manifest import INTERPOLATIONS, JPEG_DECODES
 
 DEFAULT_INTERPOLATION = "INTER_AREA"
+DEFAULT_JPEG_DECODE = "reduced"
 MIN_SOURCE_SIDE = 16  # [px] smaller decoded images are rejected as broken input
 _CV2_FLAGS = {"INTER_AREA": cv2.INTER_AREA, "INTER_LINEAR": cv2.INTER_LINEAR}
+_REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+                  8: cv2.IMREAD_REDUCED_COLOR_8}
+# JPEG start-of-frame markers (C0..CF except DHT C4, JPG C8, DAC CC): they carry the image height and width
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 assert set(_CV2_FLAGS) == set(INTERPOLATIONS)
 
 ImageLike = Union[np.ndarray, str, os.PathLike]
 
 
+def jpeg_size(data: np.ndarray | bytes) -> tuple[int, int] | None:
+    """(W, H) from a JPEG's start-of-frame header, or None when the bytes are not a JPEG with one."""
+    b = memoryview(data).cast("B") if isinstance(data, np.ndarray) else memoryview(data)
+    n = len(b)
+    if n < 4 or b[0] != 0xFF or b[1] != 0xD8:
+        return None
+    i = 2
+    while i + 4 <= n:
+        if b[i] != 0xFF:
+            return None  # not at a marker: corrupt header
+        marker = b[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:  # markers without a length
+            i += 2
+            continue
+        length = (b[i + 2] << 8) | b[i + 3]
+        if marker in _SOF_MARKERS:
+            if i + 9 > n:
+                return None
+            h, w = (b[i + 5] << 8) | b[i + 6], (b[i + 7] << 8) | b[i + 8]
+            return (w, h) if w and h else None
+        if marker in (0xDA, 0xD9) or length < 2:  # scan data or end of image before any frame header
+            return None
+        i += 2 + length
+    return None
+
+
+def reduction_factor(source_wh: tuple[int, int], target_hw: tuple[int, int]) -> int:
+    """Largest r in (8, 4, 2, 1) whose DCT-scaled decode (ceil(W / r), ceil(H / r)) still covers target (H, W)."""
+    w, h = source_wh
+    th, tw = target_hw
+    for r in (8, 4, 2):
+        if -(-w // r) >= tw and -(-h // r) >= th:
+            return r
+    return 1
+
+
 def read_rgb(path: str | os.PathLike, what: str = "image") -> np.ndarray:
-    """Decode an image file (JPEG, PNG, ...) into (H, W, 3) uint8 RGB."""
+    """Decode an image file (JPEG, PNG, ...) into (H, W, 3) uint8 RGB, every pixel."""
+    return decode_rgb(path, what)[0]
+
+
+def decode_rgb(path: str | os.PathLike, what: str = "image", target_hw: tuple[int, int] | None = None
+               ) -> tuple[np.ndarray, tuple[int, int]]:
+    """Decode an image file -> ((h, w, 3) uint8 RGB, (W, H) of the full image).
+
+    With `target_hw` (H, W) a JPEG is decoded at the largest DCT reduction that still covers it (module
+    docstring); without it, and for other formats, at full size.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{what}: image file not found: {path}")
     data = np.fromfile(path, dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None  # IMREAD_COLOR: always 3 channels
+    size = jpeg_size(data) if target_hw is not None and data.size else None
+    r = reduction_factor(size, target_hw) if size is not None else 1
+    img = cv2.imdecode(data, _REDUCED_FLAGS[r]) if r > 1 else None
+    if img is not None and (img.shape[0] < target_hw[0] or img.shape[1] < target_hw[1]):
+        img = None  # EXIF orientation swapped the axes and the reduced image no longer covers: decode in full
     if img is None:
-        raise ValueError(f"{what}: cannot decode {path} as an image (corrupt, empty or not an image file)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None  # IMREAD_COLOR: always 3 channels
+        if img is None:
+            raise ValueError(f"{what}: cannot decode {path} as an image (corrupt, empty or not an image file)")
+        size = (img.shape[1], img.shape[0])
+    elif (img.shape[1] >= img.shape[0]) != (size[0] >= size[1]):
+        size = (size[1], size[0])  # rotated by its EXIF orientation, as cv2 decodes it
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), size
 
 
 @dataclass(frozen=True)
@@ -48,11 +118,14 @@ class Preprocessing:
     mean: tuple[float, float, float]  # after /255
     std: tuple[float, float, float]
     interpolation: str = DEFAULT_INTERPOLATION  # a cv2.resize flag name, one of INTERPOLATIONS
-    source_size: tuple[int, int] | None = None  # (W, H) [px] every decoded image must have; None: any size
+    source_size: tuple[int, int] | None = None  # (W, H) [px] every camera image must have; None: any size
+    jpeg_decode: str = DEFAULT_JPEG_DECODE  # one of JPEG_DECODES: "reduced" (DCT-domain downscale) or "full"
 
     def __post_init__(self) -> None:
         if self.interpolation not in _CV2_FLAGS:
             raise ValueError(f"interpolation {self.interpolation!r} is not one of {INTERPOLATIONS}")
+        if self.jpeg_decode not in JPEG_DECODES:
+            raise ValueError(f"jpeg_decode {self.jpeg_decode!r} is not one of {JPEG_DECODES}")
         if len(self.image_size) != 2 or min(self.image_size) < 1:
             raise ValueError(f"image_size must be (H, W) positive, got {self.image_size!r}")
         object.__setattr__(self, "image_size", tuple(int(v) for v in self.image_size))
@@ -67,26 +140,28 @@ class Preprocessing:
 
     @classmethod
     def from_manifest(cls, m, source_size: tuple[int, int] | None = None) -> "Preprocessing":
-        return cls(m.image_size, m.camera_order, m.mean, m.std, m.interpolation, source_size)
+        return cls(m.image_size, m.camera_order, m.mean, m.std, m.interpolation, source_size, m.jpeg_decode)
 
-    def load(self, image: ImageLike, camera: str) -> np.ndarray:
-        """A path or an array -> checked (H, W, 3) uint8 RGB."""
+    def load(self, image: ImageLike, camera: str) -> tuple[np.ndarray, tuple[int, int]]:
+        """A path or an array -> (checked (h, w, 3) uint8 RGB, (W, H) of the camera image before any reduction)."""
         what = f"images[{camera!r}]"
         if isinstance(image, (str, os.PathLike)):
-            image = read_rgb(image, what)
+            target = self.image_size if self.jpeg_decode == "reduced" else None
+            image, (w, h) = decode_rgb(image, what, target)
         elif not isinstance(image, np.ndarray):
             raise ValueError(f"{what} must be an RGB uint8 array (H, W, 3) or an image path, "
                              f"got {type(image).__name__}")
-        if image.dtype != np.uint8:
-            raise ValueError(f"{what} has dtype {image.dtype}, expected uint8 RGB")
-        if image.ndim != 3 or image.shape[2] != 3:
-            raise ValueError(f"{what} has shape {image.shape}, expected (H, W, 3) RGB")
-        h, w = image.shape[:2]
+        else:
+            if image.dtype != np.uint8:
+                raise ValueError(f"{what} has dtype {image.dtype}, expected uint8 RGB")
+            if image.ndim != 3 or image.shape[2] != 3:
+                raise ValueError(f"{what} has shape {image.shape}, expected (H, W, 3) RGB")
+            h, w = image.shape[:2]
         if min(h, w) < MIN_SOURCE_SIDE:
             raise ValueError(f"{what} is {w}x{h}, expected at least {MIN_SOURCE_SIDE}x{MIN_SOURCE_SIDE} px")
         if self.source_size is not None and (w, h) != self.source_size:
             raise ValueError(f"{what} is {w}x{h}, expected {self.source_size[0]}x{self.source_size[1]} (WxH)")
-        return image
+        return image, (w, h)
 
     def image(self, rgb: np.ndarray) -> np.ndarray:
         """(h, w, 3) uint8 RGB -> (3, H, W) float32 normalised."""
@@ -107,7 +182,7 @@ class Preprocessing:
             raise ValueError(f"images: unknown cameras {unknown}, missing cameras {missing}; "
                              f"expected exactly {list(self.camera_order)}")
         loaded = [self.load(images[c], c) for c in self.camera_order]
-        sizes = {c: img.shape[1::-1] for c, img in zip(self.camera_order, loaded)}
+        sizes = {c: wh for c, (_, wh) in zip(self.camera_order, loaded)}
         if len(set(sizes.values())) != 1:
             raise ValueError(f"images: cameras differ in size (WxH) {sizes}; expected one size for the rig")
-        return np.stack([self.image(img) for img in loaded])  # (4, 3, H, W)
+        return np.stack([self.image(img) for img, _ in loaded])  # (4, 3, H, W)

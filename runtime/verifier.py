@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -30,6 +32,28 @@ STATUSES = (PASSED, REFINED, NONFINITE_CONFIDENCE, NONFINITE_REFINEMENT)
 
 STAGES = ("preprocess", "encoder", "confidence", "refinement", "total")
 _GPU_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider")
+_WARNED_UNTRAINED: set[str] = set()  # onnx_dirs already warned about in this process
+_WARN_LOCK = threading.Lock()
+
+
+class UntrainedModelWarning(UserWarning):
+    """The onnx_dir holds random weights (export/to_onnx.py --random-weights): fine for timing, not for driving."""
+
+
+def warn_if_untrained(m: Manifest) -> bool:
+    """Warn once per process and onnx_dir when the manifest says `trained: false`; True when it does."""
+    if m.raw.get("trained", True) is not False:
+        return False
+    key = str(m.path.resolve())
+    with _WARN_LOCK:
+        first = key not in _WARNED_UNTRAINED
+        _WARNED_UNTRAINED.add(key)
+    if first:
+        seed = (m.raw.get("source_checkpoint") or {}).get("seed")
+        warnings.warn(f"{m.path.parent}: random weights (seed {seed}), not a trained model: its confidences and "
+                      "directions are meaningless; use it for latency profiling only", UntrainedModelWarning,
+                      stacklevel=3)
+    return True
 
 
 @dataclass(frozen=True)
@@ -99,6 +123,7 @@ class Verifier:
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
+        self.trained = not warn_if_untrained(m)
         if precision not in m.graphs:
             raise ValueError(f"precision {precision!r} is not in {m.path} (available: {list(m.graphs)}); "
                              "INT8 graphs are added by calibration")

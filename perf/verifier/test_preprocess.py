@@ -1,6 +1,8 @@
 """Preprocessing (decode + resize + normalise of 4 JPEGs) at each profile's model input, from the world's
-640x360 JPEGs and from NAVSIM-size 1920x1080 JPEGs; plus a reduced-resolution decode (cv2.IMREAD_REDUCED_COLOR_2)
-of the large JPEGs, for information only (the runtime does not use it: training would need the same path)."""
+640x360 JPEGs and from NAVSIM-size 1920x1080 JPEGs, with either JPEG decode of runtime.preprocess: "reduced" (DCT-domain
+downscaled decode, the default of new exports) and "full" (every pixel decoded, then resized)."""
+from dataclasses import replace
+
 import pytest
 
 from conftest import PROFILES
@@ -17,18 +19,15 @@ def jpegs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("source", SOURCES, ids=lambda s: f"{s[0]}x{s[1]}")
-@pytest.mark.parametrize("decode", ["full", "reduced2"])
+@pytest.mark.parametrize("decode", ["full", "reduced"])
 @pytest.mark.parametrize("profile", PROFILES)
 def test_preprocess(benchmark, onnx_dirs, jpegs, profile, decode, source):
-    from calibration.profile import _reduced_preprocess
     from runtime.manifest import read_manifest
     from runtime.preprocess import Preprocessing
 
-    if decode == "reduced2" and source[0] < 1280:
-        pytest.skip("reduced decode only matters for large JPEGs")
-    pre = Preprocessing.from_manifest(read_manifest(onnx_dirs(profile)))
+    pre = replace(Preprocessing.from_manifest(read_manifest(onnx_dirs(profile))), jpeg_decode=decode)
     paths = jpegs[source]
-    fn = (lambda: pre(paths)) if decode == "full" else (lambda: _reduced_preprocess(pre, paths, 2))
+    fn = lambda: pre(paths)  # noqa: E731
     benchmark.group = f"{profile}-preprocess"
     benchmark.extra_info.update({"profile": profile, "source": f"{source[0]}x{source[1]}", "decode": decode,
                                  "model_input": list(pre.image_size)})

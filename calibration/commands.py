@@ -73,6 +73,9 @@ def add_profile_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser
     p.add_argument("--checkpoint", type=Path, default=None, help="the same weights as a checkpoint: adds torch eager")
     p.add_argument("--data", type=Path, default=None, help="take the camera JPEGs from this data root (with --split)")
     p.add_argument("--split", default=None)
+    p.add_argument("--compare", type=Path, default=None, metavar="OLD_DIR",
+                   help="time this onnx_dir (old) against --onnx (new) interleaved in one process and write the "
+                   "ratio table (new / old p50 per stage, from four 1920x1080 JPEGs) to --out instead of the profile")
     return p
 
 
@@ -87,6 +90,13 @@ def main_profile(args: argparse.Namespace) -> int:
     bad = [s for s in stages if s not in STAGES]
     if bad:
         raise ValueError(f"unknown stages {bad}, expected some of {STAGES}")
+    if args.compare is not None:
+        from calibration.compare import compare, ratio_table
+
+        r = compare(args.onnx, args.compare, args.out, threads=args.threads[0], rounds=args.rounds,
+                    n_values=tuple(args.n), max_seconds=args.max_seconds * 2 * (3 + len(args.n)))
+        print(ratio_table(r))
+        return 0
     profile(args.onnx, args.out, n_values=tuple(args.n), threads=tuple(args.threads), rounds=args.rounds,
             checkpoint=args.checkpoint, data=args.data, split=args.split, max_seconds=args.max_seconds,
             stages=stages, warmup=args.warmup)

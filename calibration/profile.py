@@ -16,11 +16,16 @@ from typing import Any
 
 import numpy as np
 
-from calibration.roofline import graph_macs, matmul_peak
+from calibration.roofline import graph_macs, lora_in_graph, matmul_peak
 from calibration.stages import N_STAGES, STAGES, OrtStages, TorchStages, synthetic_jpegs, time_calls
 
 DEFAULT_BUDGET_MS = 80.0
 SOURCE_SIZES = ((640, 360), (1920, 1080))  # (W, H) of the world's JPEGs and of NAVSIM's
+E2E_SOURCE = (1920, 1080)  # the stage and end-to-end rows decode NAVSIM-size camera JPEGs
+# The edge goal (80 ms p50 end to end at >= 126x224 per camera) is set for machines whose measured INT8 matmul
+# peak reaches this; below it the verdict names the largest edge size that fits the budget on this machine.
+INT8_PEAK_CLASS_GMACS = 300.0
+GOAL_EDGE_SIZE = (126, 224)
 
 
 def machine_info() -> dict[str, Any]:
@@ -71,7 +76,7 @@ def profile(onnx_dir, out_md, *, n_values=(1, 16, 64, 256), threads=(2,), rounds
 
         source = load_samples(data, split, m.camera_order, split_scene_tokens(data, split)[:1])[0].images
     jpegs = {s: synthetic_jpegs(tmp / f"{s[0]}x{s[1]}", s, source=source) for s in SOURCE_SIZES}
-    images = jpegs[SOURCE_SIZES[0]]
+    images = jpegs[E2E_SOURCE]
     backends = [p for p in ("fp32", "int8") if p in m.graphs] + (["torch"] if checkpoint else [])
     results: dict[str, Any] = {}
     for t in threads:
@@ -103,7 +108,7 @@ def profile(onnx_dir, out_md, *, n_values=(1, 16, 64, 256), threads=(2,), rounds
     report = {"onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "image_size": list(m.image_size),
               "budget_ms": budget, "machine": info, "peaks": peaks, "n_values": list(n_values),
               "threads": list(threads), "backends": backends, "results": results,
-              "model_config": m.raw["model_config"]}
+              "model_config": m.raw["model_config"], "lora_in_graph": lora_in_graph(m.raw)}
     report["roofline"] = roofline(report)
     report["verdict"] = verdict(report)
     out_md.parent.mkdir(parents=True, exist_ok=True)
@@ -130,7 +135,7 @@ def roofline(report) -> list[dict[str, Any]]:
                 r = _get(report, b, t, g, n)
                 if r is None:
                     continue
-                macs = graph_macs(cfg, g, n or 1)
+                macs = graph_macs(cfg, g, n or 1, report.get("lora_in_graph", True))
                 rate = macs / (r["p50"] * 1e-3) / 1e9
                 rows.append({"backend": b, "threads": t, "graph": g, "n": n, "gmacs": macs / 1e9, "p50_ms": r["p50"],
                              "gmacs_per_s": rate, "peak_gmacs_per_s": peak, "fraction_of_peak": rate / peak})
@@ -153,10 +158,53 @@ def verdict(report) -> dict[str, Any]:
                 "the budget (estimate: no end-to-end rows were measured)")
         return {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": p50, "text": text, "estimate": True}
     ok = r["p50"] <= report["budget_ms"]
-    text = (f"{b.upper()}, {t} threads, one candidate, gate open, from 4 JPEGs: p50 {r['p50']:.1f} ms "
-            f"(p90 {r['p90']:.1f}, p99 {r['p99']:.1f}) vs budget {report['budget_ms']:.0f} ms -> "
-            f"{'MEETS' if ok else 'MISSES'} the budget")
-    return {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": r["p50"], "text": text}
+    text = (f"{b.upper()}, {t} threads, one candidate, gate open, from 4 {E2E_SOURCE[0]}x{E2E_SOURCE[1]} JPEGs: "
+            f"p50 {r['p50']:.1f} ms (p90 {r['p90']:.1f}, p99 {r['p99']:.1f}) vs budget {report['budget_ms']:.0f} ms "
+            f"-> {'MEETS' if ok else 'MISSES'} the budget")
+    out = {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": r["p50"], "text": text}
+    peak = report["peaks"].get(f"int8@{t}", {}).get("gmacs_per_s")
+    fit = largest_fitting_size(report, b, t, r["p50"])
+    out.update({"int8_peak_gmacs_per_s": peak, "largest_fitting_size": fit and fit["size"], "size_estimate": fit})
+    if peak is not None and peak < INT8_PEAK_CLASS_GMACS:
+        out["slow_machine"] = True
+        out["text"] += (f". This machine's measured INT8 matmul peak is {peak:.0f} GMAC/s, below the "
+                        f"{INT8_PEAK_CLASS_GMACS:.0f} GMAC/s class the edge goal (80 ms at >= {GOAL_EDGE_SIZE[0]}x"
+                        f"{GOAL_EDGE_SIZE[1]}) is set for")
+        out["text"] += (f"; the largest edge size that fits {report['budget_ms']:.0f} ms here is "
+                        f"{fit['size'][0]}x{fit['size'][1]} (estimated {fit['estimate_ms']:.1f} ms: this run's "
+                        f"end to end with its encoder time scaled by analytic MACs)" if fit else
+                        "; no edge size fits the budget here (even the smallest grid's estimate is over it)")
+    return out
+
+
+def edge_sizes(patch: int, aspect: float = 1148 / 672, max_rows: int = 48) -> list[tuple[int, int]]:
+    """Candidate per-camera sizes (H, W): whole patches, about the paper's aspect ratio, smallest first."""
+    return [(patch * k, patch * max(1, round(k * aspect))) for k in range(3, max_rows + 1)]
+
+
+def largest_fitting_size(report, backend: str, threads: int, e2e_p50: float) -> dict[str, Any] | None:
+    """The largest `edge_sizes` entry whose estimated end-to-end p50 fits the budget on this machine.
+
+    Estimate: the measured end to end minus the measured encoder plus the encoder scaled by its analytic MACs at
+    the other size (calibration.roofline.encoder_macs), i.e. the same fraction of the matmul peak; preprocessing
+    and the heads are taken as measured (they hardly depend on the image size once the decode is reduced).
+    """
+    from calibration.roofline import encoder_macs
+
+    enc = _get(report, backend, threads, "encoder")
+    if enc is None:
+        return None
+    cfg = dict(report["model_config"])
+    lora = report.get("lora_in_graph", True)
+    base = encoder_macs(cfg, lora=lora)
+    rest = e2e_p50 - enc["p50"]
+    best = None
+    for size in edge_sizes(cfg["patch_size"]):
+        est = rest + enc["p50"] * encoder_macs(dict(cfg, image_size=list(size)), lora=lora) / base
+        if est <= report["budget_ms"]:
+            best = {"size": list(size), "estimate_ms": est, "encoder_ms_measured": enc["p50"],
+                    "measured_size": list(cfg["image_size"])}
+    return best
 
 
 def plot(report, path: Path) -> None:
@@ -231,7 +279,8 @@ def markdown(report, png_name: str) -> str:
         lines.append(f"| {r['graph']} | {r['n'] or ''} | {r['backend']} | {r['threads']} | {r['gmacs']:.3f} | "
                      f"{r['p50_ms']:.2f} | {r['gmacs_per_s']:.1f} | {100 * r['fraction_of_peak']:.1f} % |")
     lines += ["", f"![latency versus N]({png_name})", "",
-              "Stages: preprocess = decode + resize + normalise of 4 JPEGs (the runtime's code); heads = confidence "
+              f"Stages: preprocess = decode + resize + normalise of 4 {E2E_SOURCE[0]}x{E2E_SOURCE[1]} JPEGs (the "
+              "runtime's code and the manifest's JPEG decode); heads = confidence "
               "+ refinement of every candidate with reused scene tokens (encoder skipped); e2e = `Verifier.refine` "
               "from JPEG paths with the gate closed (no candidate refined) or open (all refined)."]
     return "\n".join(lines) + "\n"

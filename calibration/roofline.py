@@ -11,10 +11,18 @@ N_CAMERAS = 4
 N_POSES, POSE_DIM, STATUS_DIM, N_COMMANDS = 8, 3, 4, 4
 
 
-def encoder_macs(cfg: dict[str, Any], batch: int = 1) -> int:
-    """MACs of encoder.onnx for `batch` scenes (4 cameras each): patch embedding, blocks, attention, neck."""
+def lora_in_graph(manifest_raw: dict[str, Any]) -> bool:
+    """Whether the encoder graph still runs LoRA as separate MatMuls (exports before LoRA folding, or unfolded)."""
+    return not (manifest_raw.get("export_transforms") or {}).get("lora_folded_into_qkv", False)
+
+
+def encoder_macs(cfg: dict[str, Any], batch: int = 1, lora: bool = True) -> int:
+    """MACs of encoder.onnx for `batch` scenes (4 cameras each): patch embedding, blocks, attention, neck.
+
+    `lora=False`: LoRA folded into qkv at export (its rank-r MatMuls are not in the graph)."""
     h, w = cfg["image_size"]
-    p, d, mlp, r = cfg["patch_size"], cfg["vit_dim"], cfg["vit_mlp_dim"], cfg["lora_rank"]
+    p, d, mlp = cfg["patch_size"], cfg["vit_dim"], cfg["vit_mlp_dim"]
+    r = cfg["lora_rank"] if lora else 0
     patches = (h // p) * (w // p)
     t = cfg["scene_registers"] + 1 + cfg["vit_registers"] + patches
     embed = patches * 3 * p * p * d
@@ -35,8 +43,8 @@ def head_macs(cfg: dict[str, Any], graph: str, n: int) -> int:
     return int(traj + cfg["n_layers"] * layer + head)
 
 
-def graph_macs(cfg: dict[str, Any], graph: str, n: int = 1) -> int:
-    return encoder_macs(cfg) if graph == "encoder" else head_macs(cfg, graph, n)
+def graph_macs(cfg: dict[str, Any], graph: str, n: int = 1, lora: bool = True) -> int:
+    return encoder_macs(cfg, lora=lora) if graph == "encoder" else head_macs(cfg, graph, n)
 
 
 def _matmul_model(dtype: str, m: int, k: int, n: int):

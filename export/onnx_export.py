@@ -6,6 +6,7 @@ onnx_dir with the runtime's own `Verifier`, which checks the manifest against th
 """
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import os
@@ -118,19 +119,21 @@ def resize_encoder(model: DriveVer, image_size: tuple[int, int]) -> DriveVer:
 
 def export_onnx(checkpoint: str | os.PathLike, out_dir: str | os.PathLike, profile: str | None = None, *,
                 threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
-                realtime_budget_ms: float | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+                realtime_budget_ms: float | None = None, lora_fold: bool = True,
+                log: Callable[[str], None] = print) -> dict[str, Any]:
     """Export a checkpoint to out_dir (three graphs + manifest.json); returns the manifest."""
     checkpoint = Path(checkpoint)
     ckpt = load_checkpoint(checkpoint)
     log(f"loaded {checkpoint} ({ckpt.config.image_size[0]}x{ckpt.config.image_size[1]} per camera)")
     source = {"file": checkpoint.name, "sha256": sha256_file(checkpoint)}
     return export_model(ckpt.model, out_dir, profile, threshold=threshold, alpha=alpha,
-                        check_encoder=check_encoder, source=source, realtime_budget_ms=realtime_budget_ms, log=log)
+                        check_encoder=check_encoder, source=source, realtime_budget_ms=realtime_budget_ms,
+                        lora_fold=lora_fold, log=log)
 
 
 def export_random(out_dir: str | os.PathLike, profile: str, seed: int = 0, *, threshold: float | None = None,
                   alpha: float | None = None, check_encoder: bool = True, realtime_budget_ms: float | None = None,
-                  log: Callable[[str], None] = print) -> dict[str, Any]:
+                  lora_fold: bool = True, log: Callable[[str], None] = print) -> dict[str, Any]:
     """A complete onnx_dir of `profile` with seeded random weights, so `drivever profile` can be run on a target
     machine before any training; the manifest says `trained: false` and the Verifier warns when it loads one.
 
@@ -142,7 +145,8 @@ def export_random(out_dir: str | os.PathLike, profile: str, seed: int = 0, *, th
     log(f"random weights (seed {seed}) for profile {profile!r}: untrained, for profiling only")
     source = {"random_weights": True, "seed": seed}
     return export_model(model, out_dir, profile, threshold=threshold, alpha=alpha, check_encoder=check_encoder,
-                        source=source, realtime_budget_ms=realtime_budget_ms, trained=False, log=log)
+                        source=source, realtime_budget_ms=realtime_budget_ms, trained=False, lora_fold=lora_fold,
+                        log=log)
 
 
 def random_weights_model(profile: str, seed: int = 0) -> DriveVer:
@@ -157,14 +161,39 @@ def random_weights_model(profile: str, seed: int = 0) -> DriveVer:
     return liven_random_weights(DriveVer(PRESETS[PROFILES[profile].preset]()).eval())
 
 
+def fold_lora(model: DriveVer) -> DriveVer:
+    """A copy whose LoRA updates are merged into the fused qkv weights: W_q += B_q A_q, W_v += B_v A_v.
+
+    `F.linear(x, W) + B(A(x)) == F.linear(x, W + B A)`, so the encoder graph loses the four rank-r MatMuls and two
+    Adds per block (small FP32 kernels that INT8 calibration keeps in float) at no change in the function; the
+    product is formed in float64 and rounded once.
+    """
+    folded = copy.deepcopy(model)
+    with torch.no_grad():
+        for block in folded.encoder.vit.blocks:
+            qkv = block.attn.qkv
+            if not qkv.rank:
+                continue
+            d = qkv.dim
+            w = qkv.weight.double()
+            w[:d] += qkv.lora_b_q.weight.double() @ qkv.lora_a_q.weight.double()
+            w[2 * d:] += qkv.lora_b_v.weight.double() @ qkv.lora_a_v.weight.double()
+            qkv.weight.copy_(w.to(qkv.weight.dtype))
+            for name in ("lora_a_q", "lora_b_q", "lora_a_v", "lora_b_v"):
+                delattr(qkv, name)
+            qkv.rank = 0
+    return folded
+
+
 def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | None = None, *,
                  threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
                  images: np.ndarray | None = None, source: dict | None = None,
-                 realtime_budget_ms: float | None = None, trained: bool = True,
+                 realtime_budget_ms: float | None = None, trained: bool = True, lora_fold: bool = True,
                  log: Callable[[str], None] = print) -> dict[str, Any]:
     """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check.
 
-    `trained=False` marks the manifest as untrained (random weights: latency profiling only)."""
+    `trained=False` marks the manifest as untrained (random weights: latency profiling only). `lora_fold` merges
+    LoRA into qkv (`fold_lora`) in the exported graphs; the parity check compares them with the unfolded model."""
     threshold = DEFAULT_THRESHOLD if threshold is None else check_threshold(threshold)
     budget = DEFAULT_REALTIME_BUDGET_MS if realtime_budget_ms is None else float(realtime_budget_ms)
     if not (math.isfinite(budget) and budget > 0):
@@ -177,13 +206,15 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
+    graph_model = fold_lora(model) if lora_fold else model
     for g in GRAPH_NAMES:
         log(f"exporting {g} (opset {OPSET})")
-        export_graph(model, g, out_dir / FILES[g])
+        export_graph(graph_model, g, out_dir / FILES[g])
         onnx.checker.check_model(str(out_dir / FILES[g]), full_check=True)
     manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source)
     manifest["realtime_budget_ms"] = budget  # read by `drivever profile` for its verdict
     manifest["trained"] = bool(trained)  # False: random weights; runtime.Verifier warns on load
+    manifest["export_transforms"] = {"lora_folded_into_qkv": bool(lora_fold and cfg.lora_rank > 0)}
     if original_size != tuple(cfg.image_size):
         manifest["image_size_override"] = {"from": list(original_size), "to": list(cfg.image_size),
                                            "pos_embed": "bicubic, antialiased"}

@@ -32,11 +32,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="end-to-end latency budget written to the manifest (default 80)")
     p.add_argument("--skip-encoder-check", action="store_true",
                    help="do not compare the encoder with torch (slow at 672x1148 on a CPU); the heads are checked")
+    p.add_argument("--no-lora-fold", action="store_true",
+                   help="keep the LoRA MatMuls as separate nodes (default: merged into qkv, the same function)")
     args = p.parse_args(argv)
     if args.random_weights and args.profile is None:
         p.error("--random-weights needs --profile (paper, edge or tiny): the architecture to build")
     common = dict(threshold=args.threshold, alpha=args.alpha, check_encoder=not args.skip_encoder_check,
-                  realtime_budget_ms=args.realtime_budget_ms)
+                  realtime_budget_ms=args.realtime_budget_ms, lora_fold=not args.no_lora_fold)
     try:
         if args.random_weights:
             export_random(args.out, args.profile, args.seed, **common)

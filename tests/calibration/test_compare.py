@@ -1,0 +1,81 @@
+"""`drivever profile --onnx NEW --compare OLD`: both onnx_dirs timed interleaved in one process, ratio table."""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+
+import pytest
+
+from calibration.commands import add_profile_arguments, main_profile
+from calibration.compare import compare
+
+
+@pytest.fixture
+def old_dir(tiny_fp32, tmp_path):
+    """The same graphs under a manifest from before the JPEG decode key (full decode), as an older export."""
+    out = tmp_path / "old"
+    shutil.copytree(tiny_fp32, out)
+    raw = json.loads((out / "manifest.json").read_text())
+    del raw["preprocessing"]["jpeg_decode"]
+    (out / "manifest.json").write_text(json.dumps(raw))
+    return out
+
+
+def test_compare_times_both_dirs_interleaved(tiny_fp32, old_dir, tmp_path):
+    r = compare(tiny_fp32, old_dir, tmp_path / "cmp.md", rounds=3, n_values=(1, 4), warmup=1, log=lambda s: None)
+    assert r["precision"] == "fp32" and r["rounds"] == 3
+    assert r["jpeg_decode"] == {"old": "full", "new": "reduced"} and r["source_size"] == [1920, 1080]
+    stages = [row["stage"] for row in r["rows"]]
+    assert stages == ["preprocess", "encoder", "heads N=1", "heads N=4", "e2e_open N=1"]
+    for row in r["rows"]:
+        assert row["old"]["rounds"] == row["new"]["rounds"] == 3  # one call of each per round
+        assert row["ratio_p50"] == pytest.approx(row["new"]["p50"] / row["old"]["p50"])
+    enc = r["rows"][1]
+    assert 0 < enc["old_fraction_of_peak"] and 0 < enc["new_fraction_of_peak"]
+    md = (tmp_path / "cmp.md").read_text()
+    assert "| stage | old p50 / p90 [ms] | new p50 / p90 [ms] | new / old (p50) |" in md and "(full JPEG decode)" in md
+    assert json.loads((tmp_path / "cmp.json").read_text())["rows"][0]["stage"] == "preprocess"
+
+
+def test_compare_from_the_command_line(tiny_fp32, old_dir, tmp_path, capsys):
+    args = add_profile_arguments(argparse.ArgumentParser()).parse_args(
+        ["--onnx", str(tiny_fp32), "--compare", str(old_dir), "--out", str(tmp_path / "c.md"), "--n", "1",
+         "--rounds", "2"])
+    assert main_profile(args) == 0
+    out = capsys.readouterr().out
+    assert "new/old" in out and "e2e_open N=1" in out
+    with pytest.raises(ValueError, match="lists no int8 graphs"):
+        compare(tiny_fp32, old_dir, tmp_path / "x.md", precision="int8", rounds=1)
+
+
+def _report(peak, enc_ms=50.0, e2e_ms=70.0, budget=80.0):
+    from models.config import paper
+
+    cfg = paper().to_dict()
+    cfg["image_size"] = [98, 168]
+    res = {"int8|2|encoder|": {"p50": enc_ms, "p90": enc_ms, "p99": enc_ms},
+           "int8|2|e2e_open|1": {"p50": e2e_ms, "p90": e2e_ms, "p99": e2e_ms}}
+    return {"backends": ["fp32", "int8"], "threads": [2], "n_values": [1], "budget_ms": budget, "results": res,
+            "peaks": {"int8@2": {"gmacs_per_s": peak}}, "model_config": cfg, "lora_in_graph": False}
+
+
+def test_verdict_names_the_largest_size_that_fits_on_a_slow_machine():
+    from calibration.profile import edge_sizes, largest_fitting_size, verdict
+    from calibration.roofline import encoder_macs
+
+    r = _report(peak=69.0, enc_ms=40.0, e2e_ms=50.0)
+    v = verdict(r)
+    fit = v["size_estimate"]
+    assert v["slow_machine"] and "69 GMAC/s, below the 300 GMAC/s class" in v["text"]
+    assert f"{fit['size'][0]}x{fit['size'][1]}" in v["text"]
+    sizes = edge_sizes(14)
+    i = sizes.index(tuple(fit["size"]))
+    cfg = r["model_config"]
+    base = encoder_macs(cfg, lora=False)
+    est = [10.0 + 40.0 * encoder_macs(dict(cfg, image_size=list(s)), lora=False) / base for s in sizes[i:i + 2]]
+    assert est[0] == pytest.approx(fit["estimate_ms"]) and est[0] <= 80.0 < est[1]  # the largest that fits
+    assert tuple(fit["size"]) > (98, 168)  # 30 ms of budget left over: a larger grid fits
+    fast = verdict(_report(peak=500.0))
+    assert "slow_machine" not in fast and "below the" not in fast["text"]
+    assert largest_fitting_size(_report(69.0, enc_ms=50.0, e2e_ms=200.0), "int8", 2, 200.0) is None

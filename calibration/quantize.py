@@ -20,6 +20,8 @@ from typing import Any
 
 import onnx
 
+from calibration.streaming import STREAMING_METHODS, stream_ranges, write_cache
+
 QUANT_OPS = ("MatMul", "Gemm")
 METHODS = ("minmax", "percentile", "entropy")
 SMALL_K = 32  # weight MatMuls with at most this many input features are "first layers" (embeddings of 3..24 numbers, LoRA-B)
@@ -38,6 +40,7 @@ class QuantConfig:
     float_outputs: bool = True  # MatMul/Gemm outputs not re-quantized
     percentile: float = 99.999
     extra_exclude: tuple[str, ...] = ()  # more node names to keep in float (e.g. from the QDQ debugger)
+    streaming: bool = True  # minmax / percentile ranges folded in per sample (calibration/streaming.py), bounded memory
 
     def __post_init__(self) -> None:
         if self.mode not in ("static", "dynamic"):
@@ -128,6 +131,7 @@ def quantize_graph(fp32_path: str | os.PathLike, out_path: str | os.PathLike, cf
                                           quantize_static)
 
     fp32_path, out_path = Path(fp32_path), Path(out_path)
+    streamed = None
     with tempfile.TemporaryDirectory(dir=out_path.parent) as tmp:
         pre = Path(pre_path) if pre_path is not None else preprocess(fp32_path, Path(tmp) / "pre.onnx")
         model = onnx.load(str(pre))
@@ -153,7 +157,13 @@ def quantize_graph(fp32_path: str | os.PathLike, out_path: str | os.PathLike, cf
                     extra["CalibPercentile"] = cfg.percentile
                 if hasattr(reader, "rewind"):
                     reader.rewind()
-                quantize_static(str(pre), str(tmp_out), reader, quant_format=QuantFormat.QDQ,
+                cache = None
+                if cfg.streaming and cfg.method in STREAMING_METHODS:
+                    ranges, streamed = stream_ranges(pre, reader, QUANT_OPS, exclude, cfg.method, cfg.percentile)
+                    cache = write_cache(ranges, cfg.method, Path(tmp) / "ranges.json")
+                    reader = None  # quantize_static reads the ranges from the cache instead of calibrating
+                quantize_static(str(pre), str(tmp_out), reader, calibration_cache_path=cache,
+                                quant_format=QuantFormat.QDQ,
                                 op_types_to_quantize=list(QUANT_OPS), per_channel=cfg.per_channel,
                                 reduce_range=False, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                                 nodes_to_exclude=exclude, calibrate_method=method, extra_options=extra)
@@ -162,6 +172,7 @@ def quantize_graph(fp32_path: str | os.PathLike, out_path: str | os.PathLike, cf
     ops = collections.Counter(n.op_type for n in q.graph.node)
     n_matmul = sum(1 for n in model.graph.node if n.op_type in QUANT_OPS)
     return {"config": cfg.to_dict(), "file": out_path.name, "excluded": excl,
+            "streaming_calibration": streamed,
             "matmul_gemm_total": n_matmul, "matmul_gemm_quantized": n_matmul - len(exclude),
             "ops": {k: ops[k] for k in ("QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear",
                                         "MatMulInteger", "ConvInteger") if ops.get(k)},

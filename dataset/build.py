@@ -23,11 +23,9 @@ on the number of workers, on `--shard i/n`, or on interruptions.
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import shutil
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -49,6 +47,7 @@ from dataset.sampling import (
     direction_labels,
 )
 from dataset.scores import HUMAN_NAME, human_threshold_from_official, read_candidate_csv, read_candidate_file
+from drivever.parallel import Parallel, map_logs
 from runtime.manifest import sha256_file
 
 COMMAND_NAMES = ("left", "straight", "right", "unknown")
@@ -96,33 +95,12 @@ def _log_features(args: tuple) -> tuple[str, dict]:
     return log, read_log_scenes(data_root, split, log, DatasetConfig.from_dict(config))
 
 
-def _pool_map(fn, items, workers: int, desc: str, progress: bool, unit: str = "log"):
-    """Yield fn(item) in completion order (parallel when workers > 1), with a progress bar."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(items), desc=desc, unit=unit, disable=not progress)
-    try:
-        if workers > 1 and len(items) > 1:
-            # spawn, not fork: the parent may hold OpenMP / torch threads that a forked child would deadlock on
-            with ProcessPoolExecutor(min(workers, len(items)), mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(fn, it) for it in items]
-                for f in as_completed(futures):
-                    yield f.result()
-                    bar.update(1)
-        else:
-            for it in items:
-                yield fn(it)
-                bar.update(1)
-    finally:
-        bar.close()
-
-
 def library_from_split(data_root, split: str, config: DatasetConfig, workers: int = 1,
-                       progress: bool = True) -> PrimitiveLibrary:
+                       progress: bool = True, parallel: Parallel | None = None) -> PrimitiveLibrary:
     """Build the primitive library from the human futures of every scene of `split`."""
     logs = split_logs(data_root, split)
-    feats = dict(_pool_map(_log_features, [(str(data_root), split, lg, config.to_dict()) for lg in logs], workers,
-                           f"library {split}", progress))
+    feats = dict(map_logs(_log_features, [(str(data_root), split, lg, config.to_dict()) for lg in logs], logs,
+                          parallel or Parallel(workers=workers), desc=f"library {split}", progress=progress))
     parts = [feats[lg] for lg in logs]
     tokens = np.concatenate([p["tokens"] for p in parts])
     log_names = np.concatenate([np.full(len(p["tokens"]), lg) for lg, p in zip(logs, parts)])
@@ -342,7 +320,7 @@ def _score_source(scores_csv, candidates, metric: str) -> dict:
     return {"kind": "csv", "csv_sha256": sha256_file(scores_csv)[:16], "candidates_sha256": sha256_file(candidates)[:16]}
 
 
-def _library(out: Path, library, data_root, split, config, workers, progress) -> tuple[PrimitiveLibrary, Path]:
+def _library(out: Path, library, data_root, split, config, parallel, progress) -> tuple[PrimitiveLibrary, Path]:
     if library is not None:
         path = Path(library)
         lib = PrimitiveLibrary.load(path)
@@ -357,7 +335,7 @@ def _library(out: Path, library, data_root, split, config, workers, progress) ->
                 raise ValueError(f"{path} was built with {have}, this build asks for {want}; use a new --out "
                                  f"or pass the library explicitly")
         if lib is None:
-            lib = library_from_split(data_root, split, config, workers, progress)
+            lib = library_from_split(data_root, split, config, progress=progress, parallel=parallel)
             lib.save(path)
     return lib, path
 
@@ -366,13 +344,15 @@ def build_dataset(data_root: str | os.PathLike, split: str, out: str | os.PathLi
                   config: DatasetConfig = DatasetConfig(), *, library: str | os.PathLike | None = None,
                   workers: int = 1, shard: tuple[int, int] | str = (0, 1), scores_csv=None, candidates=None,
                   human_scores_csv=None, human_threshold: float | None = None, progress: bool = True,
-                  on_shard_done: Callable[[dict], None] | None = None) -> BuildResult:
+                  on_shard_done: Callable[[dict], None] | None = None,
+                  parallel: Parallel | None = None) -> BuildResult:
     """Build (or resume) the verification dataset of `split` into `out`.
 
     Args:
         library: an existing primitive library (e.g. the train split's, to build a val dataset); by default
             one is built from `split` into `out/library.npz`.
-        workers: parallel processes over logs.
+        workers: parallel processes over logs (local backend).
+        parallel: the backend (default: local processes, `workers` of them); the shards do not depend on it.
         shard: (i, n) or "i/n": build only the logs with index % n == i; the manifest is written by whichever
             call finds every log done (or by `merge_datasets` when parts were built in separate folders).
         scores_csv, candidates: take scores from a per-(token, candidate) CSV of an exported candidates file
@@ -384,8 +364,7 @@ def build_dataset(data_root: str | os.PathLike, split: str, out: str | os.PathLi
     t_start = time.perf_counter()
     if not isinstance(config, DatasetConfig):
         raise ValueError(f"config must be a DatasetConfig, got {type(config).__name__}")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    parallel = parallel or Parallel(workers=workers)
     part, parts = parse_shard(shard) if isinstance(shard, str) else parse_shard(f"{shard[0]}/{shard[1]}")
     if human_threshold is not None and not (math.isfinite(human_threshold) and 0 <= human_threshold <= 1):
         raise ValueError(f"human_threshold must lie in [0, 1] (PDMS scale), got {human_threshold}")
@@ -401,7 +380,7 @@ def build_dataset(data_root: str | os.PathLike, split: str, out: str | os.PathLi
     t = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     if source["kind"] == "scorer":
-        lib, lib_path = _library(out, library, data_root, split, config, workers, progress)
+        lib, lib_path = _library(out, library, data_root, split, config, parallel, progress)
         lib_version, lib_info = lib.version, {"version": lib.version, "entries": len(lib),
                                               "clusters": lib.num_clusters, "split": lib.config.get("split"),
                                               "file": "library.npz" if library is None else str(lib_path.resolve())}
@@ -443,11 +422,15 @@ def build_dataset(data_root: str | os.PathLike, split: str, out: str | os.PathLi
         jobs.append(_ShardJob(str(data_root), split, lg, str(shard_dir / f"{lg}.npz"), str(timing_dir / f"{lg}.json"),
                               config.to_dict(), str(lib_path), lib_version, shard_fp, job_csv, job_cand))
     t = time.perf_counter()
-    for summary in _pool_map(_build_shard, jobs, workers, f"dataset {split}" + (f" part {part}/{parts}" if parts > 1
-                                                                                 else ""), progress):
+
+    def shard_done(_, summary: dict) -> None:
         result.logs_built.append(summary["log_name"])
         if on_shard_done is not None:
             on_shard_done(summary)
+
+    map_logs(_build_shard, jobs, [job.log_name for job in jobs], parallel,
+             desc=f"dataset {split}" + (f" part {part}/{parts}" if parts > 1 else ""), progress=progress,
+             on_result=shard_done)
     seconds["shards"] = time.perf_counter() - t
     result.logs_missing = [lg for lg in logs if not shard_is_done(shard_dir / f"{lg}.npz", shard_fp)]
     if not result.logs_missing:
@@ -610,7 +593,8 @@ def merge_datasets(sources: list, out: str | os.PathLike, progress: bool = True)
 
 
 def export_candidates(data_root, split: str, out_file, config: DatasetConfig = DatasetConfig(), *,
-                      library=None, workers: int = 1, progress: bool = True) -> Path:
+                      library=None, workers: int = 1, progress: bool = True,
+                      parallel: Parallel | None = None) -> Path:
     """Write each scene's retrieved candidates (+ its human, last) for an external scorer (`drivever score`).
 
     `trajectories` (S, N_c + 1, 8, 3), `names` (S, N_c + 1): source tokens, "human", or "" for padding
@@ -618,7 +602,7 @@ def export_candidates(data_root, split: str, out_file, config: DatasetConfig = D
     """
     out_file = Path(out_file)
     if library is None:
-        lib = library_from_split(data_root, split, config, workers, progress)
+        lib = library_from_split(data_root, split, config, workers, progress, parallel)
         lib.save(out_file.with_name(out_file.stem + ".library.npz"))
     else:
         lib = PrimitiveLibrary.load(library)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from dataset.config import DatasetConfig
 from drivever.argtypes import positive_int
+from drivever.parallel import add_parallel_arguments, parallel_from_args
 
 _D = DatasetConfig()
 
@@ -37,7 +38,6 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser
                    help=f"scorer metric (default {_D.metric})")
     p.add_argument("--library", type=Path, default=None,
                    help="use this primitive library (e.g. the train split's) instead of building one from --split")
-    p.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
     p.add_argument("--shard", default="0/1",
                    help="build part i of n (0-based, logs with index %% n == i); the last part writes the manifest")
     p.add_argument("--scores-csv", type=Path, default=None,
@@ -52,6 +52,7 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser
     p.add_argument("--merge", type=Path, nargs="+", default=None,
                    help="merge --shard builds made in these folders into --out (no building)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_parallel_arguments(p)
     return p
 
 
@@ -82,11 +83,11 @@ def main_dataset(args: argparse.Namespace) -> int:
     cfg = _config(args)
     if args.export_candidates is not None:
         path = export_candidates(args.data, args.split, args.export_candidates, cfg, library=args.library,
-                                 workers=args.workers, progress=progress)
+                                 progress=progress, parallel=parallel_from_args(args))
         print(f"wrote {path}; score it with `drivever score --trajectories {path}` and pass the CSV back with "
               f"--scores-csv and --candidates {path}")
         return 0
-    r = build_dataset(args.data, args.split, args.out, cfg, library=args.library, workers=args.workers,
+    r = build_dataset(args.data, args.split, args.out, cfg, library=args.library, parallel=parallel_from_args(args),
                       shard=args.shard, scores_csv=args.scores_csv, candidates=args.candidates,
                       human_scores_csv=args.human_scores_csv, human_threshold=args.human_threshold,
                       progress=progress)

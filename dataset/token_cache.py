@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -18,6 +19,7 @@ import numpy as np
 from dataset.config import TOKEN_CACHE_FORMAT, DatasetConfig
 from dataset.io import read_json, read_npz, str_array, write_json, write_npz
 from dataset.reader import read_manifest
+from drivever.parallel import Parallel, map_logs
 from runtime.manifest import sha256_file
 
 TOKEN_SHAPE = (64, 256)
@@ -64,19 +66,45 @@ def encode_scene(encoder: Callable, images: dict, token: str, shape: tuple[int, 
     return out.astype(np.float16)
 
 
+@dataclass(frozen=True)
+class _LogJob:
+    data_root: str
+    split: str
+    log_name: str
+    tokens: tuple[str, ...]
+    config: dict
+    cameras: tuple[str, ...]
+    encoder: Callable
+    encoder_checksum: str
+    token_shape: tuple[int, int]
+    out_path: str
+
+
+def _encode_log(job: _LogJob) -> int:
+    """Encode one log's dataset scenes and write its file (atomically); returns the scene count."""
+    from scenes.loader import SceneLoader
+
+    loader = SceneLoader(job.data_root, job.split, DatasetConfig.from_dict(job.config).scene_filter((job.log_name,)))
+    out = np.zeros((len(job.tokens),) + job.token_shape, dtype=np.float16)
+    for i, t in enumerate(job.tokens):
+        images = loader.get_scene(t, camera_names=job.cameras).current_frame.cameras.images(job.cameras)
+        out[i] = encode_scene(job.encoder, images, t, job.token_shape)
+    write_npz(job.out_path, {"tokens": str_array(list(job.tokens)), "scene_tokens": out},
+              {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": job.encoder_checksum, "cameras": list(job.cameras),
+               "log_name": job.log_name})
+    return len(job.tokens)
+
+
 def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLike, split: str,
                       encoder: Callable[[dict], np.ndarray], encoder_checksum: str, *,
                       cameras: tuple[str, ...] = CACHE_CAMERAS, progress: bool = True,
-                      token_shape: tuple[int, int] = TOKEN_SHAPE) -> dict:
+                      token_shape: tuple[int, int] = TOKEN_SHAPE, parallel: Parallel | None = None) -> dict:
     """Encode every scene of the dataset once (skipping logs already cached); returns a summary.
 
     token_shape: (tokens, width) the encoder returns per scene; DrivoR's is (64, 256), a tiny model's (64, 128).
+    parallel: the backend (default: this process); with other processes the encoder must pickle.
     """
     token_shape = tuple(int(v) for v in token_shape)
-    from tqdm import tqdm
-
-    from scenes.loader import SceneLoader
-
     dataset_dir = Path(dataset_dir)
     if not callable(encoder):
         raise ValueError(f"encoder must be callable (dict camera -> image) -> (64, 256), got {type(encoder).__name__}")
@@ -91,18 +119,10 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
                          f"{index.get('cameras')}, not {encoder_checksum!r} with {list(cameras)}")
     by_log, config = _dataset_tokens(dataset_dir)
     todo = {lg: ts for lg, ts in by_log.items() if not _complete(d / f"{lg}.npz", encoder_checksum, ts)}
-    bar = tqdm(total=sum(len(ts) for ts in todo.values()), desc="token cache", unit="scene", disable=not progress)
-    for lg, ts in todo.items():
-        loader = SceneLoader(data_root, split, config.scene_filter((lg,)))
-        out = np.zeros((len(ts),) + token_shape, dtype=np.float16)
-        for i, t in enumerate(ts):
-            images = loader.get_scene(t, camera_names=cameras).current_frame.cameras.images(cameras)
-            out[i] = encode_scene(encoder, images, t, token_shape)
-            bar.update(1)
-        write_npz(d / f"{lg}.npz", {"tokens": str_array(ts), "scene_tokens": out},
-                  {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum, "cameras": list(cameras),
-                   "log_name": lg})
-    bar.close()
+    jobs = [_LogJob(str(data_root), split, lg, tuple(ts), config.to_dict(), cameras, encoder, encoder_checksum,
+                    token_shape, str(d / f"{lg}.npz")) for lg, ts in todo.items()]
+    map_logs(_encode_log, jobs, list(todo), parallel or Parallel(), desc="token cache", unit="scene",
+             weights=[len(ts) for ts in todo.values()], progress=progress)
     files = {lg: sha256_file(d / f"{lg}.npz") for lg in by_log}
     write_json(index_path, {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum,
                             "cameras": list(cameras), "shape": list(token_shape), "dtype": "float16",

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from drivever.argtypes import positive_int
+from drivever.parallel import TasksFailed, add_parallel_arguments, parallel_from_args
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -28,9 +29,9 @@ def cmd_world(args: argparse.Namespace) -> int:
         num_logs=args.logs,
         seed=args.seed,
         image_size=args.image_size,
-        workers=args.workers,
         progress=not args.quiet,
         finalize_cache=add_pdm_closed_reference,
+        parallel=parallel_from_args(args),
     )
     import json
 
@@ -57,7 +58,8 @@ def cmd_score(args: argparse.Namespace) -> int:
     from scoring.split_scoring import score_split_command
 
     return score_split_command(args.data, args.split, args.trajectories, args.metric, args.out,
-                               workers=args.workers, progress=not args.quiet, frame_interval=args.frame_interval)
+                               parallel=parallel_from_args(args), progress=not args.quiet,
+                               frame_interval=args.frame_interval)
 
 
 def cmd_parity(args: argparse.Namespace) -> int:
@@ -90,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--logs", required=True, type=positive_int, help="number of logs (episodes) to simulate")
     w.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same bytes (default 0)")
     w.add_argument("--image-size", type=_image_size, default=(640, 360), help="camera image WxH (default 640x360)")
-    w.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
+    add_parallel_arguments(w)
     w.add_argument("--quiet", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_world)
 
@@ -114,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", required=True, type=Path, help="CSV with one row per (token, candidate)")
     sc.add_argument("--frame-interval", type=positive_int, default=1,
                     help="a scene every K frames, as NAVSIM's scene filter (navtrain/navtest: 1, the default)")
-    sc.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
+    add_parallel_arguments(sc)
     sc.add_argument("--quiet", action="store_true", help="no progress bar")
     sc.set_defaults(func=cmd_score)
 
@@ -163,6 +165,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"drivever {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except TasksFailed as e:  # the other logs are written; a rerun resumes with the failed ones
+        print(f"drivever {args.command}: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

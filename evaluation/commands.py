@@ -1,6 +1,6 @@
 """Argparse wiring of `drivever benchmark` and `drivever quickstart` (mounted by drivever/cli.py).
 
-    drivever benchmark --out RUN_DIR [--scale small|quickstart|full] [--workers K] [--results docs/results.md]
+    drivever benchmark --out RUN_DIR [--scale small|quickstart|full] [--workers K] [--backend local|ray] [--results docs/results.md]
     drivever quickstart [--out RUN_DIR] [--workers K]
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from drivever.argtypes import positive_int
+from drivever.parallel import add_parallel_arguments, parallel_from_args
 
 DEFAULT_RESULTS = Path("docs/results.md")
 QUICKSTART_DIR = Path("drivever-quickstart")
@@ -24,7 +24,7 @@ def add_benchmark_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
     p.add_argument("--scale", default="full", choices=sorted(SCALES),
                    help="full: >= 2,000 navtrain / 500 navtest scenes (default); quickstart: <= 15 min on 2 cores; "
                         "small: a few minutes (tests)")
-    p.add_argument("--workers", type=positive_int, default=2, help="parallel processes (world, dataset, scoring)")
+    add_parallel_arguments(p, workers_default=2)  # world, dataset, scoring
     p.add_argument("--results", type=Path, default=DEFAULT_RESULTS,
                    help=f"the results document to write (default {DEFAULT_RESULTS}; figures go beside it)")
     p.add_argument("--progress", action="store_true", help="progress bars for every stage")
@@ -33,7 +33,7 @@ def add_benchmark_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
 
 def add_quickstart_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=QUICKSTART_DIR, help=f"run folder (default ./{QUICKSTART_DIR})")
-    p.add_argument("--workers", type=positive_int, default=2, help="parallel processes (default 2)")
+    add_parallel_arguments(p, workers_default=2)  # world, dataset, scoring
     p.add_argument("--results", type=Path, default=None, help="results document (default RUN_DIR/report/results.md)")
     p.add_argument("--progress", action="store_true", help="progress bars for every stage")
     return p
@@ -44,8 +44,8 @@ def _run(args, scale_name: str, command: str) -> dict:
 
     argv = ["drivever", command] + sys.argv[2:] if len(sys.argv) > 1 and sys.argv[1] == command else \
         ["drivever", command, "--out", str(args.out)] + (["--scale", scale_name] if command == "benchmark" else [])
-    return run_benchmark(args.out, SCALES[scale_name], workers=args.workers, results=args.results,
-                         command_line=argv, progress=args.progress)
+    return run_benchmark(args.out, SCALES[scale_name], results=args.results, command_line=argv,
+                         progress=args.progress, parallel=parallel_from_args(args))
 
 
 def main_benchmark(args: argparse.Namespace) -> int:

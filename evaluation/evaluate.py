@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from drivever.parallel import Parallel, map_logs
 from evaluation.scaling import best_of_n, candidate_variants, iterative_refine
 
 CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
@@ -241,10 +241,11 @@ def _score_log(job: _ScoreJob) -> dict:
 
 
 def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers: int = 1,
-                   progress: bool = False, desc: str = "score") -> dict:
-    """{"pdms/score": (S, V), "pdms/NC": (S, V), ..., "epdms/...": ..., "error": (S,) str}."""
-    from tqdm import tqdm
+                   progress: bool = False, desc: str = "score", parallel: Parallel | None = None) -> dict:
+    """{"pdms/score": (S, V), "pdms/NC": (S, V), ..., "epdms/...": ..., "error": (S,) str}.
 
+    parallel: the backend of the per-log scoring (default: local processes, `workers` of them).
+    """
     by_log: dict[str, list[int]] = defaultdict(list)
     for i, t in enumerate(tokens):
         by_log[loader.log_name(str(t))].append(i)
@@ -252,24 +253,14 @@ def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers:
             for lg, rows in sorted(by_log.items())]
     s, v = trajectories.shape[:2]
     result: dict = {}
-    bar = tqdm(total=s, desc=desc, unit="scene", disable=not progress)
-
-    def merge(job, part):
+    parts = map_logs(_score_log, jobs, [job.log_name for job in jobs], parallel or Parallel(workers=workers),
+                     desc=desc, unit="scene", weights=[len(job.rows) for job in jobs], progress=progress)
+    for job, part in zip(jobs, parts):
         for k, val in part.items():
             if k == "error":
                 result.setdefault(k, np.full(s, "", dtype=object))[list(job.rows)] = val
             else:
                 result.setdefault(k, np.full((s, v), np.nan))[list(job.rows)] = val
-        bar.update(len(job.rows))
-
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(min(workers, len(jobs))) as pool:
-            for job, part in zip(jobs, pool.map(_score_log, jobs)):
-                merge(job, part)
-    else:
-        for job in jobs:
-            merge(job, _score_log(job))
-    bar.close()
     result["error"] = np.asarray(result.get("error", np.full(s, "", dtype=object))).astype(str)
     return result
 
@@ -335,8 +326,12 @@ def load_planner_eval(path) -> dict:
 
 
 def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, residual_dir, out_dir,
-                   options: EvalOptions, workers: int = 1, progress: bool = False) -> dict:
-    """Every planner x every variant on `split`: writes out_dir/<planner>.npz, returns a summary."""
+                   options: EvalOptions, workers: int = 1, progress: bool = False,
+                   parallel: Parallel | None = None) -> dict:
+    """Every planner x every variant on `split`: writes out_dir/<planner>.npz, returns a summary.
+
+    The verifier runs in this process; the scoring runs on `parallel` (default: `workers` local processes).
+    """
     import time
 
     from evaluation.planners import read_plans
@@ -361,7 +356,7 @@ def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, re
         variants = run_variants(vs, loader, tokens, plans, options, encoded, progress, desc=f"verify {name}")
         t2 = time.perf_counter()
         scores = score_variants(data_root, loader, tokens, variants["trajectories"], workers, progress,
-                                desc=f"score {name}")
+                                desc=f"score {name}", parallel=parallel)
         t3 = time.perf_counter()
         save_planner_eval(out_dir / f"{name}.npz", variants, scores)
         info["seconds"][name] = {"verify": t2 - t1, "score": t3 - t2}

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from drivever.parallel import Parallel
 from evaluation.evaluate import EvalOptions
 from runtime.manifest import sha256_file
 
@@ -279,8 +280,16 @@ def calibration_available() -> bool:
 
 def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, results: str | os.PathLike | None = None,
                   command_line: list[str] | None = None, progress: bool = False,
-                  log: Callable[[str], None] = print) -> dict:
-    """Run (or resume) every stage; returns {"records", "report"} (the report's tables, paths, timings)."""
+                  log: Callable[[str], None] = print, parallel: Parallel | None = None) -> dict:
+    """Run (or resume) every stage; returns {"records", "report"} (the report's tables, paths, timings).
+
+    parallel: the backend of world, dataset and scoring (default: local processes, `workers` of them); the token
+    cache and the verifier run in this process. No result depends on it.
+    """
+    parallel = parallel or Parallel(workers=workers)
+    workers = parallel.workers
+    par_argv = ["--workers", str(workers), "--backend", parallel.backend, "--max-retries", str(parallel.max_retries)]
+    par_argv += ["--ray-address", parallel.ray_address] if parallel.ray_address else []
     t_start = time.perf_counter()
     run = Run(run_dir, log)
     P = Paths(run.dir)
@@ -296,7 +305,7 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
         info = {"world_version": WORLD_VERSION}
         for split, logs, seed in ((TRAIN_SPLIT, scale.train_logs, scale.train_seed),
                                   (TEST_SPLIT, scale.test_logs, scale.test_seed)):
-            s = generate_split(P.data, split, num_logs=logs, seed=seed, image_size=scale.image_size, workers=workers,
+            s = generate_split(P.data, split, num_logs=logs, seed=seed, image_size=scale.image_size, parallel=parallel,
                                progress=progress, finalize_cache=add_pdm_closed_reference, config=cfg)
             _write_json(P.data / f"world_summary_{split}.json", s)
             info[split] = {"logs": s["num_logs"], "scenes": s["num_scenes"], "frames": s["num_frames"],
@@ -321,7 +330,7 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
 
     ds_argv = ["--data", str(P.data), "--split", TRAIN_SPLIT, "--out", str(P.dataset), "--n-candidates",
                str(scale.n_candidates), "--n-half", str(scale.n_half), "--state-clusters", str(scale.state_clusters),
-               "--seed", str(scale.seed), "--workers", str(workers)] + quiet
+               "--seed", str(scale.seed)] + par_argv + quiet
     ds_out = Output(P.dataset, exclude=("token_cache", "timings"))
     run.stage("dataset", {k: sc[k] for k in ("n_candidates", "n_half", "state_clusters", "seed")}, [data_in],
               [ds_out], lambda: _cli(add_dataset_arguments, main_dataset, ds_argv), ["drivever", "dataset"] + ds_argv)
@@ -417,7 +426,7 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
         from evaluation.evaluate import evaluate_split
 
         return evaluate_split(P.data, TEST_SPLIT, P.plans, PLANNERS, calibrated, P.onnx / "residual", P.eval,
-                              scale.evaluation, workers=workers, progress=progress)
+                              scale.evaluation, progress=progress, parallel=parallel)
 
     eval_rec = run.stage("evaluate", {"evaluation": scale.evaluation.to_dict(), "planners": list(PLANNERS)},
                          [data_in, Output(P.plans), Output(calibrated), Output(P.onnx / "residual")],

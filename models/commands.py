@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from drivever.argtypes import positive_int
+from drivever.parallel import add_parallel_arguments, parallel_from_args
 from models.config import PRESETS
 from models.const import REFINE_TARGETS
 
@@ -155,6 +156,7 @@ def add_cache_tokens_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentP
     p.add_argument("--out", required=True, type=Path, help="the verification dataset folder (DS)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_parallel_arguments(p)
     return p
 
 
@@ -185,7 +187,7 @@ def main_cache_tokens(args: argparse.Namespace) -> int:
     t0 = time.time()
     summary = build_token_cache(args.out, args.data, args.split, TorchSceneEncoder(encoder, args.device), checksum,
                                 cameras=tuple(cfg.camera_order), token_shape=(cfg.n_scene_tokens, cfg.d_model),
-                                progress=not args.quiet)
+                                progress=not args.quiet, parallel=parallel_from_args(args))
     # the weights that made these tokens travel with them, so `drivever train` can put them into DriveVer
     save_encoder(cache_dir(args.out, checksum) / ENCODER_FILE, encoder.cpu(), source=str(args.encoder))
     dt = time.time() - t0

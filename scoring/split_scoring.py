@@ -11,12 +11,12 @@ import csv
 import math
 import os
 from collections import defaultdict
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from drivever.parallel import Parallel, map_logs
 from scenes.atomic import atomic_open
 from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache, cache_path, load_metric_cache
@@ -123,9 +123,13 @@ def _score_log(job: _Job) -> list[dict]:
 
 
 def score_split(data_root: str | os.PathLike, split: str, trajectories: str, metric: str = "pdms",
-                workers: int = 1, progress: bool = True, frame_interval: int = 1) -> list[dict]:
+                workers: int = 1, progress: bool = True, frame_interval: int = 1,
+                parallel: Parallel | None = None) -> list[dict]:
     """One row per (token, candidate) for every scene of the split (windows every `frame_interval` frames,
-    as navtrain/navtest cut them) that has a metric cache."""
+    as navtrain/navtest cut them) that has a metric cache, in log order.
+
+    parallel: the backend (default: local processes, `workers` of them); the rows do not depend on it.
+    """
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
 
@@ -149,21 +153,10 @@ def score_split(data_root: str | os.PathLike, split: str, trajectories: str, met
              {t: table[t] for t in ts} if table is not None else None)
         for log, ts in sorted(by_log.items())
     ]
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(tokens), desc=f"score {split} ({metric})", unit="scene", disable=not progress)
-    rows: list[dict] = []
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            for job, r in zip(jobs, pool.map(_score_log, jobs)):
-                rows.extend(r)
-                bar.update(len(job.tokens))
-    else:
-        for job in jobs:
-            rows.extend(_score_log(job))
-            bar.update(len(job.tokens))
-    bar.close()
-    return rows
+    parts = map_logs(_score_log, jobs, [job.log_name for job in jobs], parallel or Parallel(workers=workers),
+                     desc=f"score {split} ({metric})", unit="scene", weights=[len(job.tokens) for job in jobs],
+                     progress=progress)
+    return [row for part in parts for row in part]
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -206,8 +199,8 @@ def format_summary(summary: dict, metric: str) -> str:
 
 
 def score_split_command(data_root, split, trajectories, metric, out, workers=1, progress=True,
-                        frame_interval=1) -> int:
-    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval)
+                        frame_interval=1, parallel: Parallel | None = None) -> int:
+    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval, parallel)
     write_csv(rows, out)
     summary = summarise(rows)
     print(format_summary(summary, metric))

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import time
 import zlib
@@ -20,8 +19,9 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from tqdm import tqdm
 
+from drivever.parallel import Parallel, map_logs
+from scenes.atomic import atomic_write_bytes
 from scenes.dataclasses import COMMAND_NAMES, SceneFilter, command_index
 from scenes.loader import SceneLoader
 from scenes.metric_cache import MetricCache, cache_path, save_metric_cache
@@ -170,36 +170,63 @@ def generate_log(out_dir: str | os.PathLike, split: str, seed: int, index: int, 
     }
 
 
-def _work(args) -> dict:
-    return generate_log(*args)
+def done_path(out_dir: str | os.PathLike, split: str, log_name: str) -> Path:
+    """A finished log's record (its statistics without timings), written last: a rerun skips the log."""
+    return Path(out_dir) / "world_state" / split / f"{log_name}.json"
+
+
+def _log_fingerprint(job: tuple) -> dict:
+    _, split, seed, index, size, config, finalize_cache = job
+    hook = None if finalize_cache is None else f"{finalize_cache.__module__}.{finalize_cache.__qualname__}"
+    return {"world_version": WORLD_VERSION, "split": split, "seed": seed, "log_index": index,
+            "image_size": list(size), "config": asdict(config), "finalize_cache": hook}
+
+
+def _finished(job: tuple) -> dict | None:
+    """The recorded statistics of a log this job already wrote (same arguments), else None."""
+    path = done_path(job[0], job[1], log_name_of(job[1], job[2], job[3]))
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if rec.get("fingerprint") != json.loads(json.dumps(_log_fingerprint(job))):
+        return None
+    return dict(rec["stats"], seconds=dict.fromkeys(("simulate_and_write", "render", "cache"), 0.0))
+
+
+def _work(job: tuple) -> dict:
+    """One log: generate it, then record it as done (atomically, deterministic bytes)."""
+    stats = generate_log(*job)
+    record = {"fingerprint": _log_fingerprint(job), "stats": {k: v for k, v in stats.items() if k != "seconds"}}
+    atomic_write_bytes(done_path(job[0], job[1], stats["log_name"]),
+                       json.dumps(record, indent=1, sort_keys=True).encode())
+    return stats
 
 
 def generate_split(out_dir: str | os.PathLike, split: str, num_logs: int, seed: int, image_size=(640, 360),
                    workers: int = 1, progress: bool = True, finalize_cache: Callable | None = None,
-                   config: WorldConfig | None = None) -> dict:
-    """Write `num_logs` logs of `split` under `out_dir`; returns a summary (per-log stats plus totals)."""
+                   config: WorldConfig | None = None, parallel: Parallel | None = None) -> dict:
+    """Write `num_logs` logs of `split` under `out_dir`; returns a summary (per-log stats plus totals).
+
+    Logs already written by an earlier call with the same arguments are skipped (their timings count as 0).
+    parallel: the backend (default: local processes, `workers` of them); the bytes do not depend on it.
+    """
     config = config or WorldConfig()
     if num_logs < 1:
         raise ValueError(f"num_logs must be >= 1, got {num_logs}")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+    parallel = parallel or Parallel(workers=workers)
     w, h = (int(v) for v in image_size)
     jobs = [(str(out_dir), split, int(seed), i, (w, h), config, finalize_cache) for i in range(num_logs)]
     t0 = time.perf_counter()
-    bar = tqdm(total=num_logs, desc=f"world {split}", unit="log", disable=not progress)
-    logs = []
-    if workers == 1:
-        for job in jobs:
-            logs.append(_work(job))
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(min(workers, num_logs)) as pool:
-            for stats in pool.imap(_work, jobs):
-                logs.append(stats)
-                bar.update()
-    bar.close()
+    logs = [_finished(job) for job in jobs]
+    todo = [i for i, stats in enumerate(logs) if stats is None]
+    results = map_logs(_work, [jobs[i] for i in todo], [log_name_of(split, seed, i) for i in todo], parallel,
+                       desc=f"world {split}", progress=progress)
+    for i, stats in zip(todo, results):
+        logs[i] = stats
     return summarize(logs, time.perf_counter() - t0, split=split, seed=seed, image_size=(w, h),
-                     workers=workers, config=config)
+                     workers=parallel.workers, backend=parallel.backend, resumed_logs=num_logs - len(todo),
+                     config=config)
 
 
 def summarize(logs: list[dict], wall_s: float, **info) -> dict:

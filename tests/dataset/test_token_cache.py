@@ -62,3 +62,15 @@ def test_bad_encoder_output_is_named(reference_build, fake_root):
                           progress=False)
     with pytest.raises(ValueError, match="encoder_checksum"):
         build_token_cache(reference_build, fake_root, "mini", FakeEncoder(), "", progress=False)
+
+
+def test_worker_processes_write_the_same_tokens(reference_build, fake_root):
+    """Logs encoded by two spawned workers (the encoder pickled to them) equal the one-process build."""
+    from drivever.parallel import Parallel
+
+    build_token_cache(reference_build, fake_root, "mini", FakeEncoder(), "fake-one", progress=False)
+    s = build_token_cache(reference_build, fake_root, "mini", FakeEncoder(), "fake-two", progress=False,
+                          parallel=Parallel(workers=2))
+    one, two = TokenCache(reference_build, "fake-one"), TokenCache(reference_build, "fake-two")
+    assert s["logs_encoded"] == s["logs"] > 1 and sorted(one.tokens) == sorted(two.tokens)
+    np.testing.assert_array_equal(one.stack(one.tokens), two.stack(one.tokens))

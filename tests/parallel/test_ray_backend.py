@@ -1,0 +1,115 @@
+"""The ray backend on a Ray instance this module starts on loopback (2 CPUs, no dashboard): the same bytes as the
+local backend for world and dataset, the same score rows, retried faults, resume across backends, and a driver
+in another process connecting by address."""
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from _small import LOG_NAMES, SPLIT, dataset_config, digests, make_world  # noqa: E402
+
+from drivever.parallel import FAULT_ENV, Parallel, TasksFailed  # noqa: E402
+
+RAY = Parallel(backend="ray", workers=2)
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """The GCS address of a Ray instance on 127.0.0.1 that lives for this module."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+             logging_level=logging.WARNING)
+    try:
+        yield ray.get_runtime_context().gcs_address
+    finally:
+        ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """World, dataset and score CSV made by the local backend (one process)."""
+    from dataset.build import build_dataset
+    from scoring.split_scoring import score_split, write_csv
+
+    root = tmp_path_factory.mktemp("local")
+    make_world(root / "world")
+    build_dataset(root / "world", SPLIT, root / "ds", dataset_config(), progress=False)
+    write_csv(score_split(root / "world", SPLIT, "human", "epdms", progress=False), root / "score.csv")
+    return root
+
+
+def test_world_same_bytes_with_a_worker_that_exits(ray_cluster, reference, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(FAULT_ENV, f"{LOG_NAMES[1]}:exit")
+    summary = make_world(tmp_path, RAY, progress=True)
+    assert summary["backend"] == "ray" and summary["num_logs"] == 2
+    assert digests(tmp_path) == digests(reference / "world")
+    err = capsys.readouterr().err
+    assert "2 done, 1 retried, 0 failed" in err and f"retried {LOG_NAMES[1]} (1x): worker process died" in err
+
+
+def test_dataset_same_bytes_with_a_raising_task(ray_cluster, reference, tmp_path, monkeypatch, capsys):
+    from dataset.build import build_dataset
+
+    monkeypatch.setenv(FAULT_ENV, f"{LOG_NAMES[0]}:raise")
+    r = build_dataset(reference / "world", SPLIT, tmp_path, dataset_config(), parallel=RAY)
+    assert r.complete and sorted(r.logs_built) == LOG_NAMES
+    assert digests(tmp_path, exclude=("timings",)) == digests(reference / "ds", exclude=("timings",))
+    assert f"retried {LOG_NAMES[0]} (1x): InjectedFault" in capsys.readouterr().err
+
+
+def test_score_rows_identical(ray_cluster, reference, tmp_path):
+    from scoring.split_scoring import score_split, write_csv
+
+    write_csv(score_split(reference / "world", SPLIT, "human", "epdms", progress=False, parallel=RAY),
+              tmp_path / "score.csv")
+    assert (tmp_path / "score.csv").read_bytes() == (reference / "score.csv").read_bytes()
+
+
+def test_interrupted_world_resumes_on_ray(ray_cluster, reference, tmp_path):
+    """A local one-process run dies after its first log; the rerun on Ray skips that log and ends identical."""
+    code = f"import sys; sys.path.insert(0, {os.path.dirname(__file__)!r}); from _small import make_world; " \
+           f"make_world({str(tmp_path)!r})"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, **{FAULT_ENV: f"{LOG_NAMES[1]}:exit"}))
+    assert r.returncode == 17, r.stderr
+    assert (tmp_path / "world_state" / SPLIT / f"{LOG_NAMES[0]}.json").is_file()
+    assert not (tmp_path / "world_state" / SPLIT / f"{LOG_NAMES[1]}.json").exists()
+    summary = make_world(tmp_path, RAY)
+    assert summary["resumed_logs"] == 1
+    assert digests(tmp_path) == digests(reference / "world")
+
+
+def test_failed_dataset_log_resumes_locally(ray_cluster, reference, tmp_path, monkeypatch):
+    """A Ray build whose log fails every attempt keeps the other shards; a local rerun builds only that log."""
+    import shutil
+
+    from dataset.build import build_dataset
+
+    tmp_path.mkdir(exist_ok=True)
+    shutil.copyfile(reference / "ds" / "library.npz", tmp_path / "library.npz")  # reused: the fault hits a shard
+    monkeypatch.setenv(FAULT_ENV, f"{LOG_NAMES[1]}:raise")
+    with pytest.raises(TasksFailed, match=f"FAILED {LOG_NAMES[1]}: InjectedFault"):
+        build_dataset(reference / "world", SPLIT, tmp_path, dataset_config(), progress=False,
+                      parallel=Parallel(backend="ray", max_retries=0))
+    assert (tmp_path / "shards" / f"{LOG_NAMES[0]}.npz").is_file() and not (tmp_path / "manifest.json").exists()
+    monkeypatch.delenv(FAULT_ENV)
+    r = build_dataset(reference / "world", SPLIT, tmp_path, dataset_config(), progress=False, workers=2)
+    assert r.logs_skipped == [LOG_NAMES[0]] and r.logs_built == [LOG_NAMES[1]] and r.complete
+    assert digests(tmp_path, exclude=("timings",)) == digests(reference / "ds", exclude=("timings",))
+
+
+def test_command_line_driver_connects_by_address(ray_cluster, reference, tmp_path):
+    """`drivever score --backend ray --ray-address ADDR` from another process, on this module's cluster."""
+    out = tmp_path / "score.csv"
+    r = subprocess.run([sys.executable, "-m", "drivever.cli", "score", "--data", str(reference / "world"),
+                        "--split", SPLIT, "--trajectories", "human", "--metric", "epdms", "--out", str(out),
+                        "--backend", "ray", "--ray-address", ray_cluster, "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes() == (reference / "score.csv").read_bytes()

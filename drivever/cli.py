@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from drivever.argtypes import positive_int
+from drivever.parallel import TasksFailed, add_parallel_arguments, parallel_from_args
 from scenes.scene_filters import DEFAULT_SPEC, RULE_NAMES, SPEC_HELP
 from scoring.scene_filter import ChallengingRule
 
@@ -30,9 +31,9 @@ def cmd_world(args: argparse.Namespace) -> int:
         num_logs=args.logs,
         seed=args.seed,
         image_size=args.image_size,
-        workers=args.workers,
         progress=not args.quiet,
         finalize_cache=add_pdm_closed_reference,
+        parallel=parallel_from_args(args),
     )
     import json
 
@@ -45,7 +46,7 @@ def cmd_world(args: argparse.Namespace) -> int:
             print(f"{k}: {v}")
     print(f"wrote {out} (per-log details)")
     if not args.no_scene_filter:
-        print(f"wrote {write_challenging_filter(Path(args.out), args.split, args.workers, not args.quiet)}")
+        print(f"wrote {write_challenging_filter(Path(args.out), args.split, parallel_from_args(args), not args.quiet)}")
     return 0
 
 
@@ -61,8 +62,8 @@ def cmd_score(args: argparse.Namespace) -> int:
     from scoring.split_scoring import score_split_command
 
     return score_split_command(args.data, args.split, args.trajectories, args.metric, args.out,
-                               workers=args.workers, progress=not args.quiet, frame_interval=args.frame_interval,
-                               scene_filter=args.scene_filter)
+                               parallel=parallel_from_args(args), progress=not args.quiet,
+                               frame_interval=args.frame_interval, scene_filter=args.scene_filter)
 
 
 def cmd_scene_filter(args: argparse.Namespace) -> int:
@@ -70,7 +71,8 @@ def cmd_scene_filter(args: argparse.Namespace) -> int:
     from scoring.scene_filter import compute_scene_filter, format_keep_table, make_rule
 
     rule = make_rule(args.rule, cv_max=args.cv_max, human_min=args.human_min)
-    document = compute_scene_filter(args.data, args.split, rule, workers=args.workers, progress=not args.quiet)
+    document = compute_scene_filter(args.data, args.split, rule, parallel=parallel_from_args(args),
+                                    progress=not args.quiet)
     out = args.out or filter_path(args.data, args.split, rule.name)
     write_scene_filter(out, document)
     print(format_keep_table(document))
@@ -78,12 +80,12 @@ def cmd_scene_filter(args: argparse.Namespace) -> int:
     return 0 if document["tokens"] else 1
 
 
-def write_challenging_filter(data_root: Path, split: str, workers: int, progress: bool) -> Path:
+def write_challenging_filter(data_root: Path, split: str, parallel, progress: bool) -> Path:
     """The split's default `challenging` filter, as `drivever world` writes it after generating the split."""
     from scenes.scene_filters import filter_path, write_scene_filter
     from scoring.scene_filter import ChallengingRule, compute_scene_filter, format_keep_table
 
-    document = compute_scene_filter(data_root, split, ChallengingRule(), workers=workers, progress=progress)
+    document = compute_scene_filter(data_root, split, ChallengingRule(), parallel=parallel, progress=progress)
     out = write_scene_filter(filter_path(data_root, split, "challenging"), document)
     print(format_keep_table(document))
     return out
@@ -125,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--logs", required=True, type=positive_int, help="number of logs (episodes) to simulate")
     w.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same bytes (default 0)")
     w.add_argument("--image-size", type=_image_size, default=(640, 360), help="camera image WxH (default 640x360)")
-    w.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
+    add_parallel_arguments(w)
     w.add_argument("--no-scene-filter", action="store_true",
                    help="do not write the split's challenging scene filter (scene_filters/SPLIT/challenging.json)")
     w.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -152,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--frame-interval", type=positive_int, default=1,
                     help="a scene every K frames, as NAVSIM's scene filter (navtrain/navtest: 1, the default)")
     sc.add_argument("--scene-filter", default=DEFAULT_SPEC, help=SPEC_HELP)
-    sc.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
+    add_parallel_arguments(sc)
     sc.add_argument("--quiet", action="store_true", help="no progress bar")
     sc.set_defaults(func=cmd_score)
 
@@ -167,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--human-min", type=float, default=ChallengingRule.human_min,
                     help=f"drop scenes where the human scores below this PDMS (default {ChallengingRule.human_min})")
     sf.add_argument("--out", type=Path, default=None, help="filter file (default DATA/scene_filters/SPLIT/RULE.json)")
-    sf.add_argument("--workers", type=positive_int, default=1, help="parallel processes over logs (default 1)")
+    add_parallel_arguments(sf)
     sf.add_argument("--quiet", action="store_true", help="no progress bar")
     sf.set_defaults(func=cmd_scene_filter)
 
@@ -229,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"drivever {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except TasksFailed as e:  # the other logs are written; a rerun resumes with the failed ones
+        print(f"drivever {args.command}: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -65,15 +65,18 @@ def _per_token_scores(rows: list[dict]) -> dict[str, tuple[float, str]]:
 
 
 def compute_scene_filter(data_root: str | os.PathLike, split: str, rule: ChallengingRule, workers: int = 1,
-                         progress: bool = True) -> dict:
-    """Score constant velocity and the human (PDMS v1.1) in every scene of the split and apply the rule."""
+                         progress: bool = True, parallel=None) -> dict:
+    """Score constant velocity and the human (PDMS v1.1) in every scene of the split and apply the rule.
+
+    parallel: a `drivever.parallel.Parallel` backend (default: `workers` local processes)."""
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
     from scoring.split_scoring import score_split
 
     loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1))
-    cv = _per_token_scores(score_split(data_root, split, "constant-velocity", "pdms", workers, progress))
-    human = _per_token_scores(score_split(data_root, split, "human", "pdms", workers, progress))
+    cv = _per_token_scores(score_split(data_root, split, "constant-velocity", "pdms", workers, progress,
+                                                parallel=parallel))
+    human = _per_token_scores(score_split(data_root, split, "human", "pdms", workers, progress, parallel=parallel))
     scenes, kept = {}, []
     for token in loader.tokens:
         c, c_err = cv.get(token, (math.nan, "not scored"))

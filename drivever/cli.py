@@ -134,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=main_verify)
 
     # Stage commands defined beside their stages: (add_arguments, main, help) per name.
+    from browser import commands as browser_commands
     from calibration import commands as calibration_commands
     from evaluation import commands as evaluation_commands
     from models import commands as model_commands
@@ -144,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     stage_commands["profile"] = (calibration_commands.add_profile_arguments, calibration_commands.main_profile,
                                  "per-stage latency report (p50/p90/p99, plot, verdict against the budget)")
     stage_commands.update(evaluation_commands.COMMANDS)
+    stage_commands.update(browser_commands.COMMANDS)
     for name, (add_arguments, handler, help_text) in stage_commands.items():
         sp = sub.add_parser(name, help=help_text)
         add_arguments(sp)

@@ -28,6 +28,8 @@ def add_benchmark_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
     p.add_argument("--results", type=Path, default=DEFAULT_RESULTS,
                    help=f"the results document to write (default {DEFAULT_RESULTS}; figures go beside it)")
     p.add_argument("--progress", action="store_true", help="progress bars for every stage")
+    p.add_argument("--no-browser", action="store_true",
+                   help="do not write the scene browser (RUN_DIR/browser/index.html; `drivever browse` writes it later)")
     return p
 
 
@@ -36,6 +38,7 @@ def add_quickstart_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPar
     p.add_argument("--workers", type=positive_int, default=2, help="parallel processes (default 2)")
     p.add_argument("--results", type=Path, default=None, help="results document (default RUN_DIR/report/results.md)")
     p.add_argument("--progress", action="store_true", help="progress bars for every stage")
+    p.add_argument("--no-browser", action="store_true", help="do not write the scene browser (RUN_DIR/browser)")
     return p
 
 
@@ -45,7 +48,7 @@ def _run(args, scale_name: str, command: str) -> dict:
     argv = ["drivever", command] + sys.argv[2:] if len(sys.argv) > 1 and sys.argv[1] == command else \
         ["drivever", command, "--out", str(args.out)] + (["--scale", scale_name] if command == "benchmark" else [])
     return run_benchmark(args.out, SCALES[scale_name], workers=args.workers, results=args.results,
-                         command_line=argv, progress=args.progress)
+                         command_line=argv, progress=args.progress, browser=not args.no_browser)
 
 
 def main_benchmark(args: argparse.Namespace) -> int:
@@ -54,6 +57,8 @@ def main_benchmark(args: argparse.Namespace) -> int:
     print(out["report"]["summary_text"])
     print(out["report"]["latency_text"])
     print(f"results: {out['report']['results']}")
+    if out["browser"]:
+        print(f"scene browser: {out['browser']['out']}/index.html")
     return 0
 
 
@@ -69,6 +74,8 @@ def main_quickstart(args: argparse.Namespace) -> int:
     print(rep["latency_text"])
     print()
     print(f"every table, ablation and figure: {rep['results']}  (wall time {(time.perf_counter() - t0) / 60:.1f} min)")
+    if out["browser"]:
+        print(f"scene browser: {out['browser']['out']}/index.html")
     return 0
 
 

@@ -23,6 +23,9 @@ PDMS_SUBSCORES = ("NC", "DAC", "TTC", "C", "EP")
 EPDMS_SUBSCORES = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
 METRICS = {"pdms": ("pdms-v1.1", PDMS_SUBSCORES), "epdms": ("epdms-v2", EPDMS_SUBSCORES)}
 LATENCY_STAGES = ("preprocess", "encoder", "confidence", "refinement", "total")
+EVENTS = ("collision_step", "offroad_step", "ttc_step")  # first PDMS (v1.1) event steps per variant, -1 if none
+PATH_VARIANTS = ("original", "drivever-fp32", "drivever-int8")  # variants whose simulated path is stored
+SIM_STEPS = 41  # simulated states per trajectory: t0 + 0.1 k s, k = 0..40
 
 
 @dataclass(frozen=True)
@@ -196,10 +199,20 @@ class _ScoreJob:
     rows: tuple[int, ...]  # indices into the split's scene arrays
     tokens: tuple[str, ...]
     trajectories: np.ndarray  # (len(rows), V, 8, 3)
+    path_columns: tuple[int, ...] = ()  # variants whose simulated path is kept (events/path_xy)
+
+
+def _first_step(flags: np.ndarray) -> np.ndarray:
+    """(P,) first True step of (P, T) flags, NO_STEP (-1) where there is none."""
+    return np.where(flags.any(axis=1), flags.argmax(axis=1), -1)
 
 
 def _score_log(job: _ScoreJob) -> dict:
-    """Scores of every variant of every scene of one log, for both metrics; scenes in time order (EC)."""
+    """Scores of every variant of every scene of one log, for both metrics; scenes in time order (EC).
+
+    Besides the scores, the PDMS (v1.1) events: the first at-fault collision, off-road (DAC) and TTC-violation
+    step of every variant (10 Hz simulation steps, -1 if none) and the simulated path of `path_columns`."""
+    from scenes.dataclasses import global_to_local
     from scoring.pdm_score import score_candidates
     from scoring.split_scoring import load_log_caches
 
@@ -209,6 +222,10 @@ def _score_log(job: _ScoreJob) -> dict:
         out[f"{m}/score"] = np.full((n, v), np.nan)
         for k in subs:
             out[f"{m}/{k}"] = np.full((n, v), np.nan)
+    for k in EVENTS:
+        out[f"events/{k}"] = np.full((n, v), np.nan)
+    if job.path_columns:
+        out["events/path_xy"] = np.full((n, len(job.path_columns), SIM_STEPS, 2), np.nan)
     out["error"] = [""] * n
     caches, order = load_log_caches(job.data_root, job.log_name, job.tokens)
     prev_states: dict[str, tuple[int, np.ndarray]] = {}
@@ -221,7 +238,7 @@ def _score_log(job: _ScoreJob) -> dict:
         ok = np.all(np.isfinite(cand), axis=(1, 2))  # a variant that does not exist (no residual model) is NaN
         cand_ok = np.where(ok[:, None, None], cand, 0.0)
         try:
-            r1 = score_candidates(cache, cand_ok, "pdms-v1.1")
+            r1 = score_candidates(cache, cand_ok, "pdms-v1.1", keep_states=bool(job.path_columns), keep_details=True)
             prev, gap = None, 0.5
             if cache.previous_token in prev_states:
                 t_prev, states = prev_states[cache.previous_token]
@@ -237,19 +254,29 @@ def _score_log(job: _ScoreJob) -> dict:
             out[f"{m}/score"][j] = np.where(ok, r.score, np.nan)
             for k in METRICS[m][1]:
                 out[f"{m}/{k}"][j] = np.where(ok, r.subscores[k], np.nan) if k in r.subscores else np.nan
+        steps = {"collision_step": r1.at_fault_collision_step, "ttc_step": r1.ttc_violation_step,
+                 "offroad_step": _first_step(r1.details.areas.non_drivable_area[1:v + 1])}
+        for k in EVENTS:
+            out[f"events/{k}"][j] = np.where(ok, steps[k], np.nan)
+        if job.path_columns:
+            cols = list(job.path_columns)
+            xy = global_to_local(r1.candidate_states[cols, :, :3], cache.ego_state[:3])[..., :2]
+            out["events/path_xy"][j] = np.where(ok[cols, None, None], xy, np.nan)
     return out
 
 
 def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers: int = 1,
-                   progress: bool = False, desc: str = "score") -> dict:
-    """{"pdms/score": (S, V), "pdms/NC": (S, V), ..., "epdms/...": ..., "error": (S,) str}."""
+                   progress: bool = False, desc: str = "score", path_columns: tuple[int, ...] = ()) -> dict:
+    """{"pdms/score": (S, V), "pdms/NC": (S, V), ..., "epdms/...": ..., "events/...": (S, V), "error": (S,) str}.
+
+    "events/path_xy" (S, len(path_columns), 41, 2): the simulated rear-axle path of those variants (ego frame)."""
     from tqdm import tqdm
 
     by_log: dict[str, list[int]] = defaultdict(list)
     for i, t in enumerate(tokens):
         by_log[loader.log_name(str(t))].append(i)
-    jobs = [_ScoreJob(str(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows), trajectories[rows])
-            for lg, rows in sorted(by_log.items())]
+    jobs = [_ScoreJob(str(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows), trajectories[rows],
+                      tuple(path_columns)) for lg, rows in sorted(by_log.items())]
     s, v = trajectories.shape[:2]
     result: dict = {}
     bar = tqdm(total=s, desc=desc, unit="scene", disable=not progress)
@@ -259,7 +286,7 @@ def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers:
             if k == "error":
                 result.setdefault(k, np.full(s, "", dtype=object))[list(job.rows)] = val
             else:
-                result.setdefault(k, np.full((s, v), np.nan))[list(job.rows)] = val
+                result.setdefault(k, np.full((s, *np.shape(val)[1:]), np.nan))[list(job.rows)] = val
         bar.update(len(job.rows))
 
     if workers > 1 and len(jobs) > 1:
@@ -305,28 +332,36 @@ def save_planner_eval(path, variants: dict, scores: dict) -> None:
     arrays = {"tokens": str_array(variants["tokens"]), "names": str_array(variants["names"]),
               "trajectories": variants["trajectories"]}
     for k, v in variants.items():
-        if k in ("tokens", "names", "trajectories", "latency"):
+        if k in ("tokens", "names", "trajectories", "latency", "path_variants"):
             continue
         arrays[k] = np.asarray(v)
     for k, v in variants["latency"].items():
         arrays[_key(f"latency/{k}")] = np.asarray(v)
     for k, v in scores.items():
-        arrays[_key(f"scores/{k}")] = np.asarray(v).astype(str) if k == "error" else np.asarray(v)
+        if k.startswith("events/"):  # events/<name> is stored as events__<name>, beside the scores
+            arrays[_key(k)] = np.asarray(v)
+        else:
+            arrays[_key(f"scores/{k}")] = np.asarray(v).astype(str) if k == "error" else np.asarray(v)
+    if "path_variants" in variants:
+        arrays["events__path_variants"] = str_array(variants["path_variants"])
     write_npz(path, arrays, {"format": "drivever-benchmark-eval/1"})
 
 
 def load_planner_eval(path) -> dict:
-    """The arrays of `save_planner_eval` as {"names": [...], "scores": {"pdms/score": ...}, "latency": {...}, ...}."""
+    """The arrays of `save_planner_eval` as {"names": [...], "scores": {"pdms/score": ...}, "latency": {...},
+    "events": {"collision_step": ..., "path_xy": ..., "path_variants": [...]} (empty if not recorded), ...}."""
     from dataset.io import read_npz
 
     a, _ = read_npz(path)
-    out = {"scores": {}, "latency": {}}
+    out = {"scores": {}, "latency": {}, "events": {}}
     for k, v in a.items():
         name = k.replace("__", "/")
         if name.startswith("scores/"):
             out["scores"][name[len("scores/"):]] = v
         elif name.startswith("latency/"):
             out["latency"][name[len("latency/"):]] = v
+        elif name.startswith("events/"):
+            out["events"][name[len("events/"):]] = v
         else:
             out[name] = v
     out["names"] = [str(n) for n in out["names"]]
@@ -359,9 +394,11 @@ def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, re
             raise ValueError(f"plans of {name} do not cover the scenes of {split} in loader order")
         t1 = time.perf_counter()
         variants = run_variants(vs, loader, tokens, plans, options, encoded, progress, desc=f"verify {name}")
+        variants["path_variants"] = [n for n in PATH_VARIANTS if n in variants["names"]]
         t2 = time.perf_counter()
         scores = score_variants(data_root, loader, tokens, variants["trajectories"], workers, progress,
-                                desc=f"score {name}")
+                                desc=f"score {name}",
+                                path_columns=tuple(variants["names"].index(n) for n in variants["path_variants"]))
         t3 = time.perf_counter()
         save_planner_eval(out_dir / f"{name}.npz", variants, scores)
         info["seconds"][name] = {"verify": t2 - t1, "score": t3 - t2}

@@ -279,8 +279,9 @@ def calibration_available() -> bool:
 
 def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, results: str | os.PathLike | None = None,
                   command_line: list[str] | None = None, progress: bool = False,
-                  log: Callable[[str], None] = print) -> dict:
-    """Run (or resume) every stage; returns {"records", "report"} (the report's tables, paths, timings)."""
+                  log: Callable[[str], None] = print, browser: bool = True) -> dict:
+    """Run (or resume) every stage; returns {"records", "report", "browser"} (the report's tables, paths, timings;
+    the scene browser's summary, None with browser=False)."""
     t_start = time.perf_counter()
     run = Run(run_dir, log)
     P = Paths(run.dir)
@@ -419,7 +420,10 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
         return evaluate_split(P.data, TEST_SPLIT, P.plans, PLANNERS, calibrated, P.onnx / "residual", P.eval,
                               scale.evaluation, workers=workers, progress=progress)
 
-    eval_rec = run.stage("evaluate", {"evaluation": scale.evaluation.to_dict(), "planners": list(PLANNERS)},
+    from evaluation.evaluate import EVENTS
+
+    eval_rec = run.stage("evaluate", {"evaluation": scale.evaluation.to_dict(), "planners": list(PLANNERS),
+                                      "events": list(EVENTS)},
                          [data_in, Output(P.plans), Output(calibrated), Output(P.onnx / "residual")],
                          [Output(P.eval)], eval_stage)
 
@@ -431,4 +435,11 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
                           command_line=command_line, wall_s_before_report=time.perf_counter() - t_start,
                           started=t_start, log=log)
     log(f"[report] done in {time.perf_counter() - t_report:.1f} s; total {time.perf_counter() - t_start:.1f} s")
-    return {"records": run.records, "report": report}
+
+    # 11. the scene browser (always, like the report; `drivever browse` writes it alone) -------------------------
+    site = None
+    if browser:
+        from browser.site import build_site
+
+        site = build_site(run.dir, run.dir / "browser", progress=progress, log=log)
+    return {"records": run.records, "report": report, "browser": site}

@@ -1,12 +1,9 @@
 """The benchmark's stage bookkeeping, and the whole pipeline at the smallest scale, end to end."""
 import json
-from pathlib import Path
 
 import pytest
 
 from evaluation.pipeline import SCALES, Output, Run, run_benchmark, tree_sha256
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def test_stage_skip_rerun_and_resume(tmp_path):
@@ -72,17 +69,8 @@ def test_scales():
 
 
 @pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
-    from drivever.cli import main
-
-    root = tmp_path_factory.mktemp("bench")
-    docs = REPO / "docs" / "results.md"
-    before = docs.stat().st_mtime_ns if docs.exists() else None
-    rc = main(["benchmark", "--out", str(root / "run"), "--scale", "small", "--workers", "1",
-                      "--results", str(root / "out" / "results.md")])
-    assert rc == 0
-    assert (docs.stat().st_mtime_ns if docs.exists() else None) == before  # the test never writes docs/
-    return root
+def small_run(small_benchmark):
+    return small_benchmark  # tests/conftest.py: one small benchmark run per session
 
 
 def test_small_benchmark_end_to_end(small_run):

@@ -101,15 +101,14 @@ def label_threshold(data: RunData) -> tuple[float, str]:
 
 
 def auroc(scores: np.ndarray, positive: np.ndarray) -> float:
-    """Area under the ROC curve of `scores` for `positive` (Mann-Whitney U with average ranks); NaN if one class."""
-    from scipy.stats import rankdata
-
+    """Area under the ROC curve of `scores` for `positive`: the share of (positive, negative) pairs the scores
+    order right, ties counting half (Mann-Whitney U / n_pos n_neg); NaN if a class is empty."""
     scores, positive = np.asarray(scores, np.float64), np.asarray(positive, bool)
-    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
-    if n_pos == 0 or n_neg == 0:
+    pos, neg = scores[positive], scores[~positive]
+    if not len(pos) or not len(neg):
         return math.nan
-    ranks = rankdata(scores)
-    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+    d = pos[:, None] - neg[None, :]  # (n_pos, n_neg): a few hundred squared at most
+    return float(np.mean((d > 0) + 0.5 * (d == 0)))
 
 
 def confusion(data: RunData, planner: str, label_thr: float) -> Confusion:
@@ -139,7 +138,8 @@ def confusion_html(conf: list[Confusion], label_thr: float, label_src: str, thre
 
     parts = [f'<p class="note">Needed correcting: the original trajectory\'s PDMS &le; {100 * label_thr:.2f} '
              f'({escape(label_src)}; design.md &sect;3 label). Gate open: p &gt; {threshold:g}. Each cell: scenes, '
-             'share of the planner\'s scenes, mean ΔPDMS of DriveVer in points.</p><div class="confusions">']
+             'share of the planner\'s scenes, mean ΔPDMS of DriveVer in points; green: the gate decided right, '
+             'red: wrong.</p><div class="confusions">']
     for c in conf:
         rows = []
         for gate, a, b in (("open", c.open_needed, c.open_fine), ("closed", c.closed_needed, c.closed_fine)):

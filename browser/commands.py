@@ -14,6 +14,8 @@ def add_browse_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="site folder (default RUN_DIR/browser); open OUT/index.html from disk, no server needed")
     p.add_argument("--max-scenes", type=positive_int, default=None,
                    help="only the first K test scenes (in evaluation order) get rows and pages (default: all)")
+    p.add_argument("--workers", type=positive_int, default=2,
+                   help="processes making the scene images (BEV, camera copies); default 2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -21,7 +23,8 @@ def add_browse_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 def main_browse(args: argparse.Namespace) -> int:
     from browser.site import build_site
 
-    info = build_site(args.run_dir, args.out, max_scenes=args.max_scenes, progress=not args.quiet)
+    info = build_site(args.run_dir, args.out, max_scenes=args.max_scenes, progress=not args.quiet,
+                      workers=args.workers)
     print(f"open {info['out']}/index.html")
     return 0
 

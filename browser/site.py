@@ -14,6 +14,7 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 from html import escape
 from pathlib import Path
 from typing import Callable
@@ -236,9 +237,9 @@ def _replace_dir(tmp: Path, out: Path) -> None:
 
 
 def build_site(run_dir: str | os.PathLike, out: str | os.PathLike | None = None, max_scenes: int | None = None,
-               progress: bool = True, log: Callable[[str], None] = print) -> dict:
+               progress: bool = True, log: Callable[[str], None] = print, workers: int = 1) -> dict:
     """Write the browser of a run into `out` (default RUN_DIR/browser); returns {"out", "scenes", "rows",
-    "seconds", "bytes", "files"}."""
+    "seconds", "bytes", "files"} and the seconds per part. `workers`: processes making the scene images."""
     t0 = time.perf_counter()
     out = Path(out) if out is not None else Path(run_dir) / "browser"
     if out.exists() and not (out / MARKER).exists():
@@ -266,7 +267,7 @@ def build_site(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
                + ";\n")
         _write(tmp / "index.html", index_page(data, sections, len(rows)))
         t2 = time.perf_counter()
-        _write_scenes(data, tmp, progress)
+        _write_scenes(data, tmp, progress, workers)
         t_scenes = time.perf_counter() - t2
         _replace_dir(tmp, out)
     except BaseException:
@@ -281,26 +282,60 @@ def build_site(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
     return info
 
 
-def _write_scenes(data: RunData, site: Path, progress: bool) -> None:
+@dataclass(frozen=True)
+class _SceneJob:
+    """What one scene's images need (picklable, for a worker process)."""
+
+    data_root: str
+    log_name: str
+    token: str
+    human: np.ndarray  # (8, 3)
+    layers: dict  # planner -> PlanLayer
+    labels: dict
+    cameras: tuple  # ((source JPEG, destination), ...)
+
+
+def _render_scene(job: _SceneJob) -> str:
+    """The scene's BEV SVG (returned) and its camera copies (written): the per-scene work worth a process."""
+    from scenes.metric_cache import cache_path, load_metric_cache
+
+    cache = load_metric_cache(cache_path(job.data_root, job.log_name, job.token))
+    for src, dst in job.cameras:
+        copy_camera(Path(src), Path(dst))
+    return bev_svg(cache, job.human, job.layers, job.labels)
+
+
+def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> None:
+    """Every scene page; with workers > 1 the images are made in that many (spawned) processes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     from tqdm import tqdm
 
     from evaluation.tables import PLANNER_LABEL
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
-    from scenes.metric_cache import cache_path, load_metric_cache
 
     loader = SceneLoader(data.data_root, data.split, SceneFilter(frame_interval=1))
-    for k, sc in enumerate(tqdm(data.scenes, desc="browse", unit="scene", disable=not progress)):
-        cache = load_metric_cache(cache_path(data.data_root, sc.log_name, sc.token))
-        human = loader.get_scene(sc.token).get_future_trajectory().poses
-        svg = bev_svg(cache, human, _layers(data, sc.index), PLANNER_LABEL)
-        name = scene_page_name(sc.index, sc.token)[:-len(".html")]
-        cams = {}
-        for c, src in sc.cameras.items():
-            if src is None:
-                cams[c] = None
-                continue
-            rel = f"cams/{name}/{c}.jpg"
-            copy_camera(src, site / rel)
-            cams[c] = rel
-        _write(site / "scenes" / f"{name}.html", scene_page(data, k, svg, cams))
+    names = [scene_page_name(sc.index, sc.token)[:-len(".html")] for sc in data.scenes]
+    cam_files = [{c: (f"cams/{n}/{c}.jpg" if src is not None else None) for c, src in sc.cameras.items()}
+                 for n, sc in zip(names, data.scenes)]
+    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token, loader.get_scene(sc.token).get_future_trajectory().poses,
+                      _layers(data, sc.index), PLANNER_LABEL,
+                      tuple((str(src), str(site / cams[c])) for c, src in sc.cameras.items() if src is not None))
+            for sc, cams in zip(data.scenes, cam_files))
+    bar = tqdm(total=len(data.scenes), desc="browse", unit="scene", disable=not progress)
+
+    def page(k: int, svg: str) -> None:
+        _write(site / "scenes" / f"{names[k]}.html", scene_page(data, k, svg, cam_files[k]))
+        bar.update(1)
+
+    if workers > 1 and len(data.scenes) > 1:
+        ctx = multiprocessing.get_context("spawn")  # the benchmark process holds torch's threads: no fork
+        with ProcessPoolExecutor(min(workers, len(data.scenes)), mp_context=ctx) as pool:
+            for k, svg in enumerate(pool.map(_render_scene, jobs, chunksize=8)):
+                page(k, svg)
+    else:
+        for k, job in enumerate(jobs):
+            page(k, _render_scene(job))
+    bar.close()

@@ -441,5 +441,5 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
     if browser:
         from browser.site import build_site
 
-        site = build_site(run.dir, run.dir / "browser", progress=progress, log=log)
+        site = build_site(run.dir, run.dir / "browser", progress=progress, log=log, workers=workers)
     return {"records": run.records, "report": report, "browser": site}

@@ -164,3 +164,14 @@ def test_bad_arguments(run, tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["browse", str(run), "--max-scenes", "0"])
+
+
+def test_worker_processes_write_the_same_site(run, tmp_path):
+    a, b = tmp_path / "one", tmp_path / "two"
+    build_site(run, a, max_scenes=3, progress=False, log=lambda m: None, workers=1)
+    build_site(run, b, max_scenes=3, progress=False, log=lambda m: None, workers=2)
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.suffix != ".png")
+    assert files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.suffix != ".png")
+    assert len([f for f in files if f.parts[0] == "scenes"]) == 3
+    for f in files:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f

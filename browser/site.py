@@ -26,12 +26,12 @@ from browser.bev import EVENT_LABEL, PlanLayer, bev_svg
 from browser.rows import (REFINED_VARIANT, SCORE_KEYS, SUBSCORE_KEYS, VALUE_KEYS, event_steps, scene_page_name,
                           sim_path, table_rows, values)
 from browser.run_data import PRODUCT_VARIANTS, RunData, load_run
+from evaluation.tables import ROW_LABEL
 from scenes.dataclasses import COMMAND_NAMES
 
 MARKER = ".drivever-browser"  # marks a folder as a site this command wrote (and may replace)
 STATIC = Path(__file__).parent / "static"
 MAX_CAMERA_WIDTH = 480  # wider camera JPEGs are downscaled for the site
-VARIANT_LABEL = {"original": "original", "drivever-fp32": "+ DriveVer (FP32)", "drivever-int8": "+ DriveVer (INT8)"}
 
 
 def _page(title: str, body: str, css: str, scripts: list[str], body_attrs: str = "") -> str:
@@ -129,7 +129,7 @@ def _subscore_table(data: RunData, i: int) -> str:
                     if n == 0 else "")
             ptxt = f"{p:.3f}" if math.isfinite(p) else "n/a"
             body.append(f'<tr data-planner="{escape(planner)}" class="{"first" if n == 0 else ""}">{lead}'
-                        f"<td>{VARIANT_LABEL[v]}</td><td>{ptxt if v != 'original' else ''}</td><td>{gate}</td>"
+                        f"<td>{ROW_LABEL[v]}</td><td>{ptxt if v != 'original' else ''}</td><td>{gate}</td>"
                         f"{''.join(cells)}<td class='events'>{events}</td></tr>")
     return (f'<table class="subscores" id="subscores"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
             f'<p class="note">Values in %. Coloured: changed by DriveVer (green up, red down). Events are steps of '
@@ -170,6 +170,9 @@ def scene_page(data: RunData, k: int, svg: str, cam_files: dict[str, str | None]
 
 
 def index_page(data: RunData, sections: list[tuple[str, str]], n_rows: int) -> str:
+    total = len(data.evals[data.planners[0]]["tokens"])
+    subset = (f"(the first {len(data.scenes)} of {total} scenes, --max-scenes; the aggregates use all {total}) "
+              if len(data.scenes) < total else "")
     filters = ('<div class="filters" id="filters">'
                '<label>planner <select id="f-planner"></select></label>'
                '<label>scenario <select id="f-scenario"></select></label>'
@@ -192,6 +195,7 @@ def index_page(data: RunData, sections: list[tuple[str, str]], n_rows: int) -> s
     body = (f'<header class="top"><h1>DriveVer scene browser</h1><nav><a href="#scenes">scenes</a>{nav}</nav></header>'
             f'<p class="meta">run <code>{escape(str(data.root))}</code> &middot; {escape(data.scale.get("name", ""))} '
             f'scale &middot; {len(data.scenes)} {escape(data.split)} scenes &times; {len(data.planners)} planners '
+            f'{subset}'
             f'&middot; gate p<sub>th</sub> {data.threshold:g}, step &alpha; {data.alpha:g}. Scores in %; '
             f'<i>before&rarr;after</i> is the planner\'s trajectory and DriveVer\'s (FP32, the product path). '
             f'Click a column to sort, a scene to open it.</p>'

@@ -2,7 +2,7 @@
 with the initial (red) and refined (blue) trajectories and the first collision / off-road / TTC event marked.
 
 SVG rather than matplotlib: a full run has 569 scenes x 5 planners and matplotlib takes about half a second per
-figure; string building takes milliseconds and the browser scales the result without blur. The colours and the
+figure; string building takes milliseconds and the browser scales the result without blur. The map colours and the
 ego-frame convention (x forward drawn up, y left) are those of `drivever show` (scenes/visualize.py).
 """
 from __future__ import annotations
@@ -15,11 +15,14 @@ import numpy as np
 from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache
 from scenes.vehicle import PACIFICA
-from scenes.visualize import _FILL, _OBJECT_COLOURS, _box
+from scenes.visualize import _FILL, _box
 
 SIM_DT_S = 0.1  # the scorer's simulation step
 EVENT_LABEL = {"collision_step": "first at-fault collision", "offroad_step": "first off-road step (DAC)",
                "ttc_step": "first TTC violation"}
+# objects in colours the trajectories do not use (drivever show draws vehicles blue, here the refined colour)
+OBJECT_COLOURS = {"vehicle": "#5f6b7a", "pedestrian": "#e377c2", "bicycle": "#8c564b"}
+_GRID = 'stroke="#00000014" stroke-width="0.1"'
 TRAJECTORY_STYLE = {"initial": "#d62728", "refined": "#1f4fd6", "human": "#2ca02c"}
 
 
@@ -33,6 +36,7 @@ class PlanLayer:
     refined_path: np.ndarray | None = None
     initial_events: dict = field(default_factory=dict)  # event name -> step
     refined_events: dict = field(default_factory=dict)
+    ungated: np.ndarray | None = None  # the step DriveVer would have taken with the gate open (no-gate ablation)
 
 
 def _pts(local_xy: np.ndarray) -> np.ndarray:
@@ -79,6 +83,11 @@ def _trajectory(poses: np.ndarray, colour: str, width: float = 0.45, dash: str =
 
 def _layer(planner: str, layer: PlanLayer, label: str) -> str:
     out = [f'<g class="layer" data-planner="{escape(planner)}">']
+    if layer.refined is None and layer.ungated is not None and np.all(np.isfinite(layer.ungated)):
+        p = _pts(np.vstack([[0.0, 0.0], layer.ungated[:, :2]]))
+        out.append(f'<polyline points="{_fmt(p)}" fill="none" stroke="{TRAJECTORY_STYLE["refined"]}" '
+                   f'stroke-width="0.3" stroke-dasharray="1 0.7" opacity="0.7"><title>{escape(label)}: the step '
+                   f'DriveVer would take with the gate open (gate closed here)</title></polyline>')
     for name, poses, path, events in (("initial", layer.initial, layer.initial_path, layer.initial_events),
                                       ("refined", layer.refined, layer.refined_path, layer.refined_events)):
         if poses is None:
@@ -135,16 +144,16 @@ def bev_svg(cache: MetricCache, human: np.ndarray, layers: dict[str, PlanLayer],
                f'stroke-dasharray="0.8 0.8"/>')
     # grid every 10 m
     for g in np.arange(np.ceil(x0 / 10) * 10, x1 + 1e-6, 10):
-        out.append(f'<line x1="{g:.1f}" y1="{y0:.1f}" x2="{g:.1f}" y2="{y1:.1f}" stroke="#00000014" stroke-width="0.1"/>')
+        out.append(f'<line x1="{g:.1f}" y1="{y0:.1f}" x2="{g:.1f}" y2="{y1:.1f}" {_GRID}/>')
     for g in np.arange(np.ceil(y0 / 10) * 10, y1 + 1e-6, 10):
-        out.append(f'<line x1="{x0:.1f}" y1="{g:.1f}" x2="{x1:.1f}" y2="{g:.1f}" stroke="#00000014" stroke-width="0.1"/>')
+        out.append(f'<line x1="{x0:.1f}" y1="{g:.1f}" x2="{x1:.1f}" y2="{g:.1f}" {_GRID}/>')
     obs = cache.observation
     horizon = min(obs.num_steps, 41)
     for j in range(obs.num_tracks):
         steps = np.flatnonzero(obs.present[:horizon, j])
         if not len(steps) or steps[0] != 0:
             continue
-        colour = _OBJECT_COLOURS.get(obs.types[j], "#ff7f0e")
+        colour = OBJECT_COLOURS.get(obs.types[j], "#ff7f0e")
         box0 = to_svg(_box(obs.x[0, j], obs.y[0, j], obs.heading[0, j], obs.length[j], obs.width[j]))
         if not _in_view(box0, x0 - 20, y0 - 20, x1 + 20, y1 + 20):
             continue

@@ -9,7 +9,7 @@ from drivever.argtypes import positive_int
 
 def add_browse_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR",
-                   help="a finished `drivever benchmark` run folder (needs its world, plan, evaluate and report outputs)")
+                   help="a finished `drivever benchmark` run folder (its world, plan, evaluate and report outputs)")
     p.add_argument("--out", type=Path, default=None,
                    help="site folder (default RUN_DIR/browser); open OUT/index.html from disk, no server needed")
     p.add_argument("--max-scenes", type=positive_int, default=None,

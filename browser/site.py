@@ -31,6 +31,7 @@ from scenes.dataclasses import COMMAND_NAMES
 
 MARKER = ".drivever-browser"  # marks a folder as a site this command wrote (and may replace)
 STATIC = Path(__file__).parent / "static"
+UNGATED_VARIANT = "no-confidence"  # the no-gate ablation: tau + alpha u whatever p is
 MAX_CAMERA_WIDTH = 480  # wider camera JPEGs are downscaled for the site
 
 
@@ -81,9 +82,12 @@ def _layers(data: RunData, i: int) -> dict[str, PlanLayer]:
         initial = np.asarray(ev["trajectories"][i, col["original"]], np.float64)
         refined = np.asarray(ev["trajectories"][i, col[REFINED_VARIANT]], np.float64)
         moved = bool(np.any(refined != initial))
+        ungated = (np.asarray(ev["trajectories"][i, col[UNGATED_VARIANT]], np.float64) if UNGATED_VARIANT in col
+                   else None)
         out[planner] = PlanLayer(initial, refined if moved else None, sim_path(ev, i, "original"),
                                  sim_path(ev, i, REFINED_VARIANT) if moved else None,
-                                 event_steps(ev, i, "original"), event_steps(ev, i, REFINED_VARIANT) if moved else {})
+                                 event_steps(ev, i, "original"), event_steps(ev, i, REFINED_VARIANT) if moved else {},
+                                 ungated)
     return out
 
 
@@ -109,7 +113,8 @@ def _subscore_table(data: RunData, i: int) -> str:
             cells = []
             for k in pd_keys + ep_keys:
                 cls = ""
-                if v != "original" and math.isfinite(vals[k]) and math.isfinite(base[k]) and abs(vals[k] - base[k]) > 1e-9:
+                both = math.isfinite(vals[k]) and math.isfinite(base[k])
+                if v != "original" and both and abs(vals[k] - base[k]) > 1e-9:
                     cls = ' class="up"' if vals[k] > base[k] else ' class="down"'
                 cells.append(f"<td{cls}>{_pct(vals[k])}</td>")
             if v == "original":
@@ -152,10 +157,14 @@ def scene_page(data: RunData, k: int, svg: str, cam_files: dict[str, str | None]
                    f'{escape(PLANNER_LABEL.get(p, p))}</a>' for p in data.planners)
     legend = ('<ul class="legend"><li><i style="background:#d62728"></i>initial (planner)</li>'
               '<li><i style="background:#1f4fd6"></i>refined (DriveVer, only when the gate opened)</li>'
-              '<li><i style="background:#2ca02c"></i>human</li><li>dashed thin: simulated path</li>'
+              '<li><i style="background:#2ca02c"></i>human</li><li>dashed blue: the step with the gate open '
+              '(shown when it stayed closed)</li><li>dotted thin: the scorer\'s simulated path</li>'
               '<li>&times; collision, &#9632; off-road, &#9670; TTC (first step)</li>'
-              '<li>objects: box at t0, track and dashed box at the last observed step</li></ul>')
-    body = (f'<header class="top"><a href="../index.html">&larr; all scenes</a><nav>{prev_link} {next_link}</nav></header>'
+              '<li>objects (<span style="color:#5f6b7a">vehicle</span>, <span style="color:#e377c2">pedestrian</span>, '
+              '<span style="color:#8c564b">bicycle</span>, <span style="color:#ff7f0e">static</span>): box at t0, '
+              'track and dashed box at the last observed step</li></ul>')
+    body = (f'<header class="top"><a href="../index.html">&larr; all scenes</a><nav>{prev_link} {next_link}</nav>'
+            f'</header>'
             f'<h1>Scene {escape(sc.token)}</h1><p class="meta">{escape(data.split)} / {escape(sc.log_name)} &middot; '
             f'scenario <b>{escape(sc.scenario)}</b> &middot; command <b>{COMMAND_NAMES[sc.command]}</b> &middot; '
             f'speed <b>{sc.speed:.1f} m/s</b> &middot; gate p<sub>th</sub> {data.threshold:g}, '
@@ -324,8 +333,8 @@ def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> No
     names = [scene_page_name(sc.index, sc.token)[:-len(".html")] for sc in data.scenes]
     cam_files = [{c: (f"cams/{n}/{c}.jpg" if src is not None else None) for c, src in sc.cameras.items()}
                  for n, sc in zip(names, data.scenes)]
-    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token, loader.get_scene(sc.token).get_future_trajectory().poses,
-                      _layers(data, sc.index), PLANNER_LABEL,
+    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token,
+                      loader.get_scene(sc.token).get_future_trajectory().poses, _layers(data, sc.index), PLANNER_LABEL,
                       tuple((str(src), str(site / cams[c])) for c, src in sc.cameras.items() if src is not None))
             for sc, cams in zip(data.scenes, cam_files))
     bar = tqdm(total=len(data.scenes), desc="browse", unit="scene", disable=not progress)

@@ -280,8 +280,9 @@ def calibration_available() -> bool:
 
 def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, results: str | os.PathLike | None = None,
                   command_line: list[str] | None = None, progress: bool = False,
-                  log: Callable[[str], None] = print, parallel: Parallel | None = None) -> dict:
-    """Run (or resume) every stage; returns {"records", "report"} (the report's tables, paths, timings).
+                  log: Callable[[str], None] = print, parallel: Parallel | None = None, browser: bool = True) -> dict:
+    """Run (or resume) every stage; returns {"records", "report", "browser"} (the report's tables, paths, timings;
+    the scene browser's summary, None with browser=False).
 
     parallel: the backend of world, dataset and scoring (default: local processes, `workers` of them); the token
     cache and the verifier run in this process. No result depends on it.
@@ -428,7 +429,10 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
         return evaluate_split(P.data, TEST_SPLIT, P.plans, PLANNERS, calibrated, P.onnx / "residual", P.eval,
                               scale.evaluation, progress=progress, parallel=parallel)
 
-    eval_rec = run.stage("evaluate", {"evaluation": scale.evaluation.to_dict(), "planners": list(PLANNERS)},
+    from evaluation.evaluate import EVENTS
+
+    eval_rec = run.stage("evaluate", {"evaluation": scale.evaluation.to_dict(), "planners": list(PLANNERS),
+                                      "events": list(EVENTS)},
                          [data_in, Output(P.plans), Output(calibrated), Output(P.onnx / "residual")],
                          [Output(P.eval)], eval_stage)
 
@@ -440,4 +444,11 @@ def run_benchmark(run_dir: str | os.PathLike, scale: Scale, workers: int = 2, re
                           command_line=command_line, wall_s_before_report=time.perf_counter() - t_start,
                           started=t_start, log=log)
     log(f"[report] done in {time.perf_counter() - t_report:.1f} s; total {time.perf_counter() - t_start:.1f} s")
-    return {"records": run.records, "report": report}
+
+    # 11. the scene browser (always, like the report; `drivever browse` writes it alone) -------------------------
+    site = None
+    if browser:
+        from browser.site import build_site
+
+        site = build_site(run.dir, run.dir / "browser", progress=progress, log=log, workers=workers)
+    return {"records": run.records, "report": report, "browser": site}

@@ -1,4 +1,10 @@
-"""Test-run header: which SIMD targets and BLAS kernels this run uses (results are compared across CPU classes)."""
+"""Fixtures shared by several test folders, and the test-run header: which SIMD targets and BLAS kernels this run
+uses (results are compared across CPU classes)."""
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def pytest_report_header(config):
@@ -13,3 +19,20 @@ def pytest_report_header(config):
     blas = [f"{i.get('internal_api')} {i.get('architecture', '?')} x{i.get('num_threads')}"
             for i in threadpool_info() if i.get("user_api") == "blas"]
     return f"numpy {np.__version__} SIMD targets in use: {' '.join(active) or 'baseline only'}; BLAS: {', '.join(blas)}"
+
+
+@pytest.fixture(scope="session")
+def small_benchmark(tmp_path_factory):
+    """One `drivever benchmark --scale small` run (a few minutes), shared by the pipeline and browser tests.
+
+    Returns the root holding run/ (the run folder, with its browser/) and out/ (the results document)."""
+    from drivever.cli import main
+
+    root = tmp_path_factory.mktemp("bench")
+    docs = REPO / "docs" / "results.md"
+    before = docs.stat().st_mtime_ns if docs.exists() else None
+    rc = main(["benchmark", "--out", str(root / "run"), "--scale", "small", "--workers", "1",
+               "--results", str(root / "out" / "results.md")])
+    assert rc == 0
+    assert (docs.stat().st_mtime_ns if docs.exists() else None) == before  # the test never writes docs/
+    return root

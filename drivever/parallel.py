@@ -261,22 +261,23 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
                                  f"`ray start --head --port {port}` or pass the head node's address") from None
 
 
-def _ray_connect(ray, parallel: Parallel) -> bool:
-    """Connect (or start a local instance); True when this call did it (and must shut it down)."""
+def _ray_connect(ray, parallel: Parallel) -> None:
+    """Connect to the cluster, or start a Ray instance here, unless this process is connected already. The
+    connection stays open for the next map of the same command (a dataset build maps twice) and is closed by
+    Ray's own exit handler."""
     import logging
 
     if ray.is_initialized():
-        return False
+        return
     kwargs = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
     if parallel.ray_address is None:
         ray.init(address="local", num_cpus=parallel.workers, **kwargs)
-    else:
-        check_reachable(parallel.ray_address)
-        try:
-            ray.init(address=parallel.ray_address, **kwargs)
-        except ConnectionError as e:
-            raise BackendUnavailable(f"cannot connect to the Ray cluster at {parallel.ray_address}: {e}") from None
-    return True
+        return
+    check_reachable(parallel.ray_address)
+    try:
+        ray.init(address=parallel.ray_address, **kwargs)
+    except ConnectionError as e:
+        raise BackendUnavailable(f"cannot connect to the Ray cluster at {parallel.ray_address}: {e}") from None
 
 
 def _ray_attempt(fn, item, key, counter, fault):
@@ -306,45 +307,43 @@ class _AttemptCounter:
     def error(self, key: str, text: str) -> None:
         self.errors.setdefault(key, []).append(text)
 
-    def state(self) -> tuple[dict, dict]:
-        return self.attempts, self.errors
+    def of(self, key: str) -> tuple[int, list[str]]:
+        return max(1, self.attempts.get(key, 0)), self.errors.get(key, [])
 
 
 def _ray_map(fn, items, keys, parallel: Parallel, fault, record) -> None:
     ray = import_ray()
-    started = _ray_connect(ray, parallel)
+    _ray_connect(ray, parallel)
+    counter = ray.remote(num_cpus=0)(_AttemptCounter).remote()
     try:
-        counter = ray.remote(num_cpus=0)(_AttemptCounter).remote()
+        pending: list = []
         task = ray.remote(_ray_attempt).options(num_cpus=1, max_retries=parallel.max_retries, retry_exceptions=True)
         fn_ref = ray.put(fn)
         refs = {task.remote(fn_ref, item, key, counter, fault): i for i, (item, key) in enumerate(zip(items, keys))}
         pending = list(refs)
-        outcomes: dict[int, tuple] = {}
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for ref in ready:
+                i = refs[ref]
                 try:
-                    outcomes[refs[ref]] = ("ok", ray.get(ref))
+                    status, payload = "ok", ray.get(ref)
                 except Exception as e:  # RayTaskError (the cause inside) or a lost worker / node
                     cause = getattr(e, "cause", None)
-                    outcomes[refs[ref]] = ("error", _error_text(cause) if isinstance(cause, BaseException)
-                                           else f"{type(e).__name__}: {str(e).splitlines()[0]}")
-        attempts, errors = ray.get(counter.state.remote())
-        for i, key in enumerate(keys):
-            status, payload = outcomes[i]
-            n = attempts.get(key, 1)
-            raised = errors.get(key, [])
-            failed_attempts = n - (status == "ok")  # the rest died without raising (worker or node lost)
-            errs = raised + ["worker process died"] * max(0, failed_attempts - len(raised))
-            for k, text in enumerate(errs[: n - 1]):
-                record(i, k + 1, error=text, final=False)
-            if status == "ok":
-                record(i, n, result=payload)
-            else:
-                record(i, n, error=payload, final=True)
+                    status, payload = "error", (_error_text(cause) if isinstance(cause, BaseException)
+                                                else f"{type(e).__name__}: {str(e).splitlines()[0]}")
+                n, raised = ray.get(counter.of.remote(keys[i]))
+                failed_attempts = n - (status == "ok")  # the rest died without raising (worker or node lost)
+                errs = raised + ["worker process died"] * max(0, failed_attempts - len(raised))
+                for k, text in enumerate(errs[: n - 1]):
+                    record(i, k + 1, error=text, final=False)
+                if status == "ok":
+                    record(i, n, result=payload)
+                else:
+                    record(i, n, error=payload, final=True)
     finally:
-        if started:
-            ray.shutdown()
+        for ref in pending:  # only left when the driver stops early (bad input, interrupt)
+            ray.cancel(ref)
+        ray.kill(counter)
 
 
 # ---------------------------------------------------------------------------------------------- the map

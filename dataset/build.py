@@ -419,8 +419,10 @@ def build_dataset(data_root: str | os.PathLike, split: str, out: str | os.PathLi
             toks = SceneLoader(data_root, split, config.scene_filter((lg,))).tokens
             job_csv = {tk: csv_rows.get(tk, {}) for tk in toks}
             job_cand = {tk: cand_table[tk] for tk in toks if tk in cand_table}
-        jobs.append(_ShardJob(str(data_root), split, lg, str(shard_dir / f"{lg}.npz"), str(timing_dir / f"{lg}.json"),
-                              config.to_dict(), str(lib_path), lib_version, shard_fp, job_csv, job_cand))
+        jobs.append(_ShardJob(os.path.abspath(data_root), split, lg, os.path.abspath(shard_dir / f"{lg}.npz"),
+                              os.path.abspath(timing_dir / f"{lg}.json"), config.to_dict(),
+                              os.path.abspath(lib_path) if csv_rows is None else "", lib_version, shard_fp, job_csv,
+                              job_cand))
     t = time.perf_counter()
 
     def shard_done(_, summary: dict) -> None:

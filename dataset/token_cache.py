@@ -119,8 +119,8 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
                          f"{index.get('cameras')}, not {encoder_checksum!r} with {list(cameras)}")
     by_log, config = _dataset_tokens(dataset_dir)
     todo = {lg: ts for lg, ts in by_log.items() if not _complete(d / f"{lg}.npz", encoder_checksum, ts)}
-    jobs = [_LogJob(str(data_root), split, lg, tuple(ts), config.to_dict(), cameras, encoder, encoder_checksum,
-                    token_shape, str(d / f"{lg}.npz")) for lg, ts in todo.items()]
+    jobs = [_LogJob(os.path.abspath(data_root), split, lg, tuple(ts), config.to_dict(), cameras, encoder, encoder_checksum,
+                    token_shape, os.path.abspath(d / f"{lg}.npz")) for lg, ts in todo.items()]
     map_logs(_encode_log, jobs, list(todo), parallel or Parallel(), desc="token cache", unit="scene",
              weights=[len(ts) for ts in todo.values()], progress=progress)
     files = {lg: sha256_file(d / f"{lg}.npz") for lg in by_log}

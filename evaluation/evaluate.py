@@ -8,6 +8,7 @@ EPDMS v2, in log order so EPDMS's extended comfort sees the same variant's plan 
 from __future__ import annotations
 
 import math
+import os
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -249,7 +250,7 @@ def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers:
     by_log: dict[str, list[int]] = defaultdict(list)
     for i, t in enumerate(tokens):
         by_log[loader.log_name(str(t))].append(i)
-    jobs = [_ScoreJob(str(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows), trajectories[rows])
+    jobs = [_ScoreJob(os.path.abspath(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows), trajectories[rows])
             for lg, rows in sorted(by_log.items())]
     s, v = trajectories.shape[:2]
     result: dict = {}

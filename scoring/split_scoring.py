@@ -8,8 +8,11 @@ scored too (one-stage protocol, 3.4); otherwise EC is NaN and dropped from the w
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import math
 import os
+import shutil
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from drivever.parallel import Parallel, map_logs
-from scenes.atomic import atomic_open
+from scenes.atomic import atomic_open, atomic_write_bytes
 from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache, cache_path, load_metric_cache
 from scenes.vehicle import StateIndex
@@ -122,13 +125,35 @@ def _score_log(job: _Job) -> list[dict]:
     return rows
 
 
+def parts_dir(out: str | os.PathLike) -> Path:
+    """Where `drivever score --out OUT` keeps each finished log's rows until OUT is written (`OUT.parts/`)."""
+    return Path(str(out) + ".parts")
+
+
+def _score_log_kept(args: tuple) -> list[dict]:
+    """Score one log and keep its rows in a part file (atomically), so an interrupted run can skip it."""
+    job, part_path, key = args
+    rows = _score_log(job)
+    atomic_write_bytes(part_path, json.dumps({"key": key, "rows": rows}).encode())
+    return rows
+
+
+def _kept_rows(part_path: Path, key: dict) -> list[dict] | None:
+    try:
+        part = json.loads(part_path.read_text())
+    except (OSError, ValueError):
+        return None
+    return part["rows"] if part.get("key") == key else None
+
+
 def score_split(data_root: str | os.PathLike, split: str, trajectories: str, metric: str = "pdms",
                 workers: int = 1, progress: bool = True, frame_interval: int = 1,
-                parallel: Parallel | None = None) -> list[dict]:
+                parallel: Parallel | None = None, resume_dir: str | os.PathLike | None = None) -> list[dict]:
     """One row per (token, candidate) for every scene of the split (windows every `frame_interval` frames,
     as navtrain/navtest cut them) that has a metric cache, in log order.
 
     parallel: the backend (default: local processes, `workers` of them); the rows do not depend on it.
+    resume_dir: keep each finished log's rows here and reuse those of an earlier call with the same inputs.
     """
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
@@ -149,13 +174,25 @@ def score_split(data_root: str | os.PathLike, split: str, trajectories: str, met
     for t in tokens:
         by_log[loader.log_name(t)].append(t)
     jobs = [
-        _Job(str(data_root), log, tuple(ts), METRIC_NAMES[metric], agent,
+        _Job(os.path.abspath(data_root), log, tuple(ts), METRIC_NAMES[metric], agent,
              {t: table[t] for t in ts} if table is not None else None)
         for log, ts in sorted(by_log.items())
     ]
-    parts = map_logs(_score_log, jobs, [job.log_name for job in jobs], parallel or Parallel(workers=workers),
-                     desc=f"score {split} ({metric})", unit="scene", weights=[len(job.tokens) for job in jobs],
-                     progress=progress)
+    parts: list = [None] * len(jobs)
+    fn, items = _score_log, list(jobs)
+    if resume_dir is not None:
+        source = agent or hashlib.sha256(Path(trajectories).read_bytes()).hexdigest()
+        keys = [{"data": str(Path(data_root).resolve()), "split": split, "trajectories": source, "metric": metric,
+                 "log_name": job.log_name, "tokens": list(job.tokens)} for job in jobs]
+        paths = [Path(os.path.abspath(resume_dir)) / f"{job.log_name}.json" for job in jobs]
+        parts = [_kept_rows(p, k) for p, k in zip(paths, keys)]
+        fn, items = _score_log_kept, [(job, str(p), k) for job, p, k in zip(jobs, paths, keys)]
+    todo = [i for i, part in enumerate(parts) if part is None]
+    done = map_logs(fn, [items[i] for i in todo], [jobs[i].log_name for i in todo],
+                    parallel or Parallel(workers=workers), desc=f"score {split} ({metric})", unit="scene",
+                    weights=[len(jobs[i].tokens) for i in todo], progress=progress)
+    for i, part in zip(todo, done):
+        parts[i] = part
     return [row for part in parts for row in part]
 
 
@@ -200,8 +237,10 @@ def format_summary(summary: dict, metric: str) -> str:
 
 def score_split_command(data_root, split, trajectories, metric, out, workers=1, progress=True,
                         frame_interval=1, parallel: Parallel | None = None) -> int:
-    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval, parallel)
+    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval, parallel,
+                       resume_dir=parts_dir(out))
     write_csv(rows, out)
+    shutil.rmtree(parts_dir(out), ignore_errors=True)
     summary = summarise(rows)
     print(format_summary(summary, metric))
     print(f"wrote {out} ({len(rows)} rows)")

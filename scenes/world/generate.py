@@ -216,7 +216,7 @@ def generate_split(out_dir: str | os.PathLike, split: str, num_logs: int, seed: 
         raise ValueError(f"num_logs must be >= 1, got {num_logs}")
     parallel = parallel or Parallel(workers=workers)
     w, h = (int(v) for v in image_size)
-    jobs = [(str(out_dir), split, int(seed), i, (w, h), config, finalize_cache) for i in range(num_logs)]
+    jobs = [(os.path.abspath(out_dir), split, int(seed), i, (w, h), config, finalize_cache) for i in range(num_logs)]
     t0 = time.perf_counter()
     logs = [_finished(job) for job in jobs]
     todo = [i for i, stats in enumerate(logs) if stats is None]

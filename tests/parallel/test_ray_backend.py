@@ -113,3 +113,20 @@ def test_command_line_driver_connects_by_address(ray_cluster, reference, tmp_pat
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert out.read_bytes() == (reference / "score.csv").read_bytes()
+
+
+def test_interrupted_score_resumes_on_ray(ray_cluster, reference, tmp_path):
+    """`drivever score` dies after its first log; the rerun on Ray scores only the other log, same CSV bytes."""
+    from drivever import cli
+    from scoring.split_scoring import parts_dir
+
+    out = tmp_path / "score.csv"
+    argv = ["score", "--data", str(reference / "world"), "--split", SPLIT, "--trajectories", "human", "--metric",
+            "epdms", "--out", str(out), "--quiet"]
+    r = subprocess.run([sys.executable, "-m", "drivever.cli"] + argv, capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, **{FAULT_ENV: f"{LOG_NAMES[1]}:exit"}))
+    assert r.returncode == 17, r.stderr
+    assert [p.name for p in parts_dir(out).iterdir()] == [f"{LOG_NAMES[0]}.json"] and not out.exists()
+    assert cli.main(argv + ["--backend", "ray"]) == 0
+    assert out.read_bytes() == (reference / "score.csv").read_bytes()
+    assert not parts_dir(out).exists()

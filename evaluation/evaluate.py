@@ -8,6 +8,7 @@ EPDMS v2, in log order so EPDMS's extended comfort sees the same variant's plan 
 from __future__ import annotations
 
 import math
+import os
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -277,8 +278,8 @@ def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers:
     by_log: dict[str, list[int]] = defaultdict(list)
     for i, t in enumerate(tokens):
         by_log[loader.log_name(str(t))].append(i)
-    jobs = [_ScoreJob(str(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows), trajectories[rows],
-                      tuple(path_columns)) for lg, rows in sorted(by_log.items())]
+    jobs = [_ScoreJob(os.path.abspath(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows),
+                      trajectories[rows], tuple(path_columns)) for lg, rows in sorted(by_log.items())]
     s, v = trajectories.shape[:2]
     result: dict = {}
     parts = map_logs(_score_log, jobs, [job.log_name for job in jobs], parallel or Parallel(workers=workers),

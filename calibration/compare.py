@@ -44,7 +44,7 @@ def compare(new_dir, old_dir, out_md, *, threads: int = 2, rounds: int = 30, n_v
             raise ValueError(f"{dirs[k]} lists no {precision} graphs (has {list(m.graphs)})")
     info = machine_info()
     log(f"comparing {dirs['new']} (new) with {dirs['old']} (old), {precision}, {threads} threads, on {info['cpu']}")
-    peak = matmul_peak("int8" if precision == "int8" else "fp32", threads, seconds=1.0)
+    peaks = {d: matmul_peak(d, threads, seconds=1.0) for d in (("fp32", "int8") if precision == "int8" else ("fp32",))}
     work = Path(out_md).with_suffix("")
     jpegs = synthetic_jpegs(work.parent / (work.name + "_jpegs"), source_size)
     st = {k: OrtStages(d, precision, threads, jpegs) for k, d in dirs.items()}
@@ -71,14 +71,18 @@ def compare(new_dir, old_dir, out_md, *, threads: int = 2, rounds: int = 30, n_v
         row = {"stage": stage, "old": p["old"], "new": p["new"], "ratio_p50": p["new"]["p50"] / p["old"]["p50"]}
         graph, n = _graph_of(stage)
         if graph is not None:
-            for k in fns:
-                macs = sum(graph_macs(man[k].raw["model_config"], g, n, lora_in_graph(man[k].raw)) for g in graph)
-                row[f"{k}_fraction_of_peak"] = macs / (p[k]["p50"] * 1e-3) / 1e9 / peak["gmacs_per_s"]
+            for k in fns:  # each graph against the peak of the kernels it runs (an INT8 variant may reuse FP32 heads)
+                secs = 0.0
+                for g in graph:
+                    macs = graph_macs(man[k].raw["model_config"], g, n, lora_in_graph(man[k].raw))
+                    dtype = "int8" if ".int8." in man[k].graphs[precision][g].file else "fp32"
+                    secs += macs / (peaks[dtype]["gmacs_per_s"] * 1e9)
+                row[f"{k}_fraction_of_peak"] = secs / (p[k]["p50"] * 1e-3)
         rows.append(row)
         log(f"  {stage}: old {p['old']['p50']:.2f} ms, new {p['new']['p50']:.2f} ms, new/old {row['ratio_p50']:.3f}")
     info["load_average_after"] = list(os.getloadavg())
     report = {"old": str(dirs["old"]), "new": str(dirs["new"]), "precision": precision, "threads": threads,
-              "rounds": done, "source_size": list(source_size), "machine": info, "peak": peak, "rows": rows,
+              "rounds": done, "source_size": list(source_size), "machine": info, "peaks": peaks, "rows": rows,
               "image_size": {k: list(m.image_size) for k, m in man.items()},
               "jpeg_decode": {k: m.jpeg_decode for k, m in man.items()},
               "graphs": {k: {g: m.graphs[precision][g].file for g in m.graphs[precision]} for k, m in man.items()}}
@@ -107,8 +111,9 @@ def markdown(r: dict[str, Any]) -> str:
              f"({r['jpeg_decode']['old']} JPEG decode), new {r['image_size']['new'][0]}x{r['image_size']['new'][1]} "
              f"({r['jpeg_decode']['new']} JPEG decode). Machine: {mi['cpu']}, {mi['logical_cpus']} logical CPUs "
              f"({', '.join(mi['isa'])}); load average {mi['load_average'][0]:.2f} before, "
-             f"{mi['load_average_after'][0]:.2f} after (other jobs share the machine). Measured "
-             f"{r['peak']['dtype'].upper()} matmul peak {r['peak']['gmacs_per_s']:.0f} GMAC/s.", "",
+             f"{mi['load_average_after'][0]:.2f} after (other jobs share the machine). Measured matmul peak "
+             "(1024^3, best run): " + ", ".join(f"{d.upper()} {v['gmacs_per_s']:.0f} GMAC/s"
+                                                for d, v in r["peaks"].items()) + ".", "",
              "| stage | old p50 / p90 [ms] | new p50 / p90 [ms] | new / old (p50) | % of peak old / new |",
              "|---|---|---|---|---|"]
     for row in r["rows"]:
@@ -118,8 +123,9 @@ def markdown(r: dict[str, Any]) -> str:
         lines.append(f"| {row['stage']} | {o['p50']:.2f} / {o['p90']:.2f} | {n['p50']:.2f} / {n['p90']:.2f} | "
                      f"{row['ratio_p50']:.3f} | {peak} |")
     lines += ["", "heads = confidence + refinement of every candidate with reused scene tokens (gate open); "
-              "e2e_open = `Verifier.refine` from the JPEG paths, gate open, one candidate. % of peak: analytic MACs "
-              "of the graphs the graph really runs (calibration/roofline.py) / p50, against the measured peak."]
+              "e2e_open = `Verifier.refine` from the JPEG paths, gate open, one candidate. % of peak: the time the "
+              "analytic MACs (calibration/roofline.py) would take at the measured peak of the kernels each graph "
+              "runs (INT8 for `*.int8.onnx`, else FP32), over the p50."]
     return "\n".join(lines) + "\n"
 
 

@@ -37,6 +37,7 @@ def optimized_counts(path: str | Path, level: str) -> collections.Counter:
         so.graph_optimization_level = lv
         so.optimized_model_filepath = str(Path(tmp) / "opt.onnx")
         so.intra_op_num_threads = 1
+        so.log_severity_level = 3  # the "hardware specific" notice of level all is expected here
         ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
         return op_counts(Path(tmp) / "opt.onnx")
 

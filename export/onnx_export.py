@@ -185,6 +185,21 @@ def fold_lora(model: DriveVer) -> DriveVer:
     return folded
 
 
+def fold_layerscale(model: DriveVer) -> DriveVer:
+    """A copy whose LayerScale gammas are merged into the Linear before them: `g * (x W^T + b)` becomes
+    `x (diag(g) W)^T + g b` for attn.proj (ls1) and mlp.fc2 (ls2), and the LayerScale turns into an identity, so
+    the encoder graph loses two elementwise Mul nodes per block (ORT fuses none of them)."""
+    folded = copy.deepcopy(model)
+    with torch.no_grad():
+        for block in folded.encoder.vit.blocks:
+            for ls, lin in ((block.ls1, block.attn.proj), (block.ls2, block.mlp.fc2)):
+                g = ls.gamma.double()
+                lin.weight.copy_((lin.weight.double() * g[:, None]).to(lin.weight.dtype))
+                lin.bias.copy_((lin.bias.double() * g).to(lin.bias.dtype))
+            block.ls1, block.ls2 = torch.nn.Identity(), torch.nn.Identity()
+    return folded
+
+
 def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | None = None, *,
                  threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
                  images: np.ndarray | None = None, source: dict | None = None,
@@ -193,7 +208,8 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
     """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check.
 
     `trained=False` marks the manifest as untrained (random weights: latency profiling only). `lora_fold` merges
-    LoRA into qkv (`fold_lora`) in the exported graphs; the parity check compares them with the unfolded model."""
+    LoRA into qkv (`fold_lora`) and LayerScale into the Linear before it (`fold_layerscale`) in the exported
+    graphs; the parity check compares them with the unfolded model."""
     threshold = DEFAULT_THRESHOLD if threshold is None else check_threshold(threshold)
     budget = DEFAULT_REALTIME_BUDGET_MS if realtime_budget_ms is None else float(realtime_budget_ms)
     if not (math.isfinite(budget) and budget > 0):
@@ -206,7 +222,7 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
-    graph_model = fold_lora(model) if lora_fold else model
+    graph_model = fold_layerscale(fold_lora(model)) if lora_fold else model
     for g in GRAPH_NAMES:
         log(f"exporting {g} (opset {OPSET})")
         export_graph(graph_model, g, out_dir / FILES[g])
@@ -214,7 +230,8 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
     manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source)
     manifest["realtime_budget_ms"] = budget  # read by `drivever profile` for its verdict
     manifest["trained"] = bool(trained)  # False: random weights; runtime.Verifier warns on load
-    manifest["export_transforms"] = {"lora_folded_into_qkv": bool(lora_fold and cfg.lora_rank > 0)}
+    manifest["export_transforms"] = {"lora_folded_into_qkv": bool(lora_fold and cfg.lora_rank > 0),
+                                     "layerscale_folded_into_linear": bool(lora_fold)}
     if original_size != tuple(cfg.image_size):
         manifest["image_size_override"] = {"from": list(original_size), "to": list(cfg.image_size),
                                            "pos_embed": "bicubic, antialiased"}

@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     from calibration.quantize import QuantConfig, quantize_graph
     from calibration.reader import EncoderReader, HeadsReader, head_feeds
     from calibration.stages import candidates
-    from export.onnx_export import export_graph, fold_lora
+    from export.onnx_export import export_graph, fold_layerscale, fold_lora
     from models.const import IMAGE_MEAN, IMAGE_STD
     from runtime.preprocess import Preprocessing
 
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
         m = builders.random_model("paper", (h, w))
         d = work / f"{h}x{w}"
         d.mkdir()
-        export_graph(fold_lora(m), "encoder", d / "encoder.onnx")  # as export_model does
+        export_graph(fold_layerscale(fold_lora(m)), "encoder", d / "encoder.onnx")  # as export_model does
         pre = Preprocessing((h, w), cams, IMAGE_MEAN, IMAGE_STD)
         reader = EncoderReader(calib, pre)
         qinfo = quantize_graph(d / "encoder.onnx", d / "encoder.int8.onnx", QuantConfig(), reader)

@@ -29,8 +29,9 @@ def model():
 
 @torch.no_grad()
 def test_fold_is_the_same_function_and_leaves_the_model_alone(model):
-    folded = ox.fold_lora(model)
+    folded = ox.fold_layerscale(ox.fold_lora(model))
     assert not any(".lora_" in n for n, _ in folded.named_parameters())
+    assert not any(n.endswith("gamma") for n, _ in folded.named_parameters())
     assert any(".lora_" in n for n, _ in model.named_parameters())  # a copy: the original keeps its LoRA
     x = ox.example_inputs(model.cfg, "encoder", b=1, seed=3)[0]
     a, b = EncoderGraph(model)(x), EncoderGraph(folded)(x)
@@ -43,10 +44,13 @@ def test_exported_encoder_has_no_lora_matmuls(tiny_dir, model, tmp_path):
     assert not [d for _, d in mm if cfg.lora_rank in d]  # no (dim, r) or (r, dim) weight left
     assert len(mm) == 4 * cfg.vit_depth + 1  # qkv, proj, fc1, fc2 per block + the neck
     m = json.loads((tiny_dir / "manifest.json").read_text())
-    assert m["export_transforms"] == {"lora_folded_into_qkv": True}
+    assert m["export_transforms"] == {"lora_folded_into_qkv": True, "layerscale_folded_into_linear": True}
     ox.export_graph(model, "encoder", tmp_path / "unfolded.onnx")  # the same model without the fold
     unfolded = _weight_matmuls(tmp_path / "unfolded.onnx")
     assert len([d for _, d in unfolded if cfg.lora_rank in d]) == 4 * cfg.vit_depth  # A_q, B_q, A_v, B_v per block
+    muls = {k: sum(n.op_type == "Mul" for n in onnx.load(str(p)).graph.node)
+            for k, p in (("folded", tiny_dir / "encoder.onnx"), ("unfolded", tmp_path / "unfolded.onnx"))}
+    assert muls["unfolded"] - muls["folded"] == 2 * cfg.vit_depth  # LayerScale ls1, ls2 merged into proj, fc2
 
 
 @torch.no_grad()

@@ -1,0 +1,62 @@
+"""Resident memory of one Verifier process over many `refine` calls from camera JPEGs (is it flat?).
+
+    python perf/rss_refine.py --onnx ONNX_DIR [--precision int8 --calls 10000 --every 500] --out rss.json
+
+Loads the Verifier, then calls `refine` from four synthetic JPEGs (1920x1080 by default, gate open, one
+candidate) and samples VmRSS from /proc/self/status every --every calls; the peak is VmHWM. Not a test.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _status_kb(key: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1])
+    raise KeyError(key)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--onnx", required=True, type=Path)
+    p.add_argument("--precision", default="int8")
+    p.add_argument("--calls", type=int, default=10_000)
+    p.add_argument("--every", type=int, default=500)
+    p.add_argument("--source", default="1920x1080", help="WxH of the synthetic camera JPEGs")
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+
+    from calibration.stages import COMMAND, EGO, candidates, synthetic_jpegs
+    from runtime import Verifier
+
+    w, h = (int(v) for v in args.source.split("x"))
+    jpegs = synthetic_jpegs(Path("/tmp") / f"drivever-rss-{w}x{h}", (w, h))
+    rss = [{"calls": 0, "rss_mb": _status_kb("VmRSS") / 1024}]
+    v = Verifier(args.onnx, precision=args.precision, threads=2, threshold=0.0)
+    traj = candidates(1)[0]
+    rss.append({"calls": 0, "rss_mb": _status_kb("VmRSS") / 1024, "after": "load"})
+    t0 = time.perf_counter()
+    for i in range(1, args.calls + 1):
+        v.refine(jpegs, EGO, COMMAND, traj)
+        if i % args.every == 0 or i == args.calls:
+            rss.append({"calls": i, "rss_mb": _status_kb("VmRSS") / 1024, "s": round(time.perf_counter() - t0, 1)})
+            print(rss[-1], flush=True)
+    after_warm = [r["rss_mb"] for r in rss if r["calls"] >= args.every]
+    out = {"onnx_dir": str(args.onnx), "precision": args.precision, "calls": args.calls, "source": [w, h],
+           "samples": rss, "peak_rss_mb": _status_kb("VmHWM") / 1024,
+           "growth_after_first_sample_mb": (after_warm[-1] - after_warm[0]) if after_warm else None}
+    print(json.dumps({k: out[k] for k in ("peak_rss_mb", "growth_after_first_sample_mb", "calls")}))
+    if args.out:
+        args.out.write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

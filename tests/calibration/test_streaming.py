@@ -12,11 +12,12 @@ from calibration.reader import EncoderReader
 from calibration.stages import candidates, synthetic_jpegs
 from calibration.streaming import StreamingStats, calibrated_tensors, stream_ranges
 
+from _lively import lively_tiny
+
 
 @pytest.fixture(scope="module")
 def encoder(tmp_path_factory):
     """The tiny lively encoder graph, pre-processed for quantization, and a reader factory over synthetic JPEGs."""
-    from conftest import lively_tiny
     from export.onnx_export import export_graph, fold_lora
     from models.const import IMAGE_MEAN, IMAGE_STD
     from runtime.preprocess import Preprocessing

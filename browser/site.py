@@ -274,7 +274,10 @@ def build_site(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
         t_agg = time.perf_counter() - t1
         label_thr, _ = agg.label_threshold(data)
         rows = table_rows(data, label_thr)
-        meta = {"planners": data.planners, "threshold": data.threshold, "value_keys": list(VALUE_KEYS),
+        from evaluation.tables import PLANNER_LABEL
+
+        meta = {"planners": data.planners, "labels": {p: PLANNER_LABEL.get(p, p) for p in data.planners},
+                "threshold": data.threshold, "value_keys": list(VALUE_KEYS),
                 "score_keys": list(SCORE_KEYS), "subscore_keys": list(SUBSCORE_KEYS), "rows": rows}
         _write(tmp / "data.js", "window.DRIVEVER = " + json.dumps(meta, separators=(",", ":"), allow_nan=False)
                + ";\n")

@@ -6,7 +6,7 @@
   var KEYS = D.value_keys;
   var IDX = {};
   KEYS.forEach(function (k, i) { IDX[k] = i; });
-  var LABEL = {"constant-velocity": "constant velocity", "pdm-closed": "PDM-Closed"};
+  var LABEL = D.labels;  // planner -> the report's name
 
   function pct(x) {
     if (x === null || x === undefined) return "n/a";

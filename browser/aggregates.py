@@ -88,9 +88,18 @@ class Confusion:
 
 
 def label_threshold(data: RunData) -> tuple[float, str]:
-    """The "needed correcting" threshold: the test split's mean human PDMS (design.md, section 3)."""
+    """The "needed correcting" threshold: the test split's mean human PDMS (design.md, section 3); without the human
+    planner's evaluation, the training label threshold of the verification dataset."""
     if "human" not in data.evals:
-        raise ValueError("the gate's confusion view needs the human planner's evaluation (eval/human.npz)")
+        import json
+
+        path = data.root / "dataset" / "manifest.json"
+        try:
+            value = float(json.loads(path.read_text())["thresholds"]["human_pdms"]["value"])
+        except (OSError, ValueError, KeyError, TypeError):
+            raise FileNotFoundError(f"{data.root}: no human planner evaluated and no label threshold in {path}; run "
+                                    "the `dataset` stage (drivever benchmark) or evaluate the human planner") from None
+        return value, "no human planner here: the verification dataset's label threshold (navtrain mean human PDMS)"
     ev = data.evals["human"]
     col = ev["names"].index("original")
     v = ev["scores"]["pdms/score"][:, col]

@@ -175,3 +175,18 @@ def test_worker_processes_write_the_same_site(run, tmp_path):
     assert len([f for f in files if f.parts[0] == "scenes"]) == 3
     for f in files:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
+
+
+def test_without_the_human_planner_the_dataset_label_threshold_is_used(run, tmp_path):
+    copy = _linked_copy(run, tmp_path / "run")
+    manifest = copy / "stages" / "evaluate.json"
+    m = json.loads(manifest.read_text())
+    m["params"]["planners"] = [p for p in m["params"]["planners"] if p != "human"]
+    manifest.unlink()
+    manifest.write_text(json.dumps(m))
+    data = load_run(copy, max_scenes=1)
+    want = json.loads((copy / "dataset" / "manifest.json").read_text())["thresholds"]["human_pdms"]["value"]
+    assert label_threshold(data)[0] == want
+    (copy / "dataset" / "manifest.json").unlink()
+    with pytest.raises(FileNotFoundError, match="`dataset` stage"):
+        label_threshold(data)

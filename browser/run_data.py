@@ -29,6 +29,7 @@ class SceneInfo:
     command: int  # 0..3 = left, straight, right, unknown
     speed: float  # [m/s]
     cameras: dict  # camera name -> JPEG path
+    human: np.ndarray  # (8, 3) the logged future in the ego frame
 
 
 @dataclass
@@ -136,7 +137,7 @@ def load_run(run_dir: str | os.PathLike, max_scenes: int | None = None) -> RunDa
         _need(cache_path(run / "data", log_name, tok), run, "world", f"the metric cache of scene {tok}")
         ego = frame.ego_status
         scenes.append(SceneInfo(i, tok, log_name, scenarios.get(log_name, "unknown"), int(ego.command),
-                                float(np.hypot(*ego.ego_velocity)), cams))
+                                float(np.hypot(*ego.ego_velocity)), cams, scene.get_future_trajectory().poses))
     threshold = float(info.get("threshold", math.nan))
     alpha = float(info.get("alpha", math.nan))
     return RunData(run, TEST_SPLIT, planners, evals, scenes, threshold, alpha, scale, bool(info.get("int8", False)))

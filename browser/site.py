@@ -329,15 +329,11 @@ def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> No
     from tqdm import tqdm
 
     from evaluation.tables import PLANNER_LABEL
-    from scenes.dataclasses import SceneFilter
-    from scenes.loader import SceneLoader
 
-    loader = SceneLoader(data.data_root, data.split, SceneFilter(frame_interval=1))
     names = [scene_page_name(sc.index, sc.token)[:-len(".html")] for sc in data.scenes]
     cam_files = [{c: (f"cams/{n}/{c}.jpg" if src is not None else None) for c, src in sc.cameras.items()}
                  for n, sc in zip(names, data.scenes)]
-    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token,
-                      loader.get_scene(sc.token).get_future_trajectory().poses, _layers(data, sc.index), PLANNER_LABEL,
+    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token, sc.human, _layers(data, sc.index), PLANNER_LABEL,
                       tuple((str(src), str(site / cams[c])) for c, src in sc.cameras.items() if src is not None))
             for sc, cams in zip(data.scenes, cam_files))
     bar = tqdm(total=len(data.scenes), desc="browse", unit="scene", disable=not progress)

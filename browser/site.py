@@ -274,7 +274,10 @@ def build_site(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
         t_agg = time.perf_counter() - t1
         label_thr, _ = agg.label_threshold(data)
         rows = table_rows(data, label_thr)
-        meta = {"planners": data.planners, "threshold": data.threshold, "value_keys": list(VALUE_KEYS),
+        from evaluation.tables import PLANNER_LABEL
+
+        meta = {"planners": data.planners, "labels": {p: PLANNER_LABEL.get(p, p) for p in data.planners},
+                "threshold": data.threshold, "value_keys": list(VALUE_KEYS),
                 "score_keys": list(SCORE_KEYS), "subscore_keys": list(SUBSCORE_KEYS), "rows": rows}
         _write(tmp / "data.js", "window.DRIVEVER = " + json.dumps(meta, separators=(",", ":"), allow_nan=False)
                + ";\n")
@@ -326,15 +329,11 @@ def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> No
     from tqdm import tqdm
 
     from evaluation.tables import PLANNER_LABEL
-    from scenes.dataclasses import SceneFilter
-    from scenes.loader import SceneLoader
 
-    loader = SceneLoader(data.data_root, data.split, SceneFilter(frame_interval=1))
     names = [scene_page_name(sc.index, sc.token)[:-len(".html")] for sc in data.scenes]
     cam_files = [{c: (f"cams/{n}/{c}.jpg" if src is not None else None) for c, src in sc.cameras.items()}
                  for n, sc in zip(names, data.scenes)]
-    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token,
-                      loader.get_scene(sc.token).get_future_trajectory().poses, _layers(data, sc.index), PLANNER_LABEL,
+    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token, sc.human, _layers(data, sc.index), PLANNER_LABEL,
                       tuple((str(src), str(site / cams[c])) for c, src in sc.cameras.items() if src is not None))
             for sc, cams in zip(data.scenes, cam_files))
     bar = tqdm(total=len(data.scenes), desc="browse", unit="scene", disable=not progress)

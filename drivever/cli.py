@@ -46,7 +46,8 @@ def cmd_world(args: argparse.Namespace) -> int:
             print(f"{k}: {v}")
     print(f"wrote {out} (per-log details)")
     if not args.no_scene_filter:
-        print(f"wrote {write_challenging_filter(Path(args.out), args.split, parallel_from_args(args), not args.quiet)}")
+        out, _ = write_filter(Path(args.out), args.split, ChallengingRule(), parallel_from_args(args), not args.quiet)
+        print(f"wrote {out}")
     return 0
 
 
@@ -67,28 +68,24 @@ def cmd_score(args: argparse.Namespace) -> int:
 
 
 def cmd_scene_filter(args: argparse.Namespace) -> int:
-    from scenes.scene_filters import filter_path, write_scene_filter
-    from scoring.scene_filter import compute_scene_filter, format_keep_table, make_rule
+    from scoring.scene_filter import make_rule
 
     rule = make_rule(args.rule, cv_max=args.cv_max, human_min=args.human_min)
-    document = compute_scene_filter(args.data, args.split, rule, parallel=parallel_from_args(args),
-                                    progress=not args.quiet)
-    out = args.out or filter_path(args.data, args.split, rule.name)
-    write_scene_filter(out, document)
-    print(format_keep_table(document))
+    out, kept = write_filter(args.data, args.split, rule, parallel_from_args(args), not args.quiet, args.out)
     print(f"wrote {out}")
-    return 0 if document["tokens"] else 1
+    return 0 if kept else 1
 
 
-def write_challenging_filter(data_root: Path, split: str, parallel, progress: bool) -> Path:
-    """The split's default `challenging` filter, as `drivever world` writes it after generating the split."""
+def write_filter(data_root: Path, split: str, rule: ChallengingRule, parallel, progress: bool,
+                 out: Path | None = None) -> tuple[Path, int]:
+    """Compute, write (default DATA/scene_filters/SPLIT/RULE.json) and print a split's scene filter; (path, kept)."""
     from scenes.scene_filters import filter_path, write_scene_filter
-    from scoring.scene_filter import ChallengingRule, compute_scene_filter, format_keep_table
+    from scoring.scene_filter import compute_scene_filter, format_keep_table
 
-    document = compute_scene_filter(data_root, split, ChallengingRule(), parallel=parallel, progress=progress)
-    out = write_scene_filter(filter_path(data_root, split, "challenging"), document)
+    document = compute_scene_filter(data_root, split, rule, parallel=parallel, progress=progress)
+    out = write_scene_filter(out or filter_path(data_root, split, rule.name), document)
     print(format_keep_table(document))
-    return out
+    return out, len(document["tokens"])
 
 
 def cmd_parity(args: argparse.Namespace) -> int:

@@ -280,7 +280,7 @@ def score_variants(data_root, loader, tokens, trajectories: np.ndarray, workers:
         by_log[loader.log_name(str(t))].append(i)
     jobs = [_ScoreJob(os.path.abspath(data_root), lg, tuple(rows), tuple(str(tokens[r]) for r in rows),
                       trajectories[rows], tuple(path_columns)) for lg, rows in sorted(by_log.items())]
-    s, v = trajectories.shape[:2]
+    s = len(trajectories)
     result: dict = {}
     parts = map_logs(_score_log, jobs, [job.log_name for job in jobs], parallel or Parallel(workers=workers),
                      desc=desc, unit="scene", weights=[len(job.rows) for job in jobs], progress=progress)

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from runtime.contract import (COMMAND, CONFIDENCE, DIRECTION, EGO_STATUS, GRAPH_NAMES, IMAGES, REFINE_TARGETS,
+                              SCENE_TOKENS, TRAJECTORY)
+
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "drivever-onnx/1"
-GRAPH_NAMES = ("encoder", "confidence", "refinement")
-REFINE_TARGETS = ("direction", "residual")  # "direction": tau + alpha * u; "residual": tau + r (no alpha)
 INTERPOLATIONS = ("INTER_AREA", "INTER_LINEAR")  # cv2.resize flags the preprocessing may name
 JPEG_DECODES = ("reduced", "full")  # preprocessing.jpeg_decode (runtime/preprocess.py); absent = "full" (older exports)
 
@@ -105,13 +106,13 @@ def expected_signature(m: "Manifest | dict", graph: str) -> tuple[tuple[TensorSp
         s, d, t, p, st, nc = m.n_scene_tokens, m.token_dim, m.n_poses, m.pose_dim, m.status_dim, m.n_commands
     f = "float32"
     if graph == "encoder":
-        return (TensorSpec("images", f, ("B", n_cams, 3, h, w)),), (TensorSpec("scene_tokens", f, ("B", s, d)),)
-    heads_in = (TensorSpec("scene_tokens", f, (1, s, d)), TensorSpec("trajectory", f, ("N", t, p)),
-                TensorSpec("ego_status", f, (1, st)), TensorSpec("command", f, (1, nc)))
+        return (TensorSpec(IMAGES, f, ("B", n_cams, 3, h, w)),), (TensorSpec(SCENE_TOKENS, f, ("B", s, d)),)
+    heads_in = (TensorSpec(SCENE_TOKENS, f, (1, s, d)), TensorSpec(TRAJECTORY, f, ("N", t, p)),
+                TensorSpec(EGO_STATUS, f, (1, st)), TensorSpec(COMMAND, f, (1, nc)))
     if graph == "confidence":
-        return heads_in, (TensorSpec("confidence", f, ("N",)),)
+        return heads_in, (TensorSpec(CONFIDENCE, f, ("N",)),)
     if graph == "refinement":
-        return heads_in, (TensorSpec("direction", f, ("N", t, p)),)
+        return heads_in, (TensorSpec(DIRECTION, f, ("N", t, p)),)
     raise ValueError(f"unknown graph {graph!r}, expected one of {GRAPH_NAMES}")
 
 

@@ -33,7 +33,8 @@ from typing import Callable
 import numpy as np
 
 from dataset.config import DATASET_FORMAT, DatasetConfig, fingerprint
-from dataset.io import read_json, read_npz, str_array, token_seed, write_json, write_npz
+from scenes.atomic import read_json, read_npz, str_array, write_json, write_npz
+from dataset.io import token_seed
 from dataset.library import PrimitiveLibrary, build_library, ego_state_features
 from dataset.sampling import (
     FILL_HIGH_SHORT,

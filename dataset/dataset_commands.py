@@ -111,7 +111,7 @@ def main_dataset(args: argparse.Namespace) -> int:
 
 
 def main_dataset_stats(args: argparse.Namespace) -> int:
-    from dataset.io import write_json
+    from scenes.atomic import write_json
     from dataset.stats import dataset_stats, format_stats
 
     st = dataset_stats(args.dataset)

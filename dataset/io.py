@@ -1,85 +1,9 @@
-"""Pickle-free, atomic, byte-reproducible files: `.npz` (arrays + a JSON header) and `.json`.
-
-Every writer goes to a temp file in the target folder and renames it into place, so an interrupted build
-never leaves half a file. `.npz` members get a fixed zip time stamp, so equal arrays give equal bytes (and
-equal sha256 in the manifest) whichever machine or run wrote them.
-"""
+"""Per-scene random streams of the dataset build, independent of order, workers and shards."""
 from __future__ import annotations
 
 import hashlib
-import json
-import os
-import zipfile
-from pathlib import Path
 
 import numpy as np
-
-from scenes.atomic import atomic_open
-
-_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
-
-
-def _atomic(path: Path, write) -> Path:
-    with atomic_open(path, "wb") as f:
-        write(f)
-    return Path(path)
-
-
-def str_array(values) -> np.ndarray:
-    """Fixed-width unicode array (never object dtype, so it loads with allow_pickle=False)."""
-    values = [str(v) for v in values]
-    return np.array(values, dtype=f"<U{max([1] + [len(v) for v in values])}")
-
-
-def write_npz(path: str | os.PathLike, arrays: dict, meta: dict | None = None) -> Path:
-    """Write arrays (and a JSON `meta_json` header) as a compressed `.npz`, atomically and reproducibly."""
-    items = dict(arrays)
-    if meta is not None:
-        items["meta_json"] = np.array(json.dumps(meta, sort_keys=True))
-    for k, v in items.items():
-        if np.asarray(v).dtype == object:
-            raise ValueError(f"array {k!r} has object dtype, which would need pickle")
-
-    def write(f):
-        with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED) as z:
-            for name in sorted(items):
-                info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_TIME)
-                info.compress_type = zipfile.ZIP_DEFLATED
-                with z.open(info, "w", force_zip64=True) as member:
-                    np.lib.format.write_array(member, np.asarray(items[name]), allow_pickle=False)
-
-    return _atomic(Path(path), write)
-
-
-def read_npz(path: str | os.PathLike) -> tuple[dict, dict]:
-    """(arrays, meta) of a file written by `write_npz`; a missing or corrupt file raises naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        meta = json.loads(str(arrays.pop("meta_json"))) if "meta_json" in arrays else {}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as e:
-        raise ValueError(f"corrupt file {path}: {type(e).__name__}: {e}") from e
-    return arrays, meta
-
-
-def write_json(path: str | os.PathLike, obj) -> Path:
-    data = (json.dumps(obj, indent=2, sort_keys=True, allow_nan=True) + "\n").encode()
-    return _atomic(Path(path), lambda f: f.write(data))
-
-
-def read_json(path: str | os.PathLike) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"file not found: {path}")
-    try:
-        return json.loads(path.read_text())
-    except (ValueError, OSError) as e:
-        raise ValueError(f"corrupt JSON file {path}: {e}") from e
-
-
 
 
 def token_seed(seed: int, token: str, stream: str) -> np.random.Generator:

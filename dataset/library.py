@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from dataset.config import LIBRARY_FORMAT, DatasetConfig
-from dataset.io import read_npz, str_array, write_npz
+from scenes.atomic import read_npz, str_array, write_npz
 
 NUM_COMMANDS = 4
 STATE_NAMES = ("speed", "acceleration")  # [m/s] |(vx, vy)|, [m/s^2] longitudinal ax (signed: braking < 0)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from dataset.config import DATASET_FORMAT
-from dataset.io import read_json, read_npz
+from scenes.atomic import read_json, read_npz
 from runtime.manifest import sha256_file
 
 # arrays with one entry per scene / per row, concatenated over shards

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dataset.io import read_npz
+from scenes.atomic import read_npz
 from runtime.manifest import sha256_file
 
 HUMAN_NAME = "human"

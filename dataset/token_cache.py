@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from dataset.config import TOKEN_CACHE_FORMAT, DatasetConfig
-from dataset.io import read_json, read_npz, str_array, write_json, write_npz
+from scenes.atomic import read_json, read_npz, str_array, write_json, write_npz
 from dataset.reader import read_manifest
 from drivever.parallel import Parallel, map_logs
 from runtime.manifest import sha256_file

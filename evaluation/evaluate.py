@@ -320,7 +320,7 @@ def _key(name: str) -> str:
 
 def save_planner_eval(path, variants: dict, scores: dict) -> None:
     """One `.npz` per planner: trajectories, confidences, flags, latencies and scores (keys with / -> __)."""
-    from dataset.io import str_array, write_npz
+    from scenes.atomic import str_array, write_npz
 
     arrays = {"tokens": str_array(variants["tokens"]), "names": str_array(variants["names"]),
               "trajectories": variants["trajectories"]}
@@ -343,7 +343,7 @@ def save_planner_eval(path, variants: dict, scores: dict) -> None:
 def load_planner_eval(path) -> dict:
     """The arrays of `save_planner_eval` as {"names": [...], "scores": {"pdms/score": ...}, "latency": {...},
     "events": {"collision_step": ..., "path_xy": ..., "path_variants": [...]} (empty if not recorded), ...}."""
-    from dataset.io import read_npz
+    from scenes.atomic import read_npz
 
     a, _ = read_npz(path)
     out = {"scores": {}, "latency": {}, "events": {}}

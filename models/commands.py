@@ -234,7 +234,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def find_token_cache(ds: Path, encoder: Path | None) -> tuple[str, Path]:
     """(checksum, cache folder) of the dataset's token cache: the given encoder's, or the only one there."""
-    from dataset.io import read_json
+    from scenes.atomic import read_json
     from dataset.token_cache import cache_dir
 
     if encoder is not None:

@@ -58,7 +58,7 @@ def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: 
 
 def write_plans(path: str | os.PathLike, tokens, trajectories: np.ndarray) -> Path:
     """Atomic, pickle-free `.npz` with `tokens` (S,) and `trajectories` (S, N, 8, 3) float32."""
-    from dataset.io import str_array, write_npz
+    from scenes.atomic import str_array, write_npz
 
     traj = np.asarray(trajectories, dtype=np.float32)
     if traj.ndim != 4 or traj.shape[2:] != (8, 3) or len(traj) != len(tokens):

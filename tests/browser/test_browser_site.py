@@ -146,7 +146,7 @@ def test_a_missing_stage_output_names_the_stage(run, tmp_path, remove, stage):
 
 
 def test_an_evaluation_without_events_asks_for_the_evaluate_stage(run, tmp_path):
-    from dataset.io import read_npz, write_npz
+    from scenes.atomic import read_npz, write_npz
 
     copy = _linked_copy(run, tmp_path / "run")
     path = copy / "eval" / "ego-mlp.npz"

@@ -6,7 +6,7 @@ import pytest
 
 from dataset.build import build_dataset, finalize_dataset, merge_datasets, parse_shard
 from dataset.config import DatasetConfig
-from dataset.io import read_npz
+from scenes.atomic import read_npz
 from dataset.library import PrimitiveLibrary
 from dataset.reader import load_dataset, read_manifest
 from dataset.sampling import FILL_NONE, SIDE_HIGH, SIDE_HUMAN, SIDE_LOW

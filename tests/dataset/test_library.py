@@ -107,7 +107,7 @@ def test_build_is_deterministic_and_round_trips(lib, tmp_path):
 
 
 def test_tampered_library_is_rejected(lib, tmp_path):
-    from dataset.io import read_npz, write_npz
+    from scenes.atomic import read_npz, write_npz
 
     a, meta = read_npz(lib.save(tmp_path / "lib.npz"))
     a["trajectories"] = a["trajectories"] + 1

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.evaluate import CAMERAS, EVENTS
+from evaluation.evaluate import EVENTS
+from runtime.contract import CAMERA_ORDER
 
 PRODUCT_VARIANTS = ("original", "drivever-fp32", "drivever-int8")  # the rows of a scene's sub-score table
 
@@ -82,7 +83,7 @@ def load_run(run_dir: str | os.PathLike, max_scenes: int | None = None) -> RunDa
     Raises FileNotFoundError / ValueError naming the stage to run when an output is missing or predates what the
     browser needs (the event steps the evaluation stage records)."""
     from evaluation.evaluate import load_planner_eval
-    from evaluation.pipeline import PLANNERS, TEST_SPLIT
+    from evaluation.run_layout import PLANNERS, TEST_SPLIT
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
     from scenes.metric_cache import cache_path
@@ -130,7 +131,7 @@ def load_run(run_dir: str | os.PathLike, max_scenes: int | None = None) -> RunDa
                              f"evaluation; {_stage_hint(run, 'evaluate')}") from None
         frame = scene.current_frame
         cams = {}
-        for c in CAMERAS:
+        for c in CAMERA_ORDER:
             rel = frame.cameras[c].camera_path
             cams[c] = _need(blobs / rel, run, "world", f"camera {c} of scene {tok}") if rel is not None else None
         log_name = scene.metadata.log_name

@@ -17,8 +17,9 @@ import numpy as np
 
 from drivever.parallel import Parallel, map_logs
 from evaluation.scaling import best_of_n, candidate_variants, iterative_refine
+from runtime.contract import CAMERA_ORDER, wrap_heading
+from scenes.loader import scene_inputs
 
-CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
 BLANK_RGB = (124, 116, 104)  # ImageNet mean colour: a blank camera is all zeros after normalisation
 PDMS_SUBSCORES = ("NC", "DAC", "TTC", "C", "EP")
 EPDMS_SUBSCORES = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
@@ -53,28 +54,11 @@ def variant_names(options: EvalOptions, int8: bool) -> list[str]:
     return names
 
 
-def _wrap(a):
-    return np.remainder(a + np.pi, 2 * np.pi) - np.pi
-
-
-def scene_inputs(loader, token: str) -> tuple[dict, np.ndarray, int]:
-    """({camera: JPEG path}, ego status (4,), command) of one scene, as the product reads them."""
-    frame = loader.get_scene(str(token)).current_frame
-    root = loader.data_root / "sensor_blobs" / loader.split
-    images = {}
-    for c in CAMERAS:
-        path = frame.cameras[c].camera_path
-        if path is None:
-            raise FileNotFoundError(f"scene {token}: no {c} image in the log")
-        images[c] = root / path
-    ego = frame.ego_status
-    return images, np.asarray(ego.as_vector(), np.float32), int(ego.command)
-
 
 def blank_images(size_hw=(360, 640)) -> dict:
     img = np.empty((*size_hw, 3), np.uint8)
     img[:] = BLANK_RGB
-    return {c: img for c in CAMERAS}
+    return {c: img for c in CAMERA_ORDER}
 
 
 class VerifierSet:
@@ -147,11 +131,11 @@ def run_variants(vs: VerifierSet, loader, tokens, plans: np.ndarray, options: Ev
         ra = vs.all.refine(None, ego, cmd, tau, scene_tokens=tok)
         p = float(ra.confidence)
         u = (ra.trajectory - tau).astype(np.float64)
-        u[:, 2] = _wrap(u[:, 2])
+        u[:, 2] = wrap_heading(u[:, 2])
 
         def moved(alpha: float) -> np.ndarray:
             m = tau + alpha * u
-            m[:, 2] = _wrap(m[:, 2])
+            m[:, 2] = wrap_heading(m[:, 2])
             return m
 
         refined_default = moved(vs.alpha) if bool(ra.refined) else tau
@@ -371,7 +355,7 @@ def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, re
     """
     import time
 
-    from evaluation.planners import read_plans
+    from evaluation.planners import read_planner_plans
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
 
@@ -386,7 +370,7 @@ def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, re
             "threshold": vs.threshold, "alpha": vs.alpha, "threads": options.threads,
             "residual_shares_encoder": vs.residual_shares_encoder}
     for name in planners:
-        ptok, plans = read_plans(plans_dir, name)
+        ptok, plans = read_planner_plans(plans_dir, name)
         if list(map(str, ptok)) != tokens:
             raise ValueError(f"plans of {name} do not cover the scenes of {split} in loader order")
         t1 = time.perf_counter()

@@ -1,13 +1,12 @@
 """Figures of the benchmark (matplotlib, Agg): qualitative BEV + front camera, and the gain-versus-threshold plot."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from evaluation.tables import PLANNER_LABEL
+from scenes.atomic import atomic_savefig
 
 _COLOURS = {"constant-velocity": "#7f7f7f", "ego-mlp": "#1f77b4", "mini-drivor": "#2ca02c",
             "pdm-closed": "#9467bd", "human": "#d62728"}
@@ -23,18 +22,10 @@ def _plt():
 
 
 def _save(fig, out: Path, dpi: int = 90) -> Path:
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, out)
+        return atomic_savefig(fig, out, dpi=dpi)
     finally:
         _plt().close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return out
 
 
 def sweep_plot(out, thresholds, threshold_ci: dict, alphas, alpha_ci: dict, default_threshold: float,

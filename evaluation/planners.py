@@ -11,10 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
+from scenes.plans import read_plans, write_plans
+
 
 def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool = False) -> dict:
     """Write out_dir/<planner>.npz for every planner; returns {planner: {"scenes", "seconds"}}."""
-    from models.planners import plan_split, write_plans
+    from models.planners import plan_split
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
     from scenes.metric_cache import cache_path, load_metric_cache
@@ -44,9 +46,7 @@ def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool =
     return info
 
 
-def read_plans(out_dir, name: str) -> tuple[np.ndarray, np.ndarray]:
+def read_planner_plans(out_dir, name: str) -> tuple[np.ndarray, np.ndarray]:
     """(tokens (S,), trajectories (S, 8, 3)) of one planner's plans (its first candidate)."""
-    from evaluation.verify_command import read_plans as _read
-
-    tokens, traj = _read(Path(out_dir) / f"{name}.npz")
-    return tokens, traj[:, 0]
+    plans = read_plans(Path(out_dir) / f"{name}.npz")
+    return plans.tokens, plans.trajectories[:, 0]

@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from runtime.contract import wrap_heading
+
 # (speed scale, lateral offset at 4 s [m]) of best-of-N's candidates, in order; the first is the planner's own.
 VARIANT_GRID = ((1.0, 0.0), (0.75, 0.0), (1.25, 0.0), (0.5, 0.0), (1.0, 1.0), (1.0, -1.0), (0.75, 1.0),
                 (0.75, -1.0), (0.0, 0.0), (1.25, 1.0), (1.25, -1.0), (0.5, 0.5), (0.5, -0.5), (1.0, 2.0),
@@ -22,9 +24,6 @@ VARIANT_GRID = ((1.0, 0.0), (0.75, 0.0), (1.25, 0.0), (0.5, 0.0), (1.0, 1.0), (1
 HORIZON_S = 4.0  # [s] last pose of a NAVSIM trajectory
 _MIN_SEG = 0.05  # [m] shorter segments keep the input heading (standing still)
 
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.remainder(a + np.pi, 2 * np.pi) - np.pi
 
 
 def retime(traj: np.ndarray, scale: float) -> np.ndarray:
@@ -47,7 +46,7 @@ def retime(traj: np.ndarray, scale: float) -> np.ndarray:
         out[beyond, 0] = pts[-1, 0] + extra * np.cos(h)
         out[beyond, 1] = pts[-1, 1] + extra * np.sin(h)
         out[beyond, 2] = h
-    out[:, 2] = _wrap(out[:, 2])
+    out[:, 2] = wrap_heading(out[:, 2])
     return out
 
 
@@ -64,8 +63,8 @@ def bend(traj: np.ndarray, offset_m: float) -> np.ndarray:
     old = np.diff(np.vstack([[0.0, 0.0], traj[:, :2]]), axis=0)
     new = np.diff(np.vstack([[0.0, 0.0], out[:, :2]]), axis=0)
     moving = (np.linalg.norm(old, axis=1) > _MIN_SEG) & (np.linalg.norm(new, axis=1) > _MIN_SEG)
-    turn = _wrap(np.arctan2(new[:, 1], new[:, 0]) - np.arctan2(old[:, 1], old[:, 0]))
-    out[:, 2] = _wrap(traj[:, 2] + np.where(moving, turn, 0.0))
+    turn = wrap_heading(np.arctan2(new[:, 1], new[:, 0]) - np.arctan2(old[:, 1], old[:, 0]))
+    out[:, 2] = wrap_heading(traj[:, 2] + np.where(moving, turn, 0.0))
     return out
 
 

@@ -6,12 +6,12 @@ Input and output use the format `drivever score` reads: an .npz with `tokens` (S
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from scenes.atomic import str_array, write_npz
+from scenes.plans import read_plans
 from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
 
 
@@ -32,31 +32,11 @@ def add_verify_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
-def read_plans(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(tokens (S,) str, trajectories (S, N, 8, 3) float32) from a plans .npz."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"plans file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in ("tokens", "trajectories") if k not in z.files]
-            if missing:
-                raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` (S, N, 8, 3)")
-            tokens, traj = z["tokens"], z["trajectories"]
-    except (OSError, EOFError) as e:
-        raise ValueError(f"{path}: not a readable .npz ({e})") from None
-    if tokens.ndim != 1 or traj.ndim != 4 or traj.shape[2:] != (8, 3) or len(traj) != len(tokens):
-        raise ValueError(f"{path}: trajectories {traj.shape} for tokens {tokens.shape}, expected (S, N, 8, 3) and (S,)")
-    if traj.dtype.kind != "f" or not np.all(np.isfinite(traj)):
-        raise ValueError(f"{path}: trajectories must be finite floats, got dtype {traj.dtype}")
-    return tokens.astype(str), traj.astype(np.float32)
-
-
 def verify_plans(verifier, loader, tokens: np.ndarray, trajectories: np.ndarray, progress: bool = True) -> dict:
     """Run `verifier.refine` on every scene; returns the output arrays and the per-scene timings."""
     from tqdm import tqdm
 
-    from evaluation.evaluate import scene_inputs
+    from scenes.loader import scene_inputs
 
     s, n = trajectories.shape[:2]
     out = {"trajectories": np.empty_like(trajectories), "confidence": np.zeros((s, n), np.float32),
@@ -83,27 +63,14 @@ def summarize(arrays: dict, timings: list[dict]) -> dict:
     }
 
 
-def write_npz(path: Path, **arrays) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def main_verify(args: argparse.Namespace) -> int:
     from runtime import Verifier
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
     from scenes.scene_filters import resolve_scene_filter
 
-    tokens, trajectories = read_plans(args.plans)
+    plans = read_plans(args.plans)
+    tokens, trajectories = plans.tokens, plans.trajectories
     verifier = Verifier(args.onnx, precision=args.precision, threads=args.threads, threshold=args.threshold,
                         alpha=args.alpha, providers=args.providers)
     scenes = resolve_scene_filter(args.data, args.split, args.scene_filter)
@@ -116,7 +83,7 @@ def main_verify(args: argparse.Namespace) -> int:
     if unknown:
         raise ValueError(f"{len(unknown)} plan tokens are not scenes of split {args.split!r}, e.g. {unknown[:3]}")
     res = verify_plans(verifier, loader, tokens, trajectories, progress=not args.quiet)
-    write_npz(args.out, tokens=tokens, **res["arrays"])
+    write_npz(args.out, {"tokens": str_array(tokens), **res["arrays"]})
     s = summarize(res["arrays"], res["timings"])
     print(f"verified {s['scenes']} scenes x {s['candidates_per_scene']} candidates "
           f"(threshold {verifier.threshold}, alpha {verifier.alpha}, {verifier.precision})")

@@ -139,7 +139,8 @@ def add_plan_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def main_plan(args: argparse.Namespace) -> int:
-    from models.planners import plan_split, write_plans
+    from models.planners import plan_split
+    from scenes.plans import write_plans
 
     t0 = time.time()
     scenes = resolve_scene_filter(args.data, args.split, args.scene_filter)

@@ -44,6 +44,13 @@ _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
 
+def atomic_savefig(fig, path: str | os.PathLike, dpi: int = 90, fmt: str = "png") -> Path:
+    """Save a matplotlib figure atomically (the figure stays open: the caller closes it)."""
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, format=fmt, dpi=dpi)
+    return Path(path)
+
+
 def str_array(values) -> np.ndarray:
     """Fixed-width unicode array (never object dtype, so it loads with allow_pickle=False)."""
     values = [str(v) for v in values]

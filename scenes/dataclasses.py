@@ -11,9 +11,11 @@ from typing import Optional
 
 import numpy as np
 
+from runtime.contract import CAMERA_ORDER, wrap_heading
+
 NAVSIM_INTERVAL_LENGTH = 0.5  # [s] frame spacing of the logs
 CAMERA_NAMES = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
-RENDERED_CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")  # what the synthetic world renders; DriveVer's order
+RENDERED_CAMERAS = CAMERA_ORDER  # what the synthetic world renders, in DriveVer's order
 COMMAND_NAMES = ("left", "straight", "right", "unknown")  # one-hot order of `driving_command`
 
 
@@ -27,9 +29,7 @@ def _array(name: str, value, shape: tuple, dtype=np.float64, finite: bool = True
     return a
 
 
-def wrap_angle(a):
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+wrap_angle = wrap_heading  # [-pi, pi): the one heading wrap (runtime.contract), under its scenes/ name
 
 
 def command_index(command) -> int:

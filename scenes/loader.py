@@ -10,6 +10,7 @@ from typing import Iterator
 
 import numpy as np
 
+from runtime.contract import CAMERA_ORDER
 from scenes.dataclasses import (
     CAMERA_NAMES,
     AgentInput,
@@ -188,3 +189,17 @@ class SceneLoader:
 
     def get_human_trajectory(self, token: str) -> Trajectory:
         return self.get_scene(token).get_future_trajectory()
+
+
+def scene_inputs(loader, token: str) -> tuple[dict, np.ndarray, int]:
+    """({camera: JPEG path}, ego status (4,), command) of one scene, as the product reads them."""
+    frame = loader.get_scene(str(token)).current_frame
+    root = loader.data_root / "sensor_blobs" / loader.split
+    images = {}
+    for c in CAMERA_ORDER:
+        path = frame.cameras[c].camera_path
+        if path is None:
+            raise FileNotFoundError(f"scene {token}: no {c} image in the log")
+        images[c] = root / path
+    ego = frame.ego_status
+    return images, np.asarray(ego.as_vector(), np.float32), int(ego.command)

@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from scenes.atomic import atomic_savefig
 from scenes.dataclasses import RENDERED_CAMERAS, SceneFilter, global_to_local
 from scenes.loader import SceneLoader
 from scenes.metric_cache import AGENT_TYPES, MetricCache, cache_path, load_metric_cache
@@ -89,15 +89,8 @@ def show_scene(data_root: str | os.PathLike, split: str, token: str | None, out:
     speed = float(np.hypot(*scene.current_frame.ego_status.ego_velocity))
     fig.suptitle(f"{split} / {scene.metadata.log_name} / {token}   command {cmd}   speed {speed:.1f} m/s", fontsize=11)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=90)
-        os.replace(tmp, out)
+        out = atomic_savefig(fig, out, dpi=90)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return out

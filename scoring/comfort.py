@@ -11,6 +11,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
+from runtime.contract import wrap_heading
 from scenes.metric_cache import PastTrajectory
 from scenes.vehicle import PACIFICA, StateIndex
 from scoring.config import ComfortBounds, ComfortFilter, ExtendedComfortConfig
@@ -154,7 +155,7 @@ def _interp_states(times_us: np.ndarray, knots_us: np.ndarray, states: np.ndarra
         col = np.unwrap(states[:, c]) if c == StateIndex.HEADING else states[:, c]
         out[:, c] = np.interp(times_us, knots_us, col)
     h = out[:, StateIndex.HEADING]
-    out[:, StateIndex.HEADING] = (h + np.pi) % (2.0 * np.pi) - np.pi
+    out[:, StateIndex.HEADING] = wrap_heading(h)
     return out
 
 

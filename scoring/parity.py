@@ -373,15 +373,12 @@ def run_cache_parity(cache_dir: str | Path, plans: str | Path, official_csvs, re
     from navsim_import.importer import find_cache_files
     from navsim_import.unpickler import read_cache_file
     from scoring.official_csv import read_official_csv
-    from scoring.split_scoring import load_trajectory_file
+    from scenes.plans import read_plans
 
     report = report if report is not None else ParityReport()
-    table = load_trajectory_file(plans)
-    with np.load(plans, allow_pickle=False) as z:
-        n = next(iter(table.values())).shape[0] if table else 0
-        names = [str(x) for x in z["names"]] if "names" in z.files else [str(i) for i in range(n)]
-    if len(names) != n:
-        raise ValueError(f"{plans}: {len(names)} names for {n} candidates per token")
+    read = read_plans(plans)
+    table = read.by_token()
+    names = list(read.names) if read.names is not None else [str(i) for i in range(read.trajectories.shape[1])]
     csvs = {name: read_official_csv(path) for name, path in _official_csv_names(official_csvs, names).items()}
     for name, off in csvs.items():
         if off.metric != METRIC_V1:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import shapely
 
+from runtime.contract import wrap_heading
 from scenes.metric_cache import AGENT_TYPES, MetricCache, Observation
 from scenes.vehicle import PACIFICA, StateIndex
 
@@ -60,7 +61,7 @@ class Path:
     def interpolate(self, s: np.ndarray) -> np.ndarray:
         s = np.clip(np.asarray(s, dtype=np.float64), 1e-5, self.length)
         out = np.stack([np.interp(s, self.s, self.points[:, i]) for i in range(3)], axis=-1)
-        out[..., 2] = (out[..., 2] + np.pi) % (2 * np.pi) - np.pi
+        out[..., 2] = wrap_heading(out[..., 2])
         return out
 
     def substring(self, s0: float, s1: float):

@@ -17,8 +17,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from runtime.contract import wrap_heading
 from scenes.vehicle import PACIFICA, STATE_DIM, StateIndex
-from scoring.trajectory import wrap_angle
 
 NUM_SIMULATION_STEPS = 40  # 4 s at 10 Hz (navsim-reference.md §2.1 step 6)
 
@@ -241,7 +241,7 @@ def _propagate(
     new[:, StateIndex.Y] = state[:, StateIndex.Y] + speed * np.sin(heading) * dt
     # Heading uses the *old* steering angle (the propagating state keeps it; navsim-reference.md §2.2) and is
     # wrapped to [-pi, pi) like nuPlan's `principal_value`.
-    new[:, StateIndex.HEADING] = wrap_angle(heading + speed * np.tan(steering) / wheel_base * dt)
+    new[:, StateIndex.HEADING] = wrap_heading(heading + speed * np.tan(steering) / wheel_base * dt)
     new[:, StateIndex.VELOCITY_X] = speed + filtered_accel * dt
     # VELOCITY_Y, ACCELERATION_Y stay 0: the logged vy, ay survive only in state 0 (navsim-reference.md §2.2).
     new[:, StateIndex.ACCELERATION_X] = filtered_accel

@@ -23,6 +23,7 @@ from drivever.parallel import Parallel, map_logs
 from scenes.atomic import atomic_open, atomic_write_bytes
 from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache, cache_path, load_metric_cache
+from scenes.plans import read_plans
 from scenes.vehicle import StateIndex
 from scoring.config import METRIC_V1, METRIC_V2
 
@@ -50,23 +51,6 @@ def agent_trajectory(cache: MetricCache, agent: str) -> np.ndarray:
             raise ValueError(f"scene {cache.token} has no PDM-Closed trajectory")
         return global_to_local(cache.pdm_closed_trajectory[5:41:5], cache.ego_state[:3])[None]
     raise ValueError(f"unknown agent {agent!r}, expected one of {BUILTIN_AGENTS} or an .npz file")
-
-
-def load_trajectory_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """token -> (N, 8, 3) from an .npz with `tokens` (S,) and `trajectories` (S, N, 8, 3)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"trajectory file not found: {path}")
-    with np.load(path, allow_pickle=False) as z:
-        missing = [k for k in ("tokens", "trajectories") if k not in z.files]
-        if missing:
-            raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` (S, N, 8, 3)")
-        tokens, traj = z["tokens"], z["trajectories"]
-    if traj.ndim != 4 or traj.shape[2:] != (8, 3) or len(traj) != len(tokens):
-        raise ValueError(f"{path}: trajectories have shape {traj.shape} for {len(tokens)} tokens, expected (S, N, 8, 3)")
-    if not np.all(np.isfinite(traj)):
-        raise ValueError(f"{path}: trajectories contain non-finite values")
-    return {str(t): traj[i].astype(np.float64) for i, t in enumerate(tokens)}
 
 
 @dataclass(frozen=True)
@@ -168,7 +152,7 @@ def score_split(data_root: str | os.PathLike, split: str, trajectories: str, met
         agent, table = trajectories, None
         tokens = [t for t in loader.tokens if t in kept]
     else:
-        agent, table = None, load_trajectory_file(trajectories)
+        agent, table = None, read_plans(trajectories).by_token()
         unknown = sorted(set(table) - set(loader.tokens))
         if unknown:
             raise ValueError(f"{len(unknown)} tokens of {trajectories} are not scenes of {split}, e.g. {unknown[:3]}")

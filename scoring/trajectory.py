@@ -11,6 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
+from runtime.contract import wrap_heading
 from scenes.vehicle import STATE_DIM, StateIndex
 
 NUM_SAMPLES = 41  # states t0 + 0.0 ... 4.0 s (navsim-reference.md §2.1 step 4)
@@ -33,11 +34,6 @@ _LINEAR_COLUMNS = np.array(
         StateIndex.STEERING_ANGLE,
     ]
 )
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Wrap angles to [-pi, pi) (nuPlan `principal_value`, the convention of the golden data)."""
-    return np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
 
 
 def _as_float_array(name: str, value: object, shape: Sequence[int | None], shape_text: str) -> np.ndarray:
@@ -87,7 +83,7 @@ def local_to_global(poses_local: np.ndarray, origin: np.ndarray) -> np.ndarray:
     result = np.empty_like(poses)
     result[..., 0] = x0 + (cos0 * poses[..., 0] - sin0 * poses[..., 1])
     result[..., 1] = y0 + (sin0 * poses[..., 0] + cos0 * poses[..., 1])
-    result[..., 2] = wrap_angle(heading0 + poses[..., 2])
+    result[..., 2] = wrap_heading(heading0 + poses[..., 2])
     return result
 
 
@@ -144,7 +140,7 @@ def interpolate_states(knot_times_us: np.ndarray, knot_states: np.ndarray, sampl
 
     heading = np.unwrap(states[:, :, StateIndex.HEADING], axis=-1)  # (N, K)
     heading_slope = (heading[:, hi] - heading[:, lo]) / span[:, 0]
-    result[:, :, StateIndex.HEADING] = wrap_angle(heading_slope * offset[:, 0] + heading[:, lo])
+    result[:, :, StateIndex.HEADING] = wrap_heading(heading_slope * offset[:, 0] + heading[:, lo])
     return result
 
 

@@ -54,13 +54,3 @@ def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: 
     if not np.all(np.isfinite(out)):
         raise ValueError("the planner produced non-finite trajectories")
     return np.asarray(tokens), out
-
-
-def write_plans(path: str | os.PathLike, tokens, trajectories: np.ndarray) -> Path:
-    """Atomic, pickle-free `.npz` with `tokens` (S,) and `trajectories` (S, N, 8, 3) float32."""
-    from scenes.atomic import str_array, write_npz
-
-    traj = np.asarray(trajectories, dtype=np.float32)
-    if traj.ndim != 4 or traj.shape[2:] != (8, 3) or len(traj) != len(tokens):
-        raise ValueError(f"trajectories must be (S, N, 8, 3) for {len(tokens)} tokens, got {traj.shape}")
-    return write_npz(path, {"tokens": str_array(tokens), "trajectories": traj})

@@ -15,7 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-CAMERA_NAMES = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
+from runtime.contract import CAMERA_ORDER
+
+CAMERA_NAMES = CAMERA_ORDER  # the rendered cameras, in DriveVer's order
 
 # nuPlan / NAVSIM cameras: 1920x1080 images with fx = fy ~ 1545 px, i.e. fx ~ 0.805 * width (HFOV ~ 64 deg).
 FOCAL_OVER_WIDTH = 1545.0 / 1920.0

@@ -39,7 +39,8 @@ def test_train_planner_writes_loadable_checkpoints(planners):
 
 
 def test_plan_writes_what_score_reads(planners, tiny_world, tmp_path):
-    from scoring.split_scoring import load_trajectory_file, score_split, summarise
+    from scenes.plans import read_plans
+    from scoring.split_scoring import score_split, summarise
 
     for name in ("constant-velocity", planners / "ego.pt", planners / "md.pt"):
         out = tmp_path / "plans.npz"
@@ -47,7 +48,7 @@ def test_plan_writes_what_score_reads(planners, tiny_world, tmp_path):
         with np.load(out, allow_pickle=False) as z:
             tokens, traj = z["tokens"], z["trajectories"]
         assert traj.dtype == np.float32 and traj.shape == (len(tokens), 1, 8, 3) and len(tokens) > 0
-        assert len(load_trajectory_file(out)) == len(tokens)
+        assert len(read_plans(out).by_token()) == len(tokens)
         if name == "constant-velocity":  # equals the scorer's own constant-velocity agent
             ours = summarise(score_split(tiny_world, "mini", str(out), progress=False))
             ref = summarise(score_split(tiny_world, "mini", "constant-velocity", progress=False))

@@ -43,9 +43,9 @@ def test_verify_writes_refined_plans_and_a_summary(tiny_dir, world, plans, tmp_p
         np.testing.assert_array_equal(refined, moved)
         assert np.all((z["confidence"] > 0.5) == refined)
     # the output is itself a valid plans file for `drivever score`
-    from scoring.split_scoring import load_trajectory_file
+    from scenes.plans import read_plans
 
-    assert set(load_trajectory_file(out)) == set(tokens)
+    assert set(read_plans(out).by_token()) == set(tokens)
 
 
 def test_verify_rejects_bad_plans(tiny_dir, world, tmp_path, capsys):

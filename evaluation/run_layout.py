@@ -1,0 +1,93 @@
+"""A benchmark run's fixed parts: the planners and splits it compares, its scales, and its folder layout.
+
+Shared by the pipeline that writes a run (evaluation/pipeline.py), the report and the scene browser that read
+it, so none of them imports another for these names.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from evaluation.evaluate import EvalOptions
+
+PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human")
+TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
+TRAIN_SPLIT, TEST_SPLIT = "navtrain", "navtest"
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Everything a benchmark run depends on besides the code (stored in every stage's parameters)."""
+
+    name: str
+    train_logs: int  # navtrain logs (seed train_seed)
+    test_logs: int  # navtest logs (seed test_seed): other seed, other log names, so disjoint from navtrain
+    image_size: tuple[int, int]  # (W, H) [px] of the rendered cameras
+    tiny_world: bool  # WorldConfig.tiny(): 15-16 frames per log (tests)
+    n_candidates: int  # dataset: N_c retrieved and scored per scene
+    n_half: int  # dataset: N_half sampled per side
+    state_clusters: int  # dataset: k-means clusters per command
+    planner_epochs: tuple[tuple[str, int], ...]  # (planner, epochs) of the trained base planners
+    verifier_epochs: int  # DriveVer epochs (both targets)
+    verifier_batch: int  # DriveVer scenes per step
+    calib_samples: int  # INT8 calibration scenes (navtrain)
+    calib_eval_samples: int  # held-out navtrain scenes the calibration checks INT8 against FP32 on
+    evaluation: EvalOptions = EvalOptions()
+    bootstrap: int = 2000  # resamples per interval
+    figure_scenes: int = 3  # qualitative BEV figures
+    train_seed: int = 0
+    test_seed: int = 1
+    seed: int = 0  # dataset, training, bootstrap
+    min_train_scenes: int = 0  # the benchmark's floor (checked after the world stage; 0 = none)
+    min_test_scenes: int = 0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["image_size"] = list(self.image_size)
+        d["planner_epochs"] = dict(self.planner_epochs)
+        return d
+
+
+SCALES = {
+    # end to end in a few minutes: the test
+    "small": Scale("small", train_logs=3, test_logs=2, image_size=(64, 36), tiny_world=True, n_candidates=4,
+                   n_half=2, state_clusters=1, planner_epochs=(("ego-mlp", 1), ("mini-drivor", 1)),
+                   verifier_epochs=1, verifier_batch=8, calib_samples=3, calib_eval_samples=2,
+                   evaluation=EvalOptions(thresholds=(0.0, 0.5, 0.75, 0.9), alphas=(0.25, 0.5, 1.0), max_steps=2,
+                                          best_of=4),
+                   bootstrap=200, figure_scenes=1),
+    # a fresh machine, 2 CPU cores, <= 15 minutes (5-9 min measured on an idle 2-core VM)
+    "quickstart": Scale("quickstart", train_logs=32, test_logs=10, image_size=(320, 180), tiny_world=False,
+                        n_candidates=32, n_half=4, state_clusters=4,
+                        planner_epochs=(("ego-mlp", 20), ("mini-drivor", 10)), verifier_epochs=12,
+                        verifier_batch=16, calib_samples=16, calib_eval_samples=16),
+    # the benchmark: >= 2,000 navtrain and >= 500 navtest scenes (about 14 navtrain / 17 navtest scenes per log;
+    # 320x180 cameras, since the tiny encoder reads 196x112)
+    "full": Scale("full", train_logs=150, test_logs=34, image_size=(320, 180), tiny_world=False,
+                  n_candidates=64, n_half=8, state_clusters=8,
+                  planner_epochs=(("ego-mlp", 30), ("mini-drivor", 12)), verifier_epochs=15, verifier_batch=32,
+                  calib_samples=32, calib_eval_samples=64, min_train_scenes=2000, min_test_scenes=500),
+}
+
+
+@dataclass
+class Paths:
+    root: Path
+
+    def __post_init__(self):
+        r = self.root
+        self.data = r / "data"
+        self.dataset = r / "dataset"
+        self.planners = r / "planners"
+        self.work = r / "work"
+        self.verifiers = r / "verifiers"
+        self.onnx = r / "onnx"
+        self.plans = r / "plans"
+        self.eval = r / "eval"
+        self.report = r / "report"
+
+    def planner(self, name: str) -> Path:
+        return self.planners / f"{name}.pt"
+
+    def verifier(self, target: str) -> Path:
+        return self.verifiers / f"{target}.pt"

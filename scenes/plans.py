@@ -1,0 +1,72 @@
+"""The plans file: one trajectory set per scene, as planners write it and the scorer, verifier and evaluation read it.
+
+A plans file is a pickle-free `.npz` with `tokens` (S,) scene tokens and `trajectories` (S, N, 8, 3) float32: N
+candidate trajectories per scene, each 8 poses (x, y, heading) at 0.5 s .. 4.0 s in the scene's ego frame. An
+optional `names` (N,) names the candidates (one official score CSV per name in `drivever parity --cache`).
+"""
+from __future__ import annotations
+
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from runtime.contract import N_POSES, POSE_DIM
+from scenes.atomic import str_array, write_npz
+
+TRAJECTORY_SHAPE = ("S", "N", N_POSES, POSE_DIM)
+
+
+@dataclass(frozen=True)
+class Plans:
+    """A read plans file: tokens (S,) str, trajectories (S, N, 8, 3) float32, names (N,) or None."""
+
+    tokens: np.ndarray
+    trajectories: np.ndarray
+    names: tuple[str, ...] | None = None
+
+    def by_token(self) -> dict[str, np.ndarray]:
+        """token -> (N, 8, 3) float64 (the scorer's precision)."""
+        return {str(t): self.trajectories[i].astype(np.float64) for i, t in enumerate(self.tokens)}
+
+
+def _check(where: str, tokens: np.ndarray, traj: np.ndarray, names) -> None:
+    if tokens.ndim != 1 or traj.ndim != 4 or traj.shape[2:] != (N_POSES, POSE_DIM) or len(traj) != len(tokens):
+        raise ValueError(f"{where}: trajectories {traj.shape} for tokens {tokens.shape}, expected "
+                         f"(S, N, {N_POSES}, {POSE_DIM}) and (S,)")
+    if traj.dtype.kind != "f" or not np.all(np.isfinite(traj)):
+        raise ValueError(f"{where}: trajectories must be finite floats (dtype {traj.dtype})")
+    if names is not None and len(names) != traj.shape[1]:
+        raise ValueError(f"{where}: {len(names)} names for {traj.shape[1]} candidates per scene")
+
+
+def write_plans(path: str | os.PathLike, tokens, trajectories, names=None) -> Path:
+    """Check and write a plans file atomically (float32, reproducible bytes)."""
+    traj = np.asarray(trajectories, dtype=np.float32)
+    tok = str_array(tokens)
+    _check(f"plans for {path}", tok, traj, names)
+    arrays = {"tokens": tok, "trajectories": traj}
+    if names is not None:
+        arrays["names"] = str_array(names)
+    return write_npz(path, arrays)
+
+
+def read_plans(path: str | os.PathLike) -> Plans:
+    """Read and check a plans file; a missing, unreadable or malformed file raises naming it and what was expected."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"plans file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("tokens", "trajectories") if k not in z.files]
+            if missing:
+                raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` "
+                                 f"(S, N, {N_POSES}, {POSE_DIM})")
+            tokens, traj = z["tokens"], z["trajectories"]
+            names = tuple(str(n) for n in z["names"]) if "names" in z.files else None
+    except (OSError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: not a readable .npz ({e})") from None
+    _check(str(path), tokens, traj, names)
+    return Plans(tokens.astype(str), traj.astype(np.float32), names)

@@ -323,31 +323,18 @@ def _render_scene(job: _SceneJob) -> str:
 
 def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> None:
     """Every scene page; with workers > 1 the images are made in that many (spawned) processes."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    from tqdm import tqdm
-
+    from drivever.parallel import Parallel, map_logs
     from evaluation.tables import PLANNER_LABEL
 
     names = [scene_page_name(sc.index, sc.token)[:-len(".html")] for sc in data.scenes]
     cam_files = [{c: (f"cams/{n}/{c}.jpg" if src is not None else None) for c, src in sc.cameras.items()}
                  for n, sc in zip(names, data.scenes)]
-    jobs = (_SceneJob(str(data.data_root), sc.log_name, sc.token, sc.human, _layers(data, sc.index), PLANNER_LABEL,
+    jobs = [_SceneJob(str(data.data_root), sc.log_name, sc.token, sc.human, _layers(data, sc.index), PLANNER_LABEL,
                       tuple((str(src), str(site / cams[c])) for c, src in sc.cameras.items() if src is not None))
-            for sc, cams in zip(data.scenes, cam_files))
-    bar = tqdm(total=len(data.scenes), desc="browse", unit="scene", disable=not progress)
+            for sc, cams in zip(data.scenes, cam_files)]
 
     def page(k: int, svg: str) -> None:
         _write(site / "scenes" / f"{names[k]}.html", scene_page(data, k, svg, cam_files[k]))
-        bar.update(1)
 
-    if workers > 1 and len(data.scenes) > 1:
-        ctx = multiprocessing.get_context("spawn")  # the benchmark process holds torch's threads: no fork
-        with ProcessPoolExecutor(min(workers, len(data.scenes)), mp_context=ctx) as pool:
-            for k, svg in enumerate(pool.map(_render_scene, jobs, chunksize=8)):
-                page(k, svg)
-    else:
-        for k, job in enumerate(jobs):
-            page(k, _render_scene(job))
-    bar.close()
+    map_logs(_render_scene, jobs, names, Parallel(workers=workers), desc="browse", unit="scene", progress=progress,
+             on_result=page)

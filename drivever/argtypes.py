@@ -13,3 +13,14 @@ def positive_int(text: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
     return v
+
+
+def image_size_wh(text: str) -> tuple[int, int]:
+    """argparse type: an image size `WxH` in pixels (each at least 16), e.g. 640x360."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is not WxH, e.g. 640x360") from None
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is too small (at least 16x16)")
+    return w, h

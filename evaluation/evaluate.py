@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 from collections import defaultdict
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -199,7 +199,7 @@ def _score_log(job: _ScoreJob) -> dict:
     step of every variant (10 Hz simulation steps, -1 if none) and the simulated path of `path_columns`."""
     from scenes.dataclasses import global_to_local
     from scoring.pdm_score import score_candidates
-    from scoring.split_scoring import load_log_caches
+    from scoring.split_scoring import PlanChain, load_log_caches
 
     n, v = job.trajectories.shape[:2]
     out = {}
@@ -213,7 +213,7 @@ def _score_log(job: _ScoreJob) -> dict:
         out["events/path_xy"] = np.full((n, len(job.path_columns), SIM_STEPS, 2), np.nan)
     out["error"] = [""] * n
     caches, order = load_log_caches(job.data_root, job.log_name, job.tokens)
-    prev_states: dict[str, tuple[int, np.ndarray]] = {}
+    chain = PlanChain()
     for j in order:
         cache = caches[j]
         if isinstance(cache, Exception):
@@ -224,17 +224,11 @@ def _score_log(job: _ScoreJob) -> dict:
         cand_ok = np.where(ok[:, None, None], cand, 0.0)
         try:
             r1 = score_candidates(cache, cand_ok, "pdms-v1.1", keep_states=bool(job.path_columns), keep_details=True)
-            prev, gap = None, 0.5
-            if cache.previous_token in prev_states:
-                t_prev, states = prev_states[cache.previous_token]
-                gap = (cache.t0_us - t_prev) * 1e-6
-                prev = states if 0 < gap < 0.55 else None
-            r2 = score_candidates(cache, cand_ok, "epdms-v2", previous_states=prev, previous_gap_s=gap,
-                                  keep_states=True)
+            r2 = score_candidates(cache, cand_ok, "epdms-v2", **chain.previous(cache, len(cand_ok)), keep_states=True)
         except ValueError as e:  # ScoringError is a ValueError
             out["error"][j] = f"{type(e).__name__}: {e}"
             continue
-        prev_states[job.tokens[j]] = (cache.t0_us, r2.candidate_states)
+        chain.record(job.tokens[j], cache, r2.candidate_states)
         for m, r in (("pdms", r1), ("epdms", r2)):
             out[f"{m}/score"][j] = np.where(ok, r.score, np.nan)
             for k in METRICS[m][1]:
@@ -346,12 +340,26 @@ def load_planner_eval(path) -> dict:
     return out
 
 
-def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, residual_dir, out_dir,
-                   options: EvalOptions, workers: int = 1, progress: bool = False,
-                   parallel: Parallel | None = None) -> dict:
-    """Every planner x every variant on `split`: writes out_dir/<planner>.npz, returns a summary.
+@dataclass(frozen=True)
+class EvaluateOptions:
+    """Every planner's plans on a test split through every verifier variant, scored with PDMS and EPDMS."""
 
-    The verifier runs in this process; the scoring runs on `parallel` (default: `workers` local processes).
+    data: Path
+    split: str
+    plans: Path  # folder of <planner>.npz plans files
+    planners: tuple[str, ...]
+    direction: Path  # onnx_dir of the direction (product) verifier; its INT8 graphs when the manifest lists them
+    residual: Path | None  # onnx_dir of the residual (L1) verifier, or None
+    out: Path  # gets <planner>.npz per planner
+    evaluation: EvalOptions = EvalOptions()
+    parallel: Parallel = field(default_factory=Parallel)
+    progress: bool = False
+
+
+def evaluate(options: EvaluateOptions) -> dict:
+    """Every planner x every variant: writes out/<planner>.npz, returns a summary.
+
+    The verifier runs in this process; the scoring runs on `options.parallel`.
     """
     import time
 
@@ -359,26 +367,26 @@ def evaluate_split(data_root, split: str, plans_dir, planners, direction_dir, re
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
 
-    out_dir = Path(out_dir)
+    out_dir, progress, opts = Path(options.out), options.progress, options.evaluation
     out_dir.mkdir(parents=True, exist_ok=True)
-    loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1))
-    vs = VerifierSet(direction_dir, residual_dir, options)
+    loader = SceneLoader(options.data, options.split, SceneFilter(frame_interval=1))
+    vs = VerifierSet(options.direction, options.residual, opts)
     t0 = time.perf_counter()
     tokens = list(loader.tokens)
     encoded = encode_scenes(vs, loader, tokens, progress)
     info = {"scenes": len(tokens), "int8": vs.int8 is not None, "seconds": {"encode": time.perf_counter() - t0},
-            "threshold": vs.threshold, "alpha": vs.alpha, "threads": options.threads,
+            "threshold": vs.threshold, "alpha": vs.alpha, "threads": opts.threads,
             "residual_shares_encoder": vs.residual_shares_encoder}
-    for name in planners:
-        ptok, plans = read_planner_plans(plans_dir, name)
+    for name in options.planners:
+        ptok, plans = read_planner_plans(options.plans, name)
         if list(map(str, ptok)) != tokens:
-            raise ValueError(f"plans of {name} do not cover the scenes of {split} in loader order")
+            raise ValueError(f"plans of {name} do not cover the scenes of {options.split} in loader order")
         t1 = time.perf_counter()
-        variants = run_variants(vs, loader, tokens, plans, options, encoded, progress, desc=f"verify {name}")
+        variants = run_variants(vs, loader, tokens, plans, opts, encoded, progress, desc=f"verify {name}")
         variants["path_variants"] = [n for n in PATH_VARIANTS if n in variants["names"]]
         t2 = time.perf_counter()
-        scores = score_variants(data_root, loader, tokens, variants["trajectories"], workers, progress,
-                                desc=f"score {name}", parallel=parallel,
+        scores = score_variants(options.data, loader, tokens, variants["trajectories"], options.parallel.workers,
+                                progress, desc=f"score {name}", parallel=options.parallel,
                                 path_columns=tuple(variants["names"].index(n) for n in variants["path_variants"]))
         t3 = time.perf_counter()
         save_planner_eval(out_dir / f"{name}.npz", variants, scores)

@@ -86,7 +86,7 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
                  wall_s_before_report: float = 0.0, started: float | None = None,
                  log: Callable[[str], None] = print) -> dict:
     """Tables and figures into P.report/, every number into P.report/report.json, the document into `results`."""
-    from evaluation.pipeline import PLANNERS, TEST_SPLIT
+    from evaluation.run_layout import PLANNERS, TEST_SPLIT
 
     opts = scale.evaluation
     evals = load_evals(P.eval, PLANNERS, scale.bootstrap, scale.seed)

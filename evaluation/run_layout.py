@@ -5,14 +5,18 @@ it, so none of them imports another for these names.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from drivever.parallel import Parallel
 from evaluation.evaluate import EvalOptions
 
 PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human")
 TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
 TRAIN_SPLIT, TEST_SPLIT = "navtrain", "navtest"
+BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages
+DEFAULT_RESULTS = Path("docs/results.md")
+QUICKSTART_DIR = Path("drivever-quickstart")
 
 
 @dataclass(frozen=True)
@@ -91,3 +95,29 @@ class Paths:
 
     def verifier(self, target: str) -> Path:
         return self.verifiers / f"{target}.pt"
+
+
+@dataclass(frozen=True)
+class BenchmarkOptions:
+    """One benchmark run: its folder, its scale, where per-log work runs, and what it writes besides RUN_DIR."""
+
+    out: Path
+    scale: str = "full"  # a key of SCALES
+    parallel: Parallel = field(default_factory=lambda: Parallel(workers=BENCHMARK_WORKERS))
+    results: Path | None = DEFAULT_RESULTS  # the results document; None: RUN_DIR/report/results.md
+    progress: bool = False  # progress bars for every stage
+    browser: bool = True  # write the scene browser RUN_DIR/browser
+    command_line: tuple[str, ...] = ()  # recorded in the results document
+
+    def __post_init__(self) -> None:
+        if self.scale not in SCALES:
+            raise ValueError(f"scale {self.scale!r} is not one of {sorted(SCALES)}")
+
+
+@dataclass(frozen=True)
+class QuickstartOptions(BenchmarkOptions):
+    """The benchmark at the quickstart scale, in ./drivever-quickstart, its document inside the run folder."""
+
+    out: Path = QUICKSTART_DIR
+    scale: str = "quickstart"
+    results: Path | None = None  # RUN_DIR/report/results.md

@@ -16,12 +16,13 @@ import json
 import os
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from drivever.parallel import Parallel, map_logs
+from drivever.stage import Command
 from runtime.manifest import sha256_file
 from scenes.atomic import atomic_write_bytes
 from scenes.metric_cache import cache_path, load_metric_cache, save_metric_cache
@@ -109,25 +110,14 @@ def _import_job(args: tuple[str, str, str, bool]) -> FileResult:
 def import_navsim_cache(cache_dir: str | os.PathLike, out_root: str | os.PathLike, workers: int = 1,
                         progress: bool = True, overwrite: bool = False) -> list[FileResult]:
     """Import every cache file of `cache_dir` into `out_root`; one FileResult per file, sorted by source."""
-    from tqdm import tqdm
-
     cache_dir, out_root = Path(cache_dir), Path(out_root)
     files, results = find_cache_files(cache_dir)
     if not files and not results:
         raise FileNotFoundError(f"no NAVSIM metric cache files (*/*/*/{CACHE_FILE_NAME}, metadata/*.csv) "
                                 f"in {cache_dir}")
     jobs = [(str(f), str(cache_dir), str(out_root), overwrite) for f in files]
-    bar = tqdm(total=len(jobs), desc="import NAVSIM metric cache", unit="file", disable=not progress)
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            for r in pool.map(_import_job, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
-                results.append(r)
-                bar.update()
-    else:
-        for job in jobs:
-            results.append(_import_job(job))
-            bar.update()
-    bar.close()
+    results += map_logs(_import_job, jobs, [j[0] for j in jobs], Parallel(workers=workers),
+                        desc="import NAVSIM metric cache", unit="file", progress=progress)
     return sorted(results, key=lambda r: r.source)
 
 
@@ -145,7 +135,38 @@ def format_summary(summary: dict, seconds: float) -> str:
     return "\n".join(lines)
 
 
-def add_import_arguments(p: argparse.ArgumentParser) -> None:
+@dataclass(frozen=True)
+class ImportOptions:
+    """Official NAVSIM v1.1 metric caches -> DriveVer metric caches under `out` (resumable)."""
+
+    cache: Path
+    out: Path
+    workers: int = 1
+    overwrite: bool = False  # convert again even where the output is up to date
+    quiet: bool = False
+
+
+def import_command(options: ImportOptions) -> dict:
+    """Import, write OUT/navsim_import_summary.json and return the summary (counts, per-file results, seconds)."""
+    t = time.perf_counter()
+    results = import_navsim_cache(options.cache, options.out, options.workers, not options.quiet, options.overwrite)
+    summary = summarise(results)
+    summary["seconds"] = time.perf_counter() - t
+    atomic_write_bytes(Path(options.out) / SUMMARY_NAME, json.dumps(summary, indent=1).encode())
+    return summary
+
+
+def _import(options: ImportOptions) -> int:
+    summary = import_command(options)
+    print(format_summary(summary, summary["seconds"]))
+    imported = [r["seconds"] for r in summary["results"] if r["status"] == "imported"]
+    if imported:
+        print(f"median {1e3 * float(np.median(imported)):.1f} ms per imported file")
+    print(f"wrote {Path(options.out) / SUMMARY_NAME}")
+    return 1 if summary["failed"] else 0
+
+
+def _import_arguments(p: argparse.ArgumentParser) -> None:
     from drivever.argtypes import positive_int
 
     p.description = ("Convert official NAVSIM v1.1 metric caches (lzma pickles written by NAVSIM's metric caching) "
@@ -155,22 +176,13 @@ def add_import_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", required=True, type=Path,
                    help="NAVSIM metric cache folder (holds metadata/ and <log>/unknown/<token>/metric_cache.pkl)")
     p.add_argument("--out", required=True, type=Path, help="DriveVer data root; gets metric_cache/<log>/<token>.npz")
-    p.add_argument("--workers", type=positive_int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--workers", type=positive_int, default=ImportOptions.workers,
+                   help=f"parallel processes (default {ImportOptions.workers})")
     p.add_argument("--overwrite", action="store_true", help="convert again even where the output is up to date")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def main_import(args: argparse.Namespace) -> int:
-    t = time.perf_counter()
-    results = import_navsim_cache(args.cache, args.out, args.workers, not args.quiet, args.overwrite)
-    summary = summarise(results)
-    seconds = time.perf_counter() - t
-    summary["seconds"] = seconds
-    out = Path(args.out) / SUMMARY_NAME
-    atomic_write_bytes(out, json.dumps(summary, indent=1).encode())
-    print(format_summary(summary, seconds))
-    imported = [r["seconds"] for r in summary["results"] if r["status"] == "imported"]
-    if imported:
-        print(f"median {1e3 * float(np.median(imported)):.1f} ms per imported file")
-    print(f"wrote {out}")
-    return 1 if summary["failed"] else 0
+COMMANDS = (
+    Command("import-navsim-cache", "convert official NAVSIM v1.1 metric caches into DriveVer's metric cache (no "
+            "navsim / nuPlan needed)", _import_arguments, ImportOptions, _import),
+)

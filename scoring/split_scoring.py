@@ -25,7 +25,7 @@ from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache, cache_path, load_metric_cache
 from scenes.plans import read_plans
 from scenes.vehicle import StateIndex
-from scoring.config import METRIC_V1, METRIC_V2
+from scoring.config import METRIC_V1, METRIC_V2, ExtendedComfortConfig, config_for
 
 BUILTIN_AGENTS = ("human", "constant-velocity", "pdm-closed")
 METRIC_NAMES = {"pdms": METRIC_V1, "epdms": METRIC_V2}
@@ -63,6 +63,32 @@ class _Job:
     trajectories: dict | None
 
 
+class PlanChain:
+    """The previous-scene plans EPDMS's extended comfort (EC) compares with, while a log is scored in time order.
+
+    A scene's EC sees its predecessor's simulated candidates when the predecessor was scored, has as many
+    candidates, and lies less than `ExtendedComfortConfig.max_frame_gap_s` before it; otherwise EC is NaN.
+    """
+
+    def __init__(self, config: ExtendedComfortConfig | None = None):
+        self.max_gap_s = (config or config_for(METRIC_V2).extended_comfort).max_frame_gap_s
+        self._states: dict[str, tuple[int, np.ndarray]] = {}  # token -> (t0_us, simulated candidate states)
+
+    def previous(self, cache: MetricCache, n_candidates: int) -> dict:
+        """`score_candidates` keyword arguments for this scene: previous_states and previous_gap_s, or none."""
+        if cache.previous_token not in self._states:
+            return {}
+        t_prev, states = self._states[cache.previous_token]
+        gap = (cache.t0_us - t_prev) * 1e-6
+        if len(states) != n_candidates or not 0.0 < gap < self.max_gap_s:
+            return {}
+        return {"previous_states": states, "previous_gap_s": gap}
+
+    def record(self, token: str, cache: MetricCache, states: np.ndarray | None) -> None:
+        if states is not None:
+            self._states[token] = (cache.t0_us, states)
+
+
 def load_log_caches(data_root: str | os.PathLike, log_name: str, tokens) -> tuple[list, list[int]]:
     """Metric caches of one log's scenes (an exception in place of a missing or corrupt one) and the indices in
     time order, so EPDMS's EC can see the previous scene's plan."""
@@ -81,7 +107,7 @@ def _score_log(job: _Job) -> list[dict]:
     from scoring.pdm_score import score_candidates
 
     caches, order = load_log_caches(job.data_root, job.log_name, job.tokens)
-    plans: dict[str, tuple[int, np.ndarray]] = {}  # token -> (t0_us, simulated candidate states)
+    chain = PlanChain()
     rows = []
     for i in order:
         token, cache = job.tokens[i], caches[i]
@@ -89,16 +115,9 @@ def _score_log(job: _Job) -> list[dict]:
             if isinstance(cache, Exception):
                 raise cache
             cand = agent_trajectory(cache, job.agent) if job.agent else job.trajectories[token]
-            prev = None
-            gap = 0.5
-            if job.metric == METRIC_V2 and cache.previous_token in plans:
-                t_prev, prev_states = plans[cache.previous_token]
-                gap = (cache.t0_us - t_prev) * 1e-6
-                prev = prev_states if len(prev_states) == len(cand) and 0 < gap < 0.55 else None
-            result = score_candidates(cache, cand, job.metric, previous_states=prev, previous_gap_s=gap,
-                                      keep_states=job.metric == METRIC_V2)
-            if result.candidate_states is not None:
-                plans[token] = (cache.t0_us, result.candidate_states)
+            previous = chain.previous(cache, len(cand)) if job.metric == METRIC_V2 else {}
+            result = score_candidates(cache, cand, job.metric, **previous, keep_states=job.metric == METRIC_V2)
+            chain.record(token, cache, result.candidate_states)
             for row in result.to_rows(token=token):
                 row["log_name"] = job.log_name
                 row["error"] = ""

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from drivever.cli import build_parser, main
+from drivever.cli import ORDER, build_parser, commands, main
 
 
 def test_help_lists_every_subcommand(capsys):
@@ -13,9 +13,36 @@ def test_help_lists_every_subcommand(capsys):
         main(["--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    for cmd in ("world", "show", "score", "parity", "dataset", "dataset-stats", "verify", "import-navsim-cache",
-                "scene-filter"):
-        assert cmd in out
+    names = [c.name for c in commands()]
+    assert set(names) <= set(ORDER) and len(names) == len(set(names))
+    for name in names:
+        assert name in out, name
+        with pytest.raises(SystemExit) as e:
+            main([name, "--help"])
+        assert e.value.code == 0
+        assert capsys.readouterr().out.startswith(f"usage: drivever {name}"), name
+
+
+def test_parser_defaults_are_the_options_defaults():
+    """Every option a command declares defaults to its options dataclass's field of the same name."""
+    import argparse
+    import dataclasses
+
+    checked = 0
+    for cmd in commands():
+        if not dataclasses.is_dataclass(cmd.options):
+            continue
+        parser = argparse.ArgumentParser()
+        cmd.add_arguments(parser)
+        actions = {a.dest: a for a in parser._actions}
+        for f in dataclasses.fields(cmd.options):
+            a = actions.get(f.name)
+            if a is None or a.required or f.default is dataclasses.MISSING:
+                continue
+            default = list(f.default) if isinstance(f.default, tuple) and isinstance(a.default, list) else f.default
+            assert a.default == default, f"{cmd.name} --{f.name.replace('_', '-')}: {a.default!r} != {f.default!r}"
+            checked += 1
+    assert checked >= 20
 
 
 def test_bad_arguments_are_rejected(tmp_path, capsys):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from evaluation.evaluate import load_planner_eval
-from evaluation.pipeline import PLANNERS
+from evaluation.run_layout import PLANNERS
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")

@@ -13,7 +13,7 @@ from browser.rows import VALUE_KEYS, scene_page_name
 from browser.run_data import load_run
 from browser.site import MARKER, build_site
 from evaluation.evaluate import load_planner_eval
-from evaluation.pipeline import PLANNERS
+from evaluation.run_layout import PLANNERS
 
 
 def read_data_js(site):

@@ -1,9 +1,13 @@
 """The benchmark's stage bookkeeping, and the whole pipeline at the smallest scale, end to end."""
 import json
+from pathlib import Path
 
 import pytest
 
-from evaluation.pipeline import SCALES, Output, Run, run_benchmark, tree_sha256
+from drivever.parallel import Parallel
+from evaluation.pipeline import run_benchmark
+from evaluation.run_layout import SCALES, BenchmarkOptions
+from evaluation.stage_cache import Output, Run, tree_sha256
 
 
 def test_stage_skip_rerun_and_resume(tmp_path):
@@ -94,8 +98,8 @@ def test_small_benchmark_end_to_end(small_run):
 
 
 def test_small_benchmark_resumes_without_work(small_run):
-    out = run_benchmark(small_run / "run", SCALES["small"], workers=1, results=small_run / "again.md",
-                        log=lambda m: None)
+    out = run_benchmark(BenchmarkOptions(out=small_run / "run", scale="small", parallel=Parallel(workers=1),
+                                         results=small_run / "again.md", browser=False), log=lambda m: None)
     assert all(r.skipped for r in out["records"])
     assert "Table 1" in (small_run / "again.md").read_text()
     # the test split's logs are not the training split's
@@ -106,13 +110,16 @@ def test_small_benchmark_resumes_without_work(small_run):
 
 
 def test_quickstart_arguments():
-    import argparse
+    from drivever.cli import build_parser
 
-    from evaluation.commands import add_benchmark_arguments, add_quickstart_arguments
-
-    q = add_quickstart_arguments(argparse.ArgumentParser()).parse_args([])
-    assert q.out.name == "drivever-quickstart" and q.workers == 2 and q.results is None
-    b = add_benchmark_arguments(argparse.ArgumentParser()).parse_args(["--out", "R"])
-    assert b.scale == "full" and str(b.results) == "docs/results.md"
+    q = build_parser().parse_args(["quickstart"])
+    qo = q.func.parse(q)
+    assert qo.out.name == "drivever-quickstart" and qo.parallel.workers == 2 and qo.results is None
+    assert qo.scale == "quickstart" and qo.browser
+    b = build_parser().parse_args(["benchmark", "--out", "R", "--no-browser"])
+    bo = b.func.parse(b)
+    assert bo.scale == "full" and str(bo.results) == "docs/results.md" and not bo.browser
     with pytest.raises(SystemExit):
-        add_benchmark_arguments(argparse.ArgumentParser()).parse_args(["--out", "R", "--scale", "huge"])
+        build_parser().parse_args(["benchmark", "--out", "R", "--scale", "huge"])
+    with pytest.raises(ValueError, match="huge"):
+        BenchmarkOptions(out=Path("R"), scale="huge")

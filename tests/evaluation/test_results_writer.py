@@ -6,7 +6,7 @@ import pytest
 
 from evaluation import tables
 from evaluation.evaluate import EPDMS_SUBSCORES, PDMS_SUBSCORES, EvalOptions, variant_names
-from evaluation.pipeline import StageRecord
+from evaluation.stage_cache import StageRecord
 from evaluation.results_writer import machine_info, write_results
 from evaluation.tables import PlannerEval
 

@@ -12,8 +12,16 @@ from pathlib import Path
 
 from drivever.parallel import add_parallel_arguments
 from drivever.stage import Command, options_from_args
-from evaluation.run_layout import BENCHMARK_WORKERS, SCALES, BenchmarkOptions, QuickstartOptions
+from evaluation.run_layout import BENCHMARK_WORKERS, SCALES, SCENE_FILTERS, BenchmarkOptions, QuickstartOptions
 from evaluation.verify_command import COMMAND as VERIFY
+
+def _scene_filter_argument(p: argparse.ArgumentParser) -> None:
+    defaults = ", ".join(f"{name} {s.scene_filter}" for name, s in SCALES.items())
+    p.add_argument("--scene-filter", choices=SCENE_FILTERS, default=BenchmarkOptions.scene_filter,
+                   help="which scenes of navtrain and navtest the run uses: challenging = NAVSIM-style filtered "
+                        "splits (constant velocity fails, the human passes; NAVSIM's navtrain/navtest are such "
+                        f"splits), all = every scene (default: the scale's: {defaults})")
+
 
 def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path,
@@ -21,6 +29,7 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", default=BenchmarkOptions.scale, choices=sorted(SCALES),
                    help="full: >= 2,000 navtrain / 500 navtest scenes (default); quickstart: <= 15 min on 2 cores; "
                         "small: a few minutes (tests)")
+    _scene_filter_argument(p)
     add_parallel_arguments(p, workers_default=BENCHMARK_WORKERS)  # world, dataset, scoring
     p.add_argument("--results", type=Path, default=BenchmarkOptions.results,
                    help=f"the results document to write (default {BenchmarkOptions.results}; figures go beside it)")
@@ -31,6 +40,7 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
 
 def _quickstart_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=QuickstartOptions.out, help=f"run folder (default ./{QuickstartOptions.out})")
+    _scene_filter_argument(p)
     add_parallel_arguments(p, workers_default=BENCHMARK_WORKERS)  # world, dataset, scoring
     p.add_argument("--results", type=Path, default=QuickstartOptions.results,
                    help="results document (default RUN_DIR/report/results.md)")

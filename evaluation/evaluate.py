@@ -352,6 +352,7 @@ class EvaluateOptions:
     residual: Path | None  # onnx_dir of the residual (L1) verifier, or None
     out: Path  # gets <planner>.npz per planner
     evaluation: EvalOptions = EvalOptions()
+    scene_filter: str = "all"  # a --scene-filter spec (scenes/scene_filters.py) for the split
     parallel: Parallel = field(default_factory=Parallel)
     progress: bool = False
 
@@ -366,15 +367,17 @@ def evaluate(options: EvaluateOptions) -> dict:
     from evaluation.planners import read_planner_plans
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
+    from scenes.scene_filters import resolve_scene_filter
 
     out_dir, progress, opts = Path(options.out), options.progress, options.evaluation
     out_dir.mkdir(parents=True, exist_ok=True)
-    loader = SceneLoader(options.data, options.split, SceneFilter(frame_interval=1))
+    kept = resolve_scene_filter(options.data, options.split, options.scene_filter).tokens
+    loader = SceneLoader(options.data, options.split, SceneFilter(frame_interval=1, tokens=kept))
     vs = VerifierSet(options.direction, options.residual, opts)
     t0 = time.perf_counter()
     tokens = list(loader.tokens)
     encoded = encode_scenes(vs, loader, tokens, progress)
-    info = {"scenes": len(tokens), "int8": vs.int8 is not None, "seconds": {"encode": time.perf_counter() - t0},
+    info = {"scenes": len(tokens), "scene_filter": options.scene_filter, "int8": vs.int8 is not None, "seconds": {"encode": time.perf_counter() - t0},
             "threshold": vs.threshold, "alpha": vs.alpha, "threads": opts.threads,
             "residual_shares_encoder": vs.residual_shares_encoder}
     for name in options.planners:

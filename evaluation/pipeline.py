@@ -38,6 +38,7 @@ class _Pipeline:
         self.ds_out = Output(self.P.dataset, exclude=("token_cache", "timings"))
         self.tok_out = Output(self.P.dataset / "token_cache")
         self.calibrated = self.P.onnx / "calibrated"
+        self.filter = options.filter  # "all" or "challenging", for both splits
 
     def world(self) -> StageRecord:
         from scoring.commands import WorldOptions, build_world
@@ -46,27 +47,34 @@ class _Pipeline:
         scale, P = self.scale, self.P
         splits = ((TRAIN_SPLIT, scale.train_logs, scale.train_seed), (TEST_SPLIT, scale.test_logs, scale.test_seed))
 
+        filtered = self.filter != "all"
+
         def world():
-            info = {"world_version": WORLD_VERSION}
+            from scenes.scene_filters import resolve_scene_filter
+
+            info = {"world_version": WORLD_VERSION, "scene_filter": self.filter}
             for split, logs, seed in splits:
                 s = build_world(WorldOptions(out=P.data, split=split, logs=logs, seed=seed,
-                                             image_size=scale.image_size, tiny=scale.tiny_world, scene_filter=False,
+                                             image_size=scale.image_size, tiny=scale.tiny_world, scene_filter=filtered,
                                              parallel=self.parallel, quiet=self.quiet))
-                info[split] = {"logs": s["num_logs"], "scenes": s["num_scenes"], "frames": s["num_frames"],
-                               "wall_s": s["wall_s"]}
+                kept = resolve_scene_filter(P.data, split, self.filter).tokens
+                info[split] = {"logs": s["num_logs"], "scenes_all": s["num_scenes"], "frames": s["num_frames"],
+                               "scenes": s["num_scenes"] if kept is None else len(kept), "wall_s": s["wall_s"]}
             return info
 
         w, h = scale.image_size
         cmd = (["drivever", "world", "--out", "DATA", "--split", "navtrain|navtest", "--logs",
                 f"{scale.train_logs}|{scale.test_logs}", "--seed", f"{scale.train_seed}|{scale.test_seed}",
-                "--image-size", f"{w}x{h}", "--no-scene-filter"] + (["--tiny"] if scale.tiny_world else []))
-        rec = self.run.stage("world", {k: self.sc[k] for k in ("train_logs", "test_logs", "image_size", "tiny_world",
-                                                               "train_seed", "test_seed")},
+                "--image-size", f"{w}x{h}"] + ([] if filtered else ["--no-scene-filter"]) +
+               (["--tiny"] if scale.tiny_world else []))
+        params = {k: self.sc[k] for k in ("train_logs", "test_logs", "image_size", "tiny_world", "train_seed",
+                                          "test_seed")}
+        rec = self.run.stage("world", {**params, "scene_filter": self.filter},
                              [], [Output(P.data)], world, cmd)
         counts = {s: rec.info.get(s, {}).get("scenes", 0) for s in (TRAIN_SPLIT, TEST_SPLIT)}
         if counts[TRAIN_SPLIT] < scale.min_train_scenes or counts[TEST_SPLIT] < scale.min_test_scenes:
-            self.run.log(f"warning: {counts} scenes, below the {scale.name} floor ({scale.min_train_scenes} / "
-                         f"{scale.min_test_scenes})")
+            self.run.log(f"warning: {counts} scenes (scene filter {self.filter}), below the {scale.name} floor "
+                         f"({scale.min_train_scenes} / {scale.min_test_scenes})")
         return rec
 
     def dataset(self) -> StageRecord:
@@ -74,13 +82,15 @@ class _Pipeline:
 
         s = self.scale
         opts = DatasetOptions(data=self.P.data, split=TRAIN_SPLIT, out=self.P.dataset, n_candidates=s.n_candidates,
-                              n_half=s.n_half, state_clusters=s.state_clusters, seed=s.seed, parallel=self.parallel,
-                              quiet=self.quiet)
-        return self.run.stage("dataset", {k: self.sc[k] for k in ("n_candidates", "n_half", "state_clusters", "seed")},
+                              n_half=s.n_half, state_clusters=s.state_clusters, seed=s.seed, scene_filter=self.filter,
+                              parallel=self.parallel, quiet=self.quiet)
+        params = {k: self.sc[k] for k in ("n_candidates", "n_half", "state_clusters", "seed")}
+        return self.run.stage("dataset", {**params, "scene_filter": self.filter},
                               [self.data_in], [self.ds_out], lambda: build_dataset(opts) and None,
                               ["drivever", "dataset", "--data", str(self.P.data), "--split", TRAIN_SPLIT, "--out",
                                str(self.P.dataset), "--n-candidates", str(s.n_candidates), "--n-half", str(s.n_half),
-                               "--state-clusters", str(s.state_clusters), "--seed", str(s.seed)])
+                               "--state-clusters", str(s.state_clusters), "--seed", str(s.seed),
+                               "--scene-filter", self.filter])
 
     def planners(self) -> None:
         from models.commands import TrainPlannerOptions, train_planner
@@ -89,12 +99,14 @@ class _Pipeline:
         for name in TRAINED_PLANNERS:
             opts = TrainPlannerOptions(data=self.P.data, split=TRAIN_SPLIT, planner=name, out=self.P.planner(name),
                                        run_dir=self.P.work / f"planner-{name}", epochs=epochs[name],
-                                       seed=self.scale.seed, device="cpu", quiet=self.quiet)
-            self.run.stage(f"planner-{name}", {"epochs": epochs[name], "seed": self.scale.seed}, [self.data_in],
+                                       seed=self.scale.seed, scene_filter=self.filter, device="cpu", quiet=self.quiet)
+            self.run.stage(f"planner-{name}", {"epochs": epochs[name], "seed": self.scale.seed,
+                                               "scene_filter": self.filter}, [self.data_in],
                            [Output(self.P.planner(name))], lambda opts=opts: train_planner(opts) and None,
                            ["drivever", "train-planner", "--data", str(self.P.data), "--split", TRAIN_SPLIT,
                             "--planner", name, "--out", str(opts.out), "--run-dir", str(opts.run_dir), "--epochs",
-                            str(opts.epochs), "--seed", str(opts.seed), "--device", "cpu"])
+                            str(opts.epochs), "--seed", str(opts.seed), "--scene-filter", self.filter,
+                            "--device", "cpu"])
 
     def tokens(self) -> None:
         from models.commands import CacheTokensOptions, cache_tokens
@@ -149,7 +161,8 @@ class _Pipeline:
             try:
                 r = calibrate(CalibrateOptions(onnx=calibrated, data=P.data, split=TRAIN_SPLIT, samples=s.calib_samples,
                                                eval_samples=s.calib_eval_samples,
-                                               threads=min(self.parallel.workers, 2), seed=s.seed, quiet=True))
+                                               threads=min(self.parallel.workers, 2), seed=s.seed,
+                                               scene_filter=self.filter, quiet=True))
             except (ValueError, RuntimeError) as e:  # recorded: the INT8 rows are then left out with this note
                 (calibrated / "INT8_SKIPPED.txt").write_text(f"calibration failed: {e}\n")
                 return {"int8": False, "note": f"calibration failed: {e}"}
@@ -161,23 +174,23 @@ class _Pipeline:
                                 ("gate_agreement", "direction_cosine_mean", "confidence_mae", "refined_l2_mean_m")}}
 
         return self.run.stage("calibrate", {"available": available, "samples": s.calib_samples,
-                                            "eval_samples": s.calib_eval_samples, "seed": s.seed},
+                                            "eval_samples": s.calib_eval_samples, "seed": s.seed,
+                                            "scene_filter": self.filter},
                               [Output(P.onnx / "direction"), self.data_in], [Output(calibrated)], calibrate_stage,
                               ["drivever", "calibrate", "--onnx", str(calibrated), "--data", str(P.data), "--split",
-                               TRAIN_SPLIT, "--samples", str(s.calib_samples)])
+                               TRAIN_SPLIT, "--samples", str(s.calib_samples), "--scene-filter", self.filter])
 
     def plan(self) -> None:
         """Plans of every base planner on navtest."""
         from evaluation.planners import plan_all
 
         P = self.P
-        self.run.stage("plan", {"planners": list(PLANNERS)}, [self.data_in] + [Output(P.planner(n)) for n in
-                                                                              TRAINED_PLANNERS],
-                       [Output(P.plans)],
+        self.run.stage("plan", {"planners": list(PLANNERS), "scene_filter": self.filter},
+                       [self.data_in] + [Output(P.planner(n)) for n in TRAINED_PLANNERS], [Output(P.plans)],
                        lambda: plan_all(P.data, TEST_SPLIT, {n: P.planner(n) for n in TRAINED_PLANNERS}, P.plans,
-                                        progress=self.options.progress),
+                                        progress=self.options.progress, scene_filter=self.filter),
                        ["drivever", "plan", "--planner", "P.pt|constant-velocity", "--data", str(P.data), "--split",
-                        TEST_SPLIT, "--out", "PLANS.npz"])
+                        TEST_SPLIT, "--scene-filter", self.filter, "--out", "PLANS.npz"])
 
     def evaluate(self) -> StageRecord:
         """Every planner x every verifier variant, scored."""
@@ -186,10 +199,10 @@ class _Pipeline:
         P = self.P
         opts = EvaluateOptions(data=P.data, split=TEST_SPLIT, plans=P.plans, planners=PLANNERS,
                                direction=self.calibrated, residual=P.onnx / "residual", out=P.eval,
-                               evaluation=self.scale.evaluation, parallel=self.parallel,
+                               evaluation=self.scale.evaluation, scene_filter=self.filter, parallel=self.parallel,
                                progress=self.options.progress)
         return self.run.stage("evaluate", {"evaluation": self.scale.evaluation.to_dict(), "planners": list(PLANNERS),
-                                           "events": list(EVENTS)},
+                                           "events": list(EVENTS), "scene_filter": self.filter},
                               [self.data_in, Output(P.plans), Output(self.calibrated), Output(P.onnx / "residual")],
                               [Output(P.eval)], lambda: evaluate(opts))
 

@@ -14,8 +14,9 @@ import numpy as np
 from scenes.plans import read_plans, write_plans
 
 
-def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool = False) -> dict:
-    """Write out_dir/<planner>.npz for every planner; returns {planner: {"scenes", "seconds"}}."""
+def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool = False,
+             scene_filter: str = "all") -> dict:
+    """Write out_dir/<planner>.npz for every planner on the split's (filtered) scenes; {planner: {"scenes", "seconds"}}."""
     from models.planners import plan_split
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
@@ -25,12 +26,15 @@ def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool =
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     info = {}
-    loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1))
+    from scenes.scene_filters import resolve_scene_filter
+
+    kept = resolve_scene_filter(data_root, split, scene_filter).tokens
+    loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1, tokens=kept))
     tokens = list(loader.tokens)
     for name in ("constant-velocity", *checkpoints):
         t0 = time.perf_counter()
         src = name if name == "constant-velocity" else checkpoints[name]
-        toks, traj = plan_split(src, data_root, split, frame_interval=1, progress=progress)
+        toks, traj = plan_split(src, data_root, split, frame_interval=1, progress=progress, scene_tokens=kept)
         if list(map(str, toks)) != tokens:
             raise ValueError(f"{name}: planned tokens differ from the split's scenes")
         write_plans(out_dir / f"{name}.npz", toks, traj)

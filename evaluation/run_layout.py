@@ -14,6 +14,7 @@ from evaluation.evaluate import EvalOptions
 PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human")
 TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
 TRAIN_SPLIT, TEST_SPLIT = "navtrain", "navtest"
+SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challenging scenes (scoring/scene_filter.py)
 BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages
 DEFAULT_RESULTS = Path("docs/results.md")
 QUICKSTART_DIR = Path("drivever-quickstart")
@@ -44,6 +45,7 @@ class Scale:
     seed: int = 0  # dataset, training, bootstrap
     min_train_scenes: int = 0  # the benchmark's floor (checked after the world stage; 0 = none)
     min_test_scenes: int = 0
+    scene_filter: str = "all"  # SCENE_FILTERS: which scenes of both splits the run uses (the floors count them)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -64,13 +66,14 @@ SCALES = {
     "quickstart": Scale("quickstart", train_logs=32, test_logs=10, image_size=(320, 180), tiny_world=False,
                         n_candidates=32, n_half=4, state_clusters=4,
                         planner_epochs=(("ego-mlp", 20), ("mini-drivor", 10)), verifier_epochs=12,
-                        verifier_batch=16, calib_samples=16, calib_eval_samples=16),
+                        verifier_batch=16, calib_samples=16, calib_eval_samples=16, scene_filter="challenging"),
     # the benchmark: >= 2,000 navtrain and >= 500 navtest scenes (about 14 navtrain / 17 navtest scenes per log;
     # 320x180 cameras, since the tiny encoder reads 196x112)
     "full": Scale("full", train_logs=150, test_logs=34, image_size=(320, 180), tiny_world=False,
                   n_candidates=64, n_half=8, state_clusters=8,
                   planner_epochs=(("ego-mlp", 30), ("mini-drivor", 12)), verifier_epochs=15, verifier_batch=32,
-                  calib_samples=32, calib_eval_samples=64, min_train_scenes=2000, min_test_scenes=500),
+                  calib_samples=32, calib_eval_samples=64, min_train_scenes=2000, min_test_scenes=500,
+                  scene_filter="challenging"),
 }
 
 
@@ -105,6 +108,7 @@ class BenchmarkOptions:
     scale: str = "full"  # a key of SCALES
     parallel: Parallel = field(default_factory=lambda: Parallel(workers=BENCHMARK_WORKERS))
     results: Path | None = DEFAULT_RESULTS  # the results document; None: RUN_DIR/report/results.md
+    scene_filter: str | None = None  # one of SCENE_FILTERS; None: the scale's
     progress: bool = False  # progress bars for every stage
     browser: bool = True  # write the scene browser RUN_DIR/browser
     command_line: tuple[str, ...] = ()  # recorded in the results document
@@ -112,6 +116,13 @@ class BenchmarkOptions:
     def __post_init__(self) -> None:
         if self.scale not in SCALES:
             raise ValueError(f"scale {self.scale!r} is not one of {sorted(SCALES)}")
+        if self.scene_filter is not None and self.scene_filter not in SCENE_FILTERS:
+            raise ValueError(f"scene_filter {self.scene_filter!r} is not one of {SCENE_FILTERS}")
+
+    @property
+    def filter(self) -> str:
+        """The scene filter this run uses (the option, else the scale's)."""
+        return self.scene_filter or SCALES[self.scale].scene_filter
 
 
 @dataclass(frozen=True)

@@ -10,15 +10,13 @@ current rear-axle frame (NAVSIM ``Trajectory`` format, 8 poses at 0.5 s).
 """
 from __future__ import annotations
 
-import json
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from scenes.atomic import atomic_open
+from scenes.atomic import read_npz, str_array, write_npz
 from scenes.vehicle import STATE_DIM
 
 FORMAT_VERSION = "drivever-metric-cache/1"
@@ -222,11 +220,6 @@ def cache_path(root: str | os.PathLike, log_name: str, token: str) -> Path:
     return Path(root) / "metric_cache" / log_name / f"{token}.npz"
 
 
-def _str_array(values) -> np.ndarray:
-    values = [str(v) for v in values]
-    return np.array(values, dtype=f"<U{max([1] + [len(v) for v in values])}")
-
-
 def save_metric_cache(cache: MetricCache, path: str | os.PathLike) -> Path:
     """Write atomically (temp file in the same folder, then rename): an interruption never leaves half a file."""
     path = Path(path)
@@ -250,16 +243,15 @@ def save_metric_cache(cache: MetricCache, path: str | os.PathLike) -> Path:
         "metadata": cache.metadata,
     }
     arrays = {
-        "meta_json": np.array(json.dumps(meta, sort_keys=True)),
         "ego_state": cache.ego_state,
-        "poly_ids": _str_array(p.id for p in polys),
-        "poly_types": _str_array(p.type for p in polys),
+        "poly_ids": str_array(p.id for p in polys),
+        "poly_types": str_array(p.type for p in polys),
         "poly_offsets": offsets,
         "poly_vertices": vertices,
-        "route_lane_ids": _str_array(cache.route_lane_ids),
+        "route_lane_ids": str_array(cache.route_lane_ids),
         "centerline": cache.centerline,
-        "obs_tokens": _str_array(obs.tokens),
-        "obs_types": _str_array(obs.types),
+        "obs_tokens": str_array(obs.tokens),
+        "obs_types": str_array(obs.types),
         "obs_length": obs.length,
         "obs_width": obs.width,
         "obs_height": obs.height,
@@ -270,7 +262,7 @@ def save_metric_cache(cache: MetricCache, path: str | os.PathLike) -> Path:
         "obs_vx": obs.vx,
         "obs_vy": obs.vy,
         "red_step": np.asarray(red_step, dtype=np.int64),
-        "red_ids": _str_array(red_ids),
+        "red_ids": str_array(red_ids),
         "num_steps": np.asarray(obs.num_steps, dtype=np.int64),
     }
     if cache.pdm_closed_trajectory is not None:
@@ -280,9 +272,7 @@ def save_metric_cache(cache: MetricCache, path: str | os.PathLike) -> Path:
     if cache.past_trajectory is not None:
         arrays["past_times_s"] = cache.past_trajectory.times_s
         arrays["past_states"] = cache.past_trajectory.states
-    with atomic_open(path, "wb") as f:
-        np.savez_compressed(f, **arrays)
-    return path
+    return write_npz(path, arrays, meta)
 
 
 def load_metric_cache(path: str | os.PathLike) -> MetricCache:
@@ -290,12 +280,7 @@ def load_metric_cache(path: str | os.PathLike) -> MetricCache:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"metric cache file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            a = {k: z[k] for k in z.files}
-        meta = json.loads(str(a["meta_json"]))
-    except (zipfile.BadZipFile, OSError, KeyError, ValueError, EOFError) as e:
-        raise ValueError(f"corrupt metric cache file {path}: {e}") from e
+    a, meta = read_npz(path)
     if meta.get("format") != FORMAT_VERSION:
         raise ValueError(f"{path} has format {meta.get('format')!r}, expected {FORMAT_VERSION!r}")
     try:

@@ -7,14 +7,13 @@ optional `names` (N,) names the candidates (one official score CSV per name in `
 from __future__ import annotations
 
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from runtime.contract import N_POSES, POSE_DIM
-from scenes.atomic import str_array, write_npz
+from scenes.atomic import read_npz, str_array, write_npz
 
 TRAJECTORY_SHAPE = ("S", "N", N_POSES, POSE_DIM)
 
@@ -58,15 +57,12 @@ def read_plans(path: str | os.PathLike) -> Plans:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"plans file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in ("tokens", "trajectories") if k not in z.files]
-            if missing:
-                raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` "
-                                 f"(S, N, {N_POSES}, {POSE_DIM})")
-            tokens, traj = z["tokens"], z["trajectories"]
-            names = tuple(str(n) for n in z["names"]) if "names" in z.files else None
-    except (OSError, EOFError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{path}: not a readable .npz ({e})") from None
+    z, _ = read_npz(path)
+    missing = [k for k in ("tokens", "trajectories") if k not in z]
+    if missing:
+        raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` "
+                         f"(S, N, {N_POSES}, {POSE_DIM})")
+    tokens, traj = z["tokens"], z["trajectories"]
+    names = tuple(str(n) for n in z["names"]) if "names" in z else None
     _check(str(path), tokens, traj, names)
     return Plans(tokens.astype(str), traj.astype(np.float32), names)

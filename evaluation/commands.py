@@ -61,6 +61,7 @@ def _benchmark(options: BenchmarkOptions) -> int:
 
     out = run_benchmark(options)
     print()
+    print(out["report"]["scenes_text"])
     print(out["report"]["summary_text"])
     print(out["report"]["latency_text"])
     print(f"results: {out['report']['results']}")
@@ -76,6 +77,7 @@ def _quickstart(options: BenchmarkOptions) -> int:
     out = run_benchmark(options)
     rep = out["report"]
     print()
+    print(rep["scenes_text"])
     print("PDMS on navtest (%), DriveVer FP32 at the default gate; Δ in points with a 95% paired bootstrap CI:")
     print(rep["summary_text"])
     print()

@@ -133,10 +133,15 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
     int8_note = ("INT8 rows: calibrated by `calibration.calibrate` on navtrain "
                  f"({calib_info.get('configuration', '')})." if calib_info.get("int8") else
                  f"INT8 rows are left out: {calib_info.get('note', 'no INT8 graphs')}.")
+    world_info = next((r.info for r in records if r.name == "world"), {})
+    scene_filter = world_info.get("scene_filter", "all")
+    kept = {s: world_info.get(s, {}).get("scenes", (world.get(s) or {}).get("num_scenes", 0)) for s in world}
     counts = []
     for s, wsum in world.items():
         if wsum:
-            counts.append(f"{s}: {wsum.get('num_logs')} logs, {wsum.get('num_scenes')} scenes (seed {wsum.get('seed')})")
+            used = f", {kept[s]} kept by the {scene_filter} scene filter" if scene_filter != "all" else ""
+            counts.append(f"{s}: {wsum.get('num_logs')} logs, {wsum.get('num_scenes')} scenes{used} "
+                          f"(seed {wsum.get('seed')})")
     setup = "\n".join([
         "- splits (disjoint logs, different seeds): " + "; ".join(counts),
         f"- verification dataset (navtrain): {_dig(ds_manifest, 'counts')}, label threshold "
@@ -175,11 +180,11 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
     if eval_info.get("scoring_failures") and any(eval_info["scoring_failures"].values()):
         notes.append(f"scenes that could not be scored (excluded): {eval_info['scoring_failures']}")
     if world.get("navtrain") and world.get("navtest") and (
-            world["navtrain"].get("num_scenes", 0) < scale.min_train_scenes or
-            world["navtest"].get("num_scenes", 0) < scale.min_test_scenes):
-        notes.append(f"below the benchmark floor of {scale.min_train_scenes} / {scale.min_test_scenes} scenes")
+            kept["navtrain"] < scale.min_train_scenes or kept["navtest"] < scale.min_test_scenes):
+        notes.append(f"below the benchmark floor of {scale.min_train_scenes} / {scale.min_test_scenes} scenes "
+                     f"(scene filter {scene_filter}: {kept['navtrain']} / {kept['navtest']})")
     report = {
-        "scale": scale.to_dict(), "evaluation_info": eval_info, "calibration": calib_info,
+        "scale": scale.to_dict(), "scene_filter": scene_filter, "scenes": kept, "evaluation_info": eval_info, "calibration": calib_info,
         "train_metrics": train_metrics,
         "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped} for r in records],
         "planners": {pe.name: _numbers(pe, opts) for pe in evals},
@@ -195,7 +200,10 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
                          "dataset / training / bootstrap": scale.seed},
                   scale=scale.to_dict(), records=records, sections=sections, figures=figs, wall_s=wall, notes=notes)
     log(f"wrote {results}")
-    return {"summary_text": summary, "latency_text": lat_lines, "results": str(results), "numbers": report}
+    scenes_text = "; ".join(counts) + (f" — evaluated on the {eval_info.get('scenes')} navtest scenes the "
+                                       f"{scene_filter} filter keeps" if scene_filter != "all" else "")
+    return {"summary_text": summary, "latency_text": lat_lines, "results": str(results), "numbers": report,
+            "scenes_text": scenes_text}
 
 
 def _numbers(pe: PlannerEval, opts) -> dict:

@@ -1,10 +1,11 @@
-"""Scene-token cache: the frozen encoder's (64, 256) tokens of every dataset scene, computed once, float16.
+"""Scene-token cache: the frozen encoder's (T, D) tokens of every dataset scene, computed once, float16.
 
-`DS/token_cache/<encoder checksum>/<log>.npz` holds `tokens` (S,) and `scene_tokens` (S, 64, 256) float16;
-`index.json` beside them records the checksum, the camera order and every file's sha256. The builder takes
-any encoder callable (dict camera name -> RGB uint8 (H, W, 3) image) -> (64, 256), so it does not care
-whether the encoder is the torch model or an ONNX session. A log whose file is already complete is skipped,
-so an interrupted build resumes.
+`DS/token_cache/<encoder checksum>/<log>.npz` holds `tokens` (S,) and `scene_tokens` (S, T, D) float16;
+`index.json` beside them records the checksum, the camera order, the token shape and every file's sha256.
+(T, D) come from the encoder's config (`token_shape`: DrivoR's (64, 256), the tiny model's (64, 128)). The
+builder takes any encoder callable (dict camera name -> RGB uint8 (H, W, 3) image) -> (T, D), so it does not
+care whether the encoder is the torch model or an ONNX session. A log whose file is already complete is
+skipped, so an interrupted build resumes.
 """
 from __future__ import annotations
 
@@ -20,11 +21,15 @@ from dataset.config import TOKEN_CACHE_FORMAT, DatasetConfig
 from dataset.io import read_json, read_npz, str_array, write_json, write_npz
 from dataset.reader import read_manifest
 from drivever.parallel import Parallel, map_logs
+from runtime.contract import CAMERA_ORDER
 from runtime.manifest import sha256_file
 
-TOKEN_SHAPE = (64, 256)
-CACHE_CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
 _F16_MAX = float(np.finfo(np.float16).max)
+
+
+def token_shape(encoder_config) -> tuple[int, int]:
+    """(scene tokens, width) per scene of an encoder's model config (models.config.ModelConfig)."""
+    return int(encoder_config.n_scene_tokens), int(encoder_config.d_model)
 
 
 def cache_dir(dataset_dir: str | os.PathLike, encoder_checksum: str) -> Path:
@@ -54,8 +59,8 @@ def _complete(path: Path, checksum: str, tokens: list[str]) -> bool:
     return meta.get("encoder_checksum") == checksum and [str(t) for t in a["tokens"]] == tokens
 
 
-def encode_scene(encoder: Callable, images: dict, token: str, shape: tuple[int, int] = TOKEN_SHAPE) -> np.ndarray:
-    """Run the encoder on one scene and check its output: `shape` ((64, 256) by default), finite, float16-safe."""
+def encode_scene(encoder: Callable, images: dict, token: str, shape: tuple[int, int]) -> np.ndarray:
+    """Run the encoder on one scene and check its output: `shape` (tokens, width), finite, float16-safe."""
     out = np.asarray(encoder(images))
     if out.shape != tuple(shape):
         raise ValueError(f"encoder returned shape {out.shape} for scene {token}, expected {tuple(shape)}")
@@ -97,26 +102,29 @@ def _encode_log(job: _LogJob) -> int:
 
 def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLike, split: str,
                       encoder: Callable[[dict], np.ndarray], encoder_checksum: str, *,
-                      cameras: tuple[str, ...] = CACHE_CAMERAS, progress: bool = True,
-                      token_shape: tuple[int, int] = TOKEN_SHAPE, parallel: Parallel | None = None) -> dict:
+                      token_shape: tuple[int, int], cameras: tuple[str, ...] = CAMERA_ORDER, progress: bool = True,
+                      parallel: Parallel | None = None) -> dict:
     """Encode every scene of the dataset once (skipping logs already cached); returns a summary.
 
-    token_shape: (tokens, width) the encoder returns per scene; DrivoR's is (64, 256), a tiny model's (64, 128).
+    token_shape: (tokens, width) the encoder returns per scene (`token_shape(encoder config)`).
     parallel: the backend (default: this process); with other processes the encoder must pickle.
     """
     token_shape = tuple(int(v) for v in token_shape)
+    if len(token_shape) != 2 or min(token_shape) < 1:
+        raise ValueError(f"token_shape must be (tokens, width) >= 1, got {token_shape}")
     dataset_dir = Path(dataset_dir)
     if not callable(encoder):
-        raise ValueError(f"encoder must be callable (dict camera -> image) -> (64, 256), got {type(encoder).__name__}")
+        raise ValueError(f"encoder must be callable (dict camera -> image) -> {token_shape}, got {type(encoder).__name__}")
     cameras = tuple(cameras)
     d = cache_dir(dataset_dir, encoder_checksum)
     index_path = d / "index.json"
     index = read_json(index_path) if index_path.is_file() else None
     if index is not None and (index.get("encoder_checksum") != encoder_checksum or
                               tuple(index.get("cameras", ())) != cameras or
-                              tuple(index.get("shape", TOKEN_SHAPE)) != token_shape):
+                              tuple(index.get("shape", ())) != token_shape):
         raise ValueError(f"{d} holds tokens of checksum {index.get('encoder_checksum')!r} with cameras "
-                         f"{index.get('cameras')}, not {encoder_checksum!r} with {list(cameras)}")
+                         f"{index.get('cameras')} and shape {index.get('shape')}, not {encoder_checksum!r} with "
+                         f"{list(cameras)} and {list(token_shape)}")
     by_log, config = _dataset_tokens(dataset_dir)
     todo = {lg: ts for lg, ts in by_log.items() if not _complete(d / f"{lg}.npz", encoder_checksum, ts)}
     jobs = [_LogJob(os.path.abspath(data_root), split, lg, tuple(ts), config.to_dict(), cameras, encoder, encoder_checksum,
@@ -133,7 +141,7 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
 
 
 class TokenCache:
-    """Read access to one encoder's cached scene tokens: `cache[token]` -> (64, 256) float16 (`shape`)."""
+    """Read access to one encoder's cached scene tokens: `cache[token]` -> (T, D) float16 (`shape`)."""
 
     def __init__(self, dataset_dir: str | os.PathLike, encoder_checksum: str):
         d = cache_dir(dataset_dir, encoder_checksum)
@@ -141,7 +149,9 @@ class TokenCache:
         if index.get("format") != TOKEN_CACHE_FORMAT or index.get("encoder_checksum") != encoder_checksum:
             raise ValueError(f"{d} is not a token cache of encoder {encoder_checksum!r}")
         self.cameras = tuple(index["cameras"])
-        self.shape = tuple(index.get("shape", TOKEN_SHAPE))  # per scene: (tokens, width)
+        if "shape" not in index:
+            raise ValueError(f"{d / 'index.json'} has no token shape; rebuild the cache with cache-tokens")
+        self.shape = tuple(index["shape"])  # per scene: (tokens, width)
         self._rows: dict[str, tuple[int, int]] = {}
         self._arrays = []
         for lg in sorted(index["files"]):
@@ -169,5 +179,5 @@ class TokenCache:
         return self._arrays[f][i]
 
     def stack(self, tokens) -> np.ndarray:
-        """(B, 64, 256) float16 for a list of tokens."""
+        """(B, T, D) float16 for a list of tokens."""
         return np.stack([self[t] for t in tokens]) if len(tokens) else np.zeros((0,) + self.shape, np.float16)

@@ -170,14 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--quiet", action="store_true", help="no progress bar")
     sf.set_defaults(func=cmd_scene_filter)
 
-    from dataset.dataset_commands import add_dataset_arguments, add_stats_arguments, main_dataset, main_dataset_stats
+    from dataset import dataset_commands
+    from models import commands as model_commands
 
-    d = sub.add_parser("dataset", help="build the condition-driven verification dataset (candidates, scores, labels)")
-    add_dataset_arguments(d)
-    d.set_defaults(func=main_dataset)
-    ds = sub.add_parser("dataset-stats", help="class balance, score histograms, per-command counts, fill rate")
-    add_stats_arguments(ds)
-    ds.set_defaults(func=main_dataset_stats)
+    for module in (dataset_commands, model_commands):
+        for cmd in module.COMMANDS:
+            sp = sub.add_parser(cmd.name, help=cmd.help)
+            cmd.add_arguments(sp)
+            sp.set_defaults(func=cmd)
 
     from evaluation.verify_command import add_verify_arguments, main_verify
 
@@ -189,9 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
     from browser import commands as browser_commands
     from calibration import commands as calibration_commands
     from evaluation import commands as evaluation_commands
-    from models import commands as model_commands
 
-    stage_commands = dict(model_commands.COMMANDS)
+    stage_commands = {}
     stage_commands["calibrate"] = (calibration_commands.add_calibrate_arguments, calibration_commands.main_calibrate,
                                    "static INT8 calibration of an onnx_dir on rendered scenes, with an accuracy report")
     stage_commands["profile"] = (calibration_commands.add_profile_arguments, calibration_commands.main_profile,

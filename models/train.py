@@ -9,29 +9,24 @@ The encoder stays frozen; the tokens must come from the same encoder weights as 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
 import os
-import tempfile
-import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from models.checkpoint import load_checkpoint, resume_state, save_checkpoint
+from models.checkpoint import load_checkpoint, save_checkpoint
 from models.config import PRESETS
-from models.const import DEFAULT_THRESHOLD
-from models.ddp import DistContext, epoch_indices, init_distributed, local_batch_size, shutdown, unwrap
+from models.const import DEFAULT_THRESHOLD, N_POSES, POSE_DIM, STATUS_DIM
+from models.ddp import DistContext, init_distributed, shutdown, unwrap
+from models.epoch_loop import EpochTask, run_epochs, to_device
 from models.losses import LossTerms, verifier_loss
-from models.train_options import TrainOptions
+from models.options import VerifierTrainOptions
 from models.verifier import DriveVer
 
 DATA_KEYS = ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target", "target_mask")
-CHECKPOINT_NAME = "last.pt"
-METRICS_NAME = "metrics.csv"
 
 
 @dataclass
@@ -47,8 +42,9 @@ class TrainData:
 
     def __post_init__(self) -> None:
         s, k = self.p_gt.shape
-        want = {"scene_tokens": (s, None, None), "candidates": (s, k, 8, 3), "ego_status": (s, 4), "command": (s,),
-                "target": (s, k, 8, 3), "target_mask": (s, k), "valid": (s, k)}
+        pose = (N_POSES, POSE_DIM)
+        want = {"scene_tokens": (s, None, None), "candidates": (s, k, *pose), "ego_status": (s, STATUS_DIM),
+                "command": (s,), "target": (s, k, *pose), "target_mask": (s, k), "valid": (s, k)}
         for name, shape in want.items():
             t = getattr(self, name)
             if t is None:
@@ -80,11 +76,6 @@ def load_train_data(path: str | os.PathLike) -> TrainData:
                      valid=raw["valid"].bool() if "valid" in raw else None)
 
 
-def cosine_lr(step: int, total: int, peak: float) -> float:
-    """peak * 0.5 * (1 + cos(pi * step / total)), from peak at step 0 to 0 at step total."""
-    return peak * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
-
-
 def _loss(model: torch.nn.Module, b: dict, lam: float, ctx: DistContext | None = None):
     """Forward + loss of one batch. With a distributed ctx, each term is rescaled (DistContext.mean_weight) so that
     DDP's gradient average equals the single-process gradient of the global batch."""
@@ -101,10 +92,6 @@ def _loss(model: torch.nn.Module, b: dict, lam: float, ctx: DistContext | None =
     return out, terms
 
 
-def _to(b: dict, device: torch.device) -> dict:
-    return {k: None if v is None else v.to(device, non_blocking=True) for k, v in b.items()}
-
-
 @torch.no_grad()
 def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float,
              threshold: float = DEFAULT_THRESHOLD) -> dict[str, float]:
@@ -117,7 +104,7 @@ def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float,
     sums = {"loss": 0.0, "refine": 0.0, "conf": 0.0, "acc": 0.0, "acc75": 0.0, "cos": 0.0}
     all_p, all_y = [], []
     for start in range(0, len(data), batch_size):
-        b = _to(data.batch(torch.arange(start, min(start + batch_size, len(data)))), device)
+        b = to_device(data.batch(torch.arange(start, min(start + batch_size, len(data)))), device)
         out, terms = _loss(model, b, lam)
         n = b["p_gt"].shape[0]
         valid = torch.ones_like(b["p_gt"], dtype=torch.bool) if b["valid"] is None else b["valid"]
@@ -137,10 +124,11 @@ def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float,
     return res
 
 
-def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike, options: TrainOptions = TrainOptions(),
-          val_data: TrainData | None = None, resume: bool = False, stop_after: int | None = None,
-          log=print, ctx: DistContext | None = None, extra: dict | None = None) -> list[dict]:
-    """Train the non-frozen parameters; write out_dir/last.pt every epoch and out_dir/metrics.csv.
+def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike,
+          options: VerifierTrainOptions = VerifierTrainOptions(), val_data: TrainData | None = None,
+          resume: bool = False, stop_after: int | None = None, log=print, ctx: DistContext | None = None,
+          extra: dict | None = None) -> list[dict]:
+    """Train the non-frozen parameters (models.epoch_loop); write out_dir/last.pt every epoch and metrics.csv.
 
     With resume=True, continue from out_dir/last.pt (its model, optimiser, RNG and epoch replace `model`'s).
     stop_after: run at most this many epochs in this call (a time-limited job), then return; resume later.
@@ -148,74 +136,16 @@ def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike, options:
     global batch of `options.batch_size`; rank 0 alone writes files and logs. extra: more checkpoint entries.
     Returns the metric rows of every epoch so far.
     """
-    ctx = ctx or DistContext()
-    out_dir = Path(out_dir)
-    if ctx.is_main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out_dir / CHECKPOINT_NAME
-    start_epoch, rows, state = 0, [], None
-    if resume:
-        start_epoch, rows, state = resume_state(load_checkpoint(ckpt_path), ckpt_path, model, model.cfg, options)
-    model.to(ctx.device)
-    net = ctx.wrap(model)
+    def step(net, b, ctx):
+        _, terms = _loss(net, b, options.lam, ctx)
+        return {"loss": terms.total, "refine": terms.refine, "conf": terms.conf}, b["p_gt"].shape[0]
+
+    task = EpochTask(loss=step, save=save_checkpoint, load=load_checkpoint, config=model.cfg,
+                     evaluate=None if val_data is None else
+                     (lambda m: evaluate(m, val_data, options.batch_size, options.lam)))
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=options.lr, weight_decay=options.weight_decay)
-    if state is not None:
-        opt.load_state_dict(state)
-    local_bs = local_batch_size(options.batch_size, ctx)
-    n_local = len(epoch_indices(len(data), 0, options.seed, ctx))
-    steps_per_epoch = math.ceil(n_local / local_bs)  # = ceil(len(data) / batch_size) on every rank
-    total = options.epochs * steps_per_epoch
-    end_epoch = options.epochs if stop_after is None else min(options.epochs, start_epoch + stop_after)
-    for epoch in range(start_epoch, end_epoch):
-        net.train()
-        t0 = time.time()
-        order = epoch_indices(len(data), epoch, options.seed, ctx)  # one process: randperm(seed + epoch)
-        sums = {"loss": 0.0, "refine": 0.0, "conf": 0.0}
-        count = 0
-        for i in range(steps_per_epoch):
-            lr = cosine_lr(epoch * steps_per_epoch + i, total, options.lr)
-            for g in opt.param_groups:
-                g["lr"] = lr
-            b = _to(data.batch(order[i * local_bs:(i + 1) * local_bs]), ctx.device)
-            _, terms = _loss(net, b, options.lam, ctx)
-            if not torch.isfinite(terms.total):
-                raise FloatingPointError(f"non-finite loss at epoch {epoch} step {i}")
-            opt.zero_grad(set_to_none=True)
-            terms.total.backward()
-            opt.step()
-            n = b["p_gt"].shape[0]
-            count += n
-            for k, v in (("loss", terms.total), ("refine", terms.refine), ("conf", terms.conf)):
-                sums[k] += v.item() * n
-        if ctx.distributed:  # sum_r (rescaled local loss) * n_local = global step loss * global step size
-            *agg, count = ctx.all_sum([sums["loss"], sums["refine"], sums["conf"], count])
-            sums = dict(zip(("loss", "refine", "conf"), agg))
-        row = {"epoch": epoch, "lr": lr, **{f"train_{k}": v / count for k, v in sums.items()}}
-        if ctx.is_main:
-            if val_data is not None:
-                row.update({f"val_{k}": v for k, v in
-                            evaluate(model, val_data, options.batch_size, options.lam).items()})
-            row["seconds"] = time.time() - t0
-            rows.append(row)
-            save_checkpoint(ckpt_path, model, optimizer=opt.state_dict(), epoch=epoch, metrics=rows,
-                            options=asdict(options), rng=torch.get_rng_state(), world_size=ctx.world_size,
-                            **(extra or {}))
-            _write_csv(out_dir / METRICS_NAME, rows)
-            log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
-        ctx.barrier()
-    return rows
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    with os.fdopen(fd, "w", newline="") as f:
-        f.write(buf.getvalue())
-    os.replace(tmp, path)
+    return run_epochs(task, model, params, data, out_dir, options, resume=resume, stop_after=stop_after, log=log,
+                      ctx=ctx, extra=extra)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -228,14 +158,14 @@ def main(argv: list[str] | None = None) -> None:
     src.add_argument("--preset", choices=sorted(PRESETS), help="a fresh model (random encoder: tests only)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     ap.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
-    for f in fields(TrainOptions):
+    for f in fields(VerifierTrainOptions):
         ap.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
     a = ap.parse_args(argv)
     ctx = init_distributed(a.device)  # torchrun: one process per device; alone: world size 1
     try:
         torch.manual_seed(a.seed)
         model = load_checkpoint(a.init).model if a.init else DriveVer(PRESETS[a.preset]())
-        options = TrainOptions(**{f.name: getattr(a, f.name) for f in fields(TrainOptions)})
+        options = VerifierTrainOptions(**{f.name: getattr(a, f.name) for f in fields(VerifierTrainOptions)})
         train(model, load_train_data(a.data), a.out, options, load_train_data(a.val) if a.val else None, a.resume,
               ctx=ctx, log=print if ctx.is_main else (lambda s: None))
     finally:

@@ -1,16 +1,26 @@
-"""Base planners for DriveVer to verify: constant-velocity, ego-mlp and mini-drivor (DrivoR-style, cameras)."""
-from models.planners.checkpoint import (encoder_checksum, is_builtin, load_encoder, load_planner, save_encoder,
-                                        save_planner)
-from models.planners.config import PLANNER_KINDS, TRAINABLE_KINDS, PlannerConfig, planner_config
-from models.planners.data import PlannerData, load_planner_data, normalise, preprocessing, split_by_log
-from models.planners.nets import EgoMLP, MiniDrivor, build_planner, constant_velocity, imitation_loss
-from models.planners.plan import plan_split, write_plans
-from models.planners.train import PlannerTrainOptions, evaluate_planner, train_planner
+"""Base planners for DriveVer to verify: constant-velocity, ego-mlp and mini-drivor (DrivoR-style, cameras).
 
-__all__ = [
-    "EgoMLP", "MiniDrivor", "PLANNER_KINDS", "PlannerConfig", "PlannerData", "PlannerTrainOptions",
-    "TRAINABLE_KINDS", "build_planner", "constant_velocity", "encoder_checksum", "evaluate_planner",
-    "imitation_loss", "is_builtin", "load_encoder", "load_planner", "load_planner_data", "normalise",
-    "plan_split", "planner_config", "preprocessing", "save_encoder", "save_planner", "split_by_log",
-    "train_planner", "write_plans",
-]
+The names below are imported on first use, so the torch-free modules here (config) load without torch."""
+import importlib
+
+_EXPORTS = {
+    "PlannerTrainOptions": "models.options",
+    "encoder_checksum": "models.planners.checkpoint", "is_builtin": "models.planners.checkpoint",
+    "load_encoder": "models.planners.checkpoint", "load_planner": "models.planners.checkpoint",
+    "save_encoder": "models.planners.checkpoint", "save_planner": "models.planners.checkpoint",
+    "PLANNER_KINDS": "models.planners.config", "TRAINABLE_KINDS": "models.planners.config",
+    "PlannerConfig": "models.planners.config", "planner_config": "models.planners.config",
+    "PlannerData": "models.planners.data", "load_planner_data": "models.planners.data",
+    "normalise": "models.planners.data", "preprocessing": "models.planners.data", "split_by_log": "models.planners.data",
+    "EgoMLP": "models.planners.nets", "MiniDrivor": "models.planners.nets", "build_planner": "models.planners.nets",
+    "constant_velocity": "models.planners.nets", "imitation_loss": "models.planners.nets",
+    "plan_split": "models.planners.plan", "write_plans": "models.planners.plan",
+    "evaluate_planner": "models.planners.train", "fit_planner": "models.planners.train",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'models.planners' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)

@@ -14,6 +14,7 @@ BEV_X_RANGE = (-8.0, 40.0)  # [m]
 BEV_Y_RANGE = (-16.0, 16.0)  # [m]
 BEV_CELL = 4.0  # [m] per target cell (rasterised at 1 m, then averaged: soft occupancy in [0, 1])
 BEV_CHANNELS = ("drivable", "route", "objects")
+MINI_DRIVOR_LAYERSCALE = 0.1  # LayerScale init of an encoder trained from scratch (1e-5 suits pretrained ViTs)
 
 
 @dataclass(frozen=True)
@@ -53,10 +54,14 @@ class PlannerConfig:
 
 
 def planner_config(kind: str, preset: str = "tiny", **overrides) -> PlannerConfig:
-    """A planner of `kind` on a model preset ("tiny" or "paper"); dropout off in the encoder-side decoder."""
+    """A planner of `kind` on a model preset ("tiny" or "paper"); mini-drivor's encoder, trained from scratch, starts
+    with LayerScale MINI_DRIVOR_LAYERSCALE."""
     if preset not in PRESETS:
         raise ValueError(f"unknown config {preset!r}, expected one of {sorted(PRESETS)}")
-    return replace(PlannerConfig(kind=kind, model=PRESETS[preset]()), **overrides)
+    model = PRESETS[preset]()
+    if kind == "mini-drivor":
+        model = replace(model, layerscale_init=MINI_DRIVOR_LAYERSCALE)
+    return replace(PlannerConfig(kind=kind, model=model), **overrides)
 
 
 def bev_grid() -> tuple[int, int]:

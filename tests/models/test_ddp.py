@@ -16,7 +16,8 @@ import torch.multiprocessing as mp
 from models.checkpoint import save_checkpoint
 from models.config import tiny
 from models.ddp import DistContext, context_from_group, epoch_indices, local_batch_size
-from models.train import TrainData, TrainOptions, _loss, train
+from models.options import VerifierTrainOptions
+from models.train import TrainData, _loss, train
 from models.verifier import DriveVer
 
 CFG = replace(tiny(), n_layers=1, embed_hidden=32, head_hidden=32, ffn_dim=64, dropout=0.0)
@@ -56,8 +57,8 @@ def _worker(rank: int, world: int, init_file: str, out_dir: str, batch: int) -> 
         if rank == 0:
             torch.save(_grads(net.module), Path(out_dir) / "grads.pt")
         # and two whole epochs of the training loop (rank 0 alone writes the folder)
-        train(_model(), data, Path(out_dir) / "ddp", TrainOptions(epochs=2, batch_size=batch, lr=1e-3), ctx=ctx,
-              log=lambda s: None)
+        train(_model(), data, Path(out_dir) / "ddp", VerifierTrainOptions(epochs=2, batch_size=batch, lr=1e-3),
+              ctx=ctx, log=lambda s: None)
     finally:
         dist.destroy_process_group()
 
@@ -81,7 +82,8 @@ def test_two_process_gradients_and_training_match_single_process(tmp_path):
     # the loop: same weights as one process after two epochs. Tolerance: the attention key biases have a zero true
     # gradient (softmax ignores them), and AdamW divides their rounding noise by its own size, so they drift by
     # ~1e-5 (lr is 1e-3); every other weight agrees to ~1e-6.
-    train(_model(), data, tmp_path / "one", TrainOptions(epochs=2, batch_size=batch, lr=1e-3), log=lambda s: None)
+    train(_model(), data, tmp_path / "one", VerifierTrainOptions(epochs=2, batch_size=batch, lr=1e-3),
+          log=lambda s: None)
     a = torch.load(tmp_path / "one" / "last.pt", weights_only=True)
     b = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
     assert sorted(p.name for p in (tmp_path / "ddp").iterdir()) == ["last.pt", "metrics.csv"]

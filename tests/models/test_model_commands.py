@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from drivever.cli import main
-from models.commands import ENCODER_FILE, verifier_config
 from models.config import tiny
+from models.stages import ENCODER_FILE, verifier_config
 
 
 def run(*argv) -> int:
@@ -59,7 +59,7 @@ def test_cache_tokens_then_train_driver(planners, tiny_world, tmp_path):
     from dataset import TokenCache, build_dataset, load_dataset
     from dataset.config import DatasetConfig
     from models.checkpoint import load_checkpoint
-    from models.commands import TorchSceneEncoder
+    from models.stages import TorchSceneEncoder
     from models.planners import load_encoder
     from scenes.loader import SceneLoader
     from scenes.dataclasses import SceneFilter

@@ -10,7 +10,8 @@ import torch
 
 from models.config import tiny
 from models.planners import (PlannerTrainOptions, build_planner, constant_velocity, encoder_checksum,
-                             imitation_loss, load_encoder, load_planner, load_planner_data, preprocessing, save_encoder, save_planner, split_by_log, train_planner)
+                             fit_planner, imitation_loss, load_encoder, load_planner, load_planner_data, preprocessing,
+                             save_encoder, save_planner, split_by_log)
 from models.planners.config import BEV_CHANNELS, PlannerConfig, bev_grid
 from models.planners.data import bev_target, scene_loader
 
@@ -148,13 +149,13 @@ def test_training_learns_and_resume_continues_the_schedule(world_data, tmp_path)
         torch.manual_seed(0)
         return build_planner(pc)
 
-    rows = train_planner(fresh(), world_data, tmp_path / "a", opts, val_data=world_data, log=_quiet)
+    rows = fit_planner(fresh(), world_data, tmp_path / "a", opts, val_data=world_data, log=_quiet)
     assert [r["epoch"] for r in rows] == [0, 1, 2] and "val_ade" in rows[0] and rows[0]["train_bev"] > 0
     # one epoch, stop, then resume: the same weights and the same learning rates as three epochs straight
-    assert len(train_planner(fresh(), world_data, tmp_path / "b", opts, stop_after=1, log=_quiet)) == 1
+    assert len(fit_planner(fresh(), world_data, tmp_path / "b", opts, stop_after=1, log=_quiet)) == 1
     with pytest.raises(ValueError, match="options"):
-        train_planner(fresh(), world_data, tmp_path / "b", replace(opts, lr=5e-4), resume=True, log=_quiet)
-    rows_b = train_planner(fresh(), world_data, tmp_path / "b", opts, resume=True, log=_quiet)
+        fit_planner(fresh(), world_data, tmp_path / "b", replace(opts, lr=5e-4), resume=True, log=_quiet)
+    rows_b = fit_planner(fresh(), world_data, tmp_path / "b", opts, resume=True, log=_quiet)
     assert [r["lr"] for r in rows_b] == [r["lr"] for r in rows]
     a = torch.load(tmp_path / "a" / "last.pt", weights_only=True)["model"]
     b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)["model"]
@@ -163,6 +164,6 @@ def test_training_learns_and_resume_continues_the_schedule(world_data, tmp_path)
     # ego-mlp fits the human futures better than standing still
     torch.manual_seed(0)
     mlp = build_planner(PlannerConfig(kind="ego-mlp", model=SMALL))
-    rows = train_planner(mlp, world_data, tmp_path / "m", PlannerTrainOptions(epochs=30, batch_size=4, lr=3e-3),
+    rows = fit_planner(mlp, world_data, tmp_path / "m", PlannerTrainOptions(epochs=30, batch_size=4, lr=3e-3),
                          val_data=world_data, log=_quiet)
     assert rows[-1]["val_l1"] < 0.5 * rows[0]["val_l1"]

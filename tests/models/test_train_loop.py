@@ -9,7 +9,9 @@ import pytest
 import torch
 
 from models.config import tiny
-from models.train import TrainData, TrainOptions, cosine_lr, load_train_data, main, train
+from models.epoch_loop import cosine_lr
+from models.options import VerifierTrainOptions
+from models.train import TrainData, load_train_data, main, train
 from models.verifier import DriveVer
 
 CFG = replace(tiny(), n_layers=1, embed_hidden=64, head_hidden=64)
@@ -38,7 +40,7 @@ def test_cosine_lr():
 
 
 def test_train_writes_metrics_and_resumes_exactly(tmp_path):
-    opts = TrainOptions(epochs=2, batch_size=4, lr=1e-3)
+    opts = VerifierTrainOptions(epochs=2, batch_size=4, lr=1e-3)
     data = _data()
     rows = train(_model(), data, tmp_path / "a", opts, val_data=_data(seed=1), log=lambda s: None)
     assert [r["epoch"] for r in rows] == [0, 1]

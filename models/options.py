@@ -1,0 +1,165 @@
+"""Options of the model stages and of their training loops (torch-free, so `drivever --help` stays fast).
+
+Stage options (one per command; field names are the commands' argument names, so the CLI fills them by name):
+`TrainPlannerOptions` (train-planner), `PlanOptions` (plan), `CacheTokensOptions` (cache-tokens) and
+`TrainOptions` (train, DriveVer). Their training hyperparameters default to the loop options'
+(`PlannerTrainOptions`, `VerifierTrainOptions`), the one place those defaults are written.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drivever.parallel import Parallel
+from models.const import DEFAULT_LOSS_LAMBDA, REFINE_TARGETS
+from models.planners.config import TRAINABLE_KINDS, PlannerConfig
+from scenes.scene_filters import DEFAULT_SPEC
+
+
+def _check_loop(epochs: int, batch_size: int, lr: float, weight_decay: float) -> None:
+    if epochs < 1 or batch_size < 1:
+        raise ValueError(f"epochs and batch_size must be >= 1, got {epochs}, {batch_size}")
+    if not lr > 0 or weight_decay < 0:
+        raise ValueError(f"need lr > 0 and weight_decay >= 0, got {lr}, {weight_decay}")
+
+
+def _check_fraction(name: str, v: float) -> None:
+    if not 0.0 <= v < 1.0:
+        raise ValueError(f"{name} must be a fraction in [0, 1), got {v}")
+
+
+# ------------------------------------------------------------------------------------------------ training loops
+
+
+@dataclass(frozen=True)
+class VerifierTrainOptions:
+    """DriveVer's training loop: AdamW peak `lr`, cosine to 0 over all steps; epoch e is shuffled with seed + e."""
+
+    epochs: int = 30
+    batch_size: int = 32  # scenes per step (each with its K candidates)
+    lr: float = 1e-4
+    weight_decay: float = 0.01
+    lam: float = DEFAULT_LOSS_LAMBDA  # L = lam * L_dir + (1 - lam) * L_conf
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_loop(self.epochs, self.batch_size, self.lr, self.weight_decay)
+        if not 0.0 <= self.lam <= 1.0:
+            raise ValueError(f"need lam in [0, 1], got {self.lam}")
+
+
+@dataclass(frozen=True)
+class PlannerTrainOptions:
+    """A base planner's imitation loop: AdamW peak `lr`, cosine to 0; epoch e is shuffled with seed + e."""
+
+    epochs: int = 20
+    batch_size: int = 16  # global batch (scenes per step, summed over ranks)
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_loop(self.epochs, self.batch_size, self.lr, self.weight_decay)
+
+
+# ------------------------------------------------------------------------------------------------ stages
+
+
+@dataclass(frozen=True)
+class TrainPlannerOptions:
+    """`train_planner`: imitate the human on `split` of `data`; write the planner checkpoint `out`."""
+
+    data: Path  # data root with navsim_logs/, sensor_blobs/, metric_cache/
+    planner: str  # one of TRAINABLE_KINDS
+    out: Path  # P.pt
+    split: str = "navtrain"
+    config: str = "tiny"  # model size preset
+    run_dir: Path | None = None  # per-epoch checkpoint + metrics.csv (default OUT.run)
+    epochs: int = PlannerTrainOptions.epochs
+    batch_size: int = PlannerTrainOptions.batch_size
+    lr: float = PlannerTrainOptions.lr
+    weight_decay: float = PlannerTrainOptions.weight_decay
+    bev_weight: float = PlannerConfig.bev_weight  # mini-drivor only
+    val_fraction: float = 0.0  # logs held out for per-epoch ADE/FDE
+    frame_interval: int = 1
+    scene_filter: str = DEFAULT_SPEC
+    seed: int = PlannerTrainOptions.seed
+    resume: bool = False
+    stop_after: int | None = None  # run at most this many epochs now
+    device: str | None = None  # default: cuda when available
+    quiet: bool = False
+
+    def __post_init__(self) -> None:
+        if self.planner not in TRAINABLE_KINDS:
+            raise ValueError(f"planner {self.planner!r} is not one of {TRAINABLE_KINDS}")
+        _check_fraction("val_fraction", self.val_fraction)
+        self.loop()
+
+    def loop(self) -> PlannerTrainOptions:
+        return PlannerTrainOptions(epochs=self.epochs, batch_size=self.batch_size, lr=self.lr,
+                                   weight_decay=self.weight_decay, seed=self.seed)
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """`plan`: run a base planner (a checkpoint or a built-in) on every scene of a split; write PLANS.npz `out`."""
+
+    planner: str
+    data: Path
+    split: str
+    out: Path
+    batch_size: int = 16
+    frame_interval: int = 1
+    scene_filter: str = DEFAULT_SPEC
+    device: str = "cpu"
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class CacheTokensOptions:
+    """`cache_tokens`: encode every scene of the dataset `out` once with the frozen encoder of `encoder`."""
+
+    data: Path  # the data root the dataset was built from
+    split: str
+    encoder: Path  # a mini-drivor planner checkpoint or an encoder file
+    out: Path  # the verification dataset folder
+    device: str = "cpu"
+    quiet: bool = False
+    parallel: Parallel = field(default_factory=Parallel)
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """`train_verifier`: train DriveVer on the dataset `dataset` and its token cache; write the checkpoint `out`."""
+
+    dataset: Path
+    out: Path  # V.pt
+    config: str = "tiny"  # DriveVer preset
+    encoder: Path | None = None  # which token cache (default: the dataset's only one)
+    target: str = "direction"  # one of REFINE_TARGETS
+    epochs: int = VerifierTrainOptions.epochs
+    batch_size: int = VerifierTrainOptions.batch_size
+    lr: float = VerifierTrainOptions.lr
+    weight_decay: float = VerifierTrainOptions.weight_decay
+    lam: float = VerifierTrainOptions.lam
+    val_fraction: float = 0.1  # logs held out for per-epoch AUROC / accuracy / cosine
+    seed: int = VerifierTrainOptions.seed
+    run_dir: Path | None = None
+    resume: bool = False
+    stop_after: int | None = None
+    device: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.target not in REFINE_TARGETS:
+            raise ValueError(f"target {self.target!r} is not one of {REFINE_TARGETS}")
+        _check_fraction("val_fraction", self.val_fraction)
+        self.loop()
+
+    def loop(self) -> VerifierTrainOptions:
+        return VerifierTrainOptions(epochs=self.epochs, batch_size=self.batch_size, lr=self.lr,
+                                    weight_decay=self.weight_decay, lam=self.lam, seed=self.seed)
+
+
+def run_dir_of(out: Path, run_dir: Path | None) -> Path:
+    """The per-epoch folder of a training stage: `run_dir`, or OUT.run beside the checkpoint."""
+    return Path(run_dir) if run_dir else Path(str(out) + ".run")

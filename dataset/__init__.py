@@ -5,8 +5,8 @@ The names below are imported on first use, so the argument parsers stay quick to
 import importlib
 
 _EXPORTS = {
-    "build_dataset": "dataset.build", "export_candidates": "dataset.build", "finalize_dataset": "dataset.build",
-    "merge_datasets": "dataset.build", "DatasetConfig": "dataset.config", "PrimitiveLibrary": "dataset.library",
+    "build_dataset": "dataset.build", "export_candidates": "dataset.build", "finalize_dataset": "dataset.finalize",
+    "merge_datasets": "dataset.finalize", "DatasetConfig": "dataset.config", "PrimitiveLibrary": "dataset.library",
     "build_library": "dataset.library", "load_dataset": "dataset.reader", "read_manifest": "dataset.reader",
     "dataset_stats": "dataset.stats", "format_stats": "dataset.stats", "TokenCache": "dataset.token_cache",
     "build_token_cache": "dataset.token_cache",

@@ -127,12 +127,13 @@ def _config(o: DatasetOptions) -> DatasetConfig:
 def build_dataset(options: DatasetOptions) -> int:
     """Build, resume, merge or export candidates as `options` say; print the statistics once complete."""
     from dataset import build
+    from dataset.finalize import merge_datasets
     from dataset.stats import dataset_stats as stats_of, format_stats
 
     o = options
     progress = not o.quiet
     if o.merge:
-        build.merge_datasets(list(o.merge), o.out, progress=progress)
+        merge_datasets(list(o.merge), o.out, progress=progress)
         print(format_stats(stats_of(o.out)))
         return 0
     if o.data is None or o.split is None:

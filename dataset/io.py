@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -70,6 +71,13 @@ def write_json(path: str | os.PathLike, obj) -> Path:
     return _atomic(Path(path), lambda f: f.write(data))
 
 
+def copy_file(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy `src` to `dst` atomically (its folder made if needed), so an interrupted merge never leaves half a file."""
+    with open(src, "rb") as fin, atomic_open(dst, "wb") as fout:
+        shutil.copyfileobj(fin, fout)
+    return Path(dst)
+
+
 def read_json(path: str | os.PathLike) -> dict:
     path = Path(path)
     if not path.is_file():
@@ -78,8 +86,6 @@ def read_json(path: str | os.PathLike) -> dict:
         return json.loads(path.read_text())
     except (ValueError, OSError) as e:
         raise ValueError(f"corrupt JSON file {path}: {e}") from e
-
-
 
 
 def token_seed(seed: int, token: str, stream: str) -> np.random.Generator:

@@ -22,8 +22,8 @@ import numpy as np
 
 from dataset.config import LIBRARY_FORMAT, DatasetConfig
 from dataset.io import read_npz, str_array, write_npz
+from runtime.contract import N_COMMANDS, N_POSES, POSE_DIM
 
-NUM_COMMANDS = 4
 STATE_NAMES = ("speed", "acceleration")  # [m/s] |(vx, vy)|, [m/s^2] longitudinal ax (signed: braking < 0)
 
 
@@ -79,7 +79,7 @@ class PrimitiveLibrary:
 
     def assign(self, command: int, speed: float, accel: float) -> int:
         """The state cluster of (command, speed, accel): nearest centre of that command (any command if none)."""
-        if int(command) not in range(NUM_COMMANDS):
+        if int(command) not in range(N_COMMANDS):
             raise ValueError(f"command {command!r} is not an int in 0..3")
         z = self.standardise([speed, accel])
         d = np.linalg.norm(self.centres - z, axis=1)
@@ -217,10 +217,10 @@ def build_library(tokens, log_names, commands, states, trajectories, config: Dat
         raise ValueError("cannot build a primitive library from zero scenes")
     if len(set(tokens.tolist())) != S:
         raise ValueError("library scene tokens are not unique")
-    if commands.shape != (S,) or states.shape != (S, 2) or traj.shape != (S, 8, 3) or len(log_names) != S:
+    if commands.shape != (S,) or states.shape != (S, 2) or traj.shape != (S, N_POSES, POSE_DIM) or len(log_names) != S:
         raise ValueError(f"library inputs disagree: {S} tokens, commands {commands.shape}, states {states.shape}, "
                          f"trajectories {traj.shape}, {len(log_names)} log names")
-    bad = sorted(set(commands.tolist()) - set(range(NUM_COMMANDS)))
+    bad = sorted(set(commands.tolist()) - set(range(N_COMMANDS)))
     if bad:
         raise ValueError(f"commands {bad} are not in 0..3")
     if not (np.all(np.isfinite(states)) and np.all(np.isfinite(traj))):
@@ -232,7 +232,7 @@ def build_library(tokens, log_names, commands, states, trajectories, config: Dat
     keep: list[np.ndarray] = []
     entry_cluster: list[np.ndarray] = []
     centres, cluster_command, cluster_scenes = [], [], []
-    for c in range(NUM_COMMANDS):
+    for c in range(N_COMMANDS):
         rows = np.flatnonzero(commands == c)
         if len(rows) == 0:
             continue

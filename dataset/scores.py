@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dataset.io import read_npz
+from runtime.contract import N_POSES, POSE_DIM
 from runtime.manifest import sha256_file
 
 HUMAN_NAME = "human"
@@ -39,7 +40,7 @@ def read_candidate_file(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, 
     if missing:
         raise ValueError(f"{path} lacks arrays {missing}; expected a file written by `drivever dataset --export-candidates`")
     t, tr, nm = a["tokens"], a["trajectories"], a["names"]
-    if tr.ndim != 4 or tr.shape[2:] != (8, 3) or tr.shape[:2] != nm.shape or len(t) != len(tr):
+    if tr.ndim != 4 or tr.shape[2:] != (N_POSES, POSE_DIM) or tr.shape[:2] != nm.shape or len(t) != len(tr):
         raise ValueError(f"{path}: trajectories {tr.shape}, names {nm.shape}, tokens {t.shape} disagree")
     return {str(tok): (tr[i], nm[i]) for i, tok in enumerate(t)}
 

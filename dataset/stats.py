@@ -7,9 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dataset.build import COMMAND_NAMES, STAGES, summarise_arrays
+from dataset.finalize import summarise_arrays
 from dataset.reader import load_dataset, read_manifest
 from dataset.sampling import SIDE_HUMAN
+from dataset.shard_rows import STAGES
+from scenes.dataclasses import COMMAND_NAMES
 
 HIST_EDGES = np.linspace(0.0, 1.0, 11)  # PDMS bins of 0.1; the last bin includes 1.0
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from models.const import DEFAULT_ALPHA, DEFAULT_THRESHOLD
+from models.const import DEFAULT_ALPHA, DEFAULT_THRESHOLD, wrap_heading_tensor
 from models.verifier import DriveVer
 
 
@@ -52,6 +52,6 @@ def refine(model: DriveVer, scene_tokens: torch.Tensor, trajectory: torch.Tensor
         if model.cfg.refine_target == "direction":
             step = options.alpha * step
         moved = trajectory[gate] + step
-        moved[..., 2] = torch.remainder(moved[..., 2] + math.pi, 2 * math.pi) - math.pi
+        moved[..., 2] = wrap_heading_tensor(moved[..., 2])
         out[gate] = moved
     return Refined(trajectory=out, confidence=p, refined=gate)

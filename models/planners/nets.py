@@ -5,12 +5,10 @@ only)} to trajectories (B, 8, 3) in the current rear-axle frame (x forward [m], 
 """
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import nn
 
-from models.const import N_CAMERAS, N_COMMANDS, N_POSES, POSE_DIM, STATUS_DIM
+from models.const import N_CAMERAS, N_COMMANDS, N_POSES, POSE_DIM, STATUS_DIM, wrap_heading_tensor
 from models.decoder import Decoder
 from models.encoder import SceneEncoder
 from models.planners.config import BEV_CHANNELS, PlannerConfig, bev_grid
@@ -124,5 +122,5 @@ def imitation_loss(pred: torch.Tensor, target: torch.Tensor, traj_scale: torch.T
 
     Headings are compared wrapped to [-pi, pi)."""
     diff = pred - target
-    diff = torch.cat([diff[..., :2], torch.remainder(diff[..., 2:] + math.pi, 2 * math.pi) - math.pi], dim=-1)
+    diff = torch.cat([diff[..., :2], wrap_heading_tensor(diff[..., 2:])], dim=-1)
     return (diff.abs() / traj_scale).mean()

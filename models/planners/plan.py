@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from models.const import N_POSES, POSE_DIM
 from models.planners.checkpoint import is_builtin, load_planner
 from models.planners.data import preprocessing, scene_loader
 from models.planners.nets import constant_velocity
@@ -30,7 +31,7 @@ def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: 
     images_needed = model is not None and model.uses_images
     pre = preprocessing(model.pc.model) if images_needed else None
     cams = tuple(model.pc.model.camera_order) if images_needed else ()
-    out = np.zeros((len(tokens), 1, 8, 3), np.float32)
+    out = np.zeros((len(tokens), 1, N_POSES, POSE_DIM), np.float32)
     bar = tqdm(total=len(tokens), desc=f"plan {split}", unit="scene", disable=not progress)
     for start in range(0, len(tokens), batch_size):
         chunk = tokens[start:start + batch_size]
@@ -61,6 +62,6 @@ def write_plans(path: str | os.PathLike, tokens, trajectories: np.ndarray) -> Pa
     from dataset.io import str_array, write_npz
 
     traj = np.asarray(trajectories, dtype=np.float32)
-    if traj.ndim != 4 or traj.shape[2:] != (8, 3) or len(traj) != len(tokens):
+    if traj.ndim != 4 or traj.shape[2:] != (N_POSES, POSE_DIM) or len(traj) != len(tokens):
         raise ValueError(f"trajectories must be (S, N, 8, 3) for {len(tokens)} tokens, got {traj.shape}")
     return write_npz(path, {"tokens": str_array(tokens), "trajectories": traj})

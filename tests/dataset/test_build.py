@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from dataset.build import build_dataset, finalize_dataset, merge_datasets, parse_shard
+from dataset.build import build_dataset, parse_shard
+from dataset.finalize import finalize_dataset, merge_datasets
 from dataset.config import DatasetConfig
 from dataset.io import read_npz
 from dataset.library import PrimitiveLibrary

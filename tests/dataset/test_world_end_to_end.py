@@ -44,6 +44,7 @@ def test_world_build_labels_and_token_cache(world, tmp_path):
     def encoder(images):
         return np.tile(np.array([images[c].mean() for c in images])[:, None, None], (1, 16, 256)).reshape(64, 256)
 
-    build_token_cache(tmp_path / "ds", world, "navtrain", encoder, "mean-colour", progress=False)
+    build_token_cache(tmp_path / "ds", world, "navtrain", encoder, "mean-colour", token_shape=(64, 256),
+                      progress=False)
     tc = TokenCache(tmp_path / "ds", "mean-colour")
     assert len(tc) == S and tc[str(d["tokens"][0])].dtype == np.float16

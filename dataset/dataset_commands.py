@@ -16,7 +16,7 @@ from drivever.parallel import Parallel, add_parallel_arguments
 from drivever.stage import Command
 from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
 
-_D = DatasetConfig()
+_D = DatasetConfig()  # the sampling defaults
 
 
 @dataclass(frozen=True)
@@ -61,31 +61,32 @@ class DatasetStatsOptions:
 
 def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of `drivever dataset`."""
+    d = DatasetOptions
     p.add_argument("--data", type=Path, help="data root with navsim_logs/, sensor_blobs/ and metric_cache/")
     p.add_argument("--split", help="split to build from, e.g. navtrain")
     p.add_argument("--out", required=True, type=Path, help="dataset folder (shards, manifest); resumed if it exists")
-    p.add_argument("--n-candidates", type=positive_int, default=DatasetOptions.n_candidates,
-                   help=f"N_c: candidates retrieved and scored per scene (default {DatasetOptions.n_candidates})")
-    p.add_argument("--n-half", type=positive_int, default=DatasetOptions.n_half,
-                   help=f"N_half: sampled per side; N_d = 2 N_half + 1 rows per scene (default {DatasetOptions.n_half})")
-    p.add_argument("--state-clusters", type=positive_int, default=DatasetOptions.state_clusters,
-                   help=f"k-means clusters of (speed, acceleration) per command (default {DatasetOptions.state_clusters})")
-    p.add_argument("--primitives-per-cluster", type=int, default=DatasetOptions.primitives_per_cluster,
+    p.add_argument("--n-candidates", type=positive_int, default=d.n_candidates,
+                   help=f"N_c: candidates retrieved and scored per scene (default {d.n_candidates})")
+    p.add_argument("--n-half", type=positive_int, default=d.n_half,
+                   help=f"N_half: sampled per side; N_d = 2 N_half + 1 rows per scene (default {d.n_half})")
+    p.add_argument("--state-clusters", type=positive_int, default=d.state_clusters,
+                   help=f"k-means clusters of (speed, acceleration) per command (default {d.state_clusters})")
+    p.add_argument("--primitives-per-cluster", type=int, default=d.primitives_per_cluster,
                    help="reduce each state cluster to this many trajectory medoids (default 0: keep all)")
-    p.add_argument("--frame-interval", type=int, default=DatasetOptions.frame_interval,
-                   help=f"a scene starts every this many frames (default {DatasetOptions.frame_interval}, as NAVSIM navtrain; "
+    p.add_argument("--frame-interval", type=int, default=d.frame_interval,
+                   help=f"a scene starts every this many frames (default {d.frame_interval}, as NAVSIM navtrain; "
                         f"0 = non-overlapping windows)")
     p.add_argument("--include-same-log", dest="exclude_same_log", action="store_false",
                    help="also retrieve primitives from the scene's own log (by default they are excluded: with "
                         "overlapping scenes they are near-copies of the scene's human trajectory)")
-    p.add_argument("--scene-filter", default=DatasetOptions.scene_filter, help=SPEC_HELP)
-    p.add_argument("--seed", type=int, default=DatasetOptions.seed,
-                   help=f"random seed (default {DatasetOptions.seed})")
-    p.add_argument("--metric", default=DatasetOptions.metric, choices=("pdms-v1.1", "epdms-v2"),
-                   help=f"scorer metric (default {DatasetOptions.metric})")
-    p.add_argument("--library", type=Path, default=DatasetOptions.library,
+    p.add_argument("--scene-filter", default=d.scene_filter, help=SPEC_HELP)
+    p.add_argument("--seed", type=int, default=d.seed,
+                   help=f"random seed (default {d.seed})")
+    p.add_argument("--metric", default=d.metric, choices=("pdms-v1.1", "epdms-v2"),
+                   help=f"scorer metric (default {d.metric})")
+    p.add_argument("--library", type=Path, default=d.library,
                    help="use this primitive library (e.g. the train split's) instead of building one from --split")
-    p.add_argument("--shard", default=DatasetOptions.shard,
+    p.add_argument("--shard", default=d.shard,
                    help="build part i of n (0-based, logs with index %% n == i); the last part writes the manifest")
     p.add_argument("--scores-csv", type=Path, default=None,
                    help="per-(token, candidate) CSV from `drivever score` of an --export-candidates file")

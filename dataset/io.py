@@ -52,6 +52,16 @@ def write_npz(path: str | os.PathLike, arrays: dict, meta: dict | None = None) -
     return _atomic(Path(path), write)
 
 
+def read_npz_if_valid(path: str | os.PathLike) -> tuple[dict, dict] | None:
+    """(arrays, meta) of a readable `write_npz` file; None when it is missing or corrupt (to be rebuilt)."""
+    if not Path(path).is_file():
+        return None
+    try:
+        return read_npz(path)
+    except ValueError:
+        return None
+
+
 def read_npz(path: str | os.PathLike) -> tuple[dict, dict]:
     """(arrays, meta) of a file written by `write_npz`; a missing or corrupt file raises naming it."""
     path = Path(path)

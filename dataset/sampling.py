@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scenes.dataclasses import wrap_angle
+from runtime.contract import wrap_heading
 
 SIDE_HUMAN, SIDE_HIGH, SIDE_LOW = 0, 1, 2
 FILL_NONE, FILL_HIGH_SHORT, FILL_LOW_SHORT = 0, 1, 2  # which side had fewer than n_half (and was filled)
@@ -72,7 +72,7 @@ def direction_labels(human: np.ndarray, candidates: np.ndarray, eps: float = 1e-
     human = np.asarray(human, dtype=np.float64)
     cand = np.asarray(candidates, dtype=np.float64)
     residual = human - cand  # (..., 8, 3)
-    residual[..., 2] = wrap_angle(residual[..., 2])
+    residual[..., 2] = wrap_heading(residual[..., 2])
     norm = np.linalg.norm(residual.reshape(*residual.shape[:-2], -1), axis=-1)  # (...,)
     mask = norm >= eps
     safe = np.where(mask, norm, 1.0)[..., None, None]

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from dataset.config import DATASET_FORMAT, DatasetConfig
-from dataset.io import read_npz, str_array, token_seed, write_json, write_npz
+from dataset.io import read_npz_if_valid, str_array, token_seed, write_json, write_npz
 from dataset.library import PrimitiveLibrary
 from dataset.sampling import SIDE_HUMAN, BalancedSample, TooFewCandidates, balanced_sample, direction_labels
 from dataset.scene_pool import read_log_scenes, retrieve_scene
@@ -77,7 +77,8 @@ class SceneRows:
     fill: int
 
 
-def scene_rows(s: int, token: str, human: np.ndarray, c: Candidates, pick: BalancedSample, cfg: DatasetConfig) -> SceneRows:
+def scene_rows(s: int, token: str, human: np.ndarray, c: Candidates, pick: BalancedSample,
+               cfg: DatasetConfig) -> SceneRows:
     """The rows of scene `s`: the human, then the sampled candidates, with their direction labels."""
     rows = np.concatenate([[0], pick.indices + 1])  # into [human, candidates...]
     traj = np.concatenate([human[None], c.trajectories[pick.indices]]).astype(np.float32)  # (R, 8, 3)
@@ -198,7 +199,8 @@ def build_shard(job: ShardJob) -> dict:
     timings["read_log"] += time.perf_counter() - t
     lib = PrimitiveLibrary.load(job.library_path) if job.csv_scores is None else None
     if lib is not None and lib.version != job.library_version:
-        raise ValueError(f"library {job.library_path} changed during the build ({lib.version} != {job.library_version})")
+        raise ValueError(f"library {job.library_path} changed during the build "
+                         f"({lib.version} != {job.library_version})")
     shard = ShardRows()
     for s, token in enumerate(scenes["tokens"].tolist()):
         human = scenes["human"][s]
@@ -231,10 +233,5 @@ def build_shard(job: ShardJob) -> dict:
 
 def shard_is_done(path: Path, fp: str) -> bool:
     """A shard exists, is readable and was built with this fingerprint."""
-    if not path.is_file():
-        return False
-    try:
-        _, meta = read_npz(path)
-    except ValueError:
-        return False
-    return meta.get("fingerprint") == fp
+    found = read_npz_if_valid(path)
+    return found is not None and found[1].get("fingerprint") == fp

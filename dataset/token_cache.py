@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from dataset.config import TOKEN_CACHE_FORMAT, DatasetConfig
-from dataset.io import read_json, read_npz, str_array, write_json, write_npz
+from dataset.io import read_json, read_npz, read_npz_if_valid, str_array, write_json, write_npz
 from dataset.reader import read_manifest
 from drivever.parallel import Parallel, map_logs
 from runtime.contract import CAMERA_ORDER
@@ -50,13 +50,9 @@ def _dataset_tokens(dataset_dir: Path) -> tuple[dict[str, list[str]], DatasetCon
 
 
 def _complete(path: Path, checksum: str, tokens: list[str]) -> bool:
-    if not path.is_file():
-        return False
-    try:
-        a, meta = read_npz(path)
-    except ValueError:
-        return False
-    return meta.get("encoder_checksum") == checksum and [str(t) for t in a["tokens"]] == tokens
+    found = read_npz_if_valid(path)
+    return (found is not None and found[1].get("encoder_checksum") == checksum
+            and [str(t) for t in found[0]["tokens"]] == tokens)
 
 
 def encode_scene(encoder: Callable, images: dict, token: str, shape: tuple[int, int]) -> np.ndarray:
@@ -114,7 +110,8 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
         raise ValueError(f"token_shape must be (tokens, width) >= 1, got {token_shape}")
     dataset_dir = Path(dataset_dir)
     if not callable(encoder):
-        raise ValueError(f"encoder must be callable (dict camera -> image) -> {token_shape}, got {type(encoder).__name__}")
+        raise ValueError(f"encoder must be callable (dict camera -> image) -> {token_shape}, "
+                         f"got {type(encoder).__name__}")
     cameras = tuple(cameras)
     d = cache_dir(dataset_dir, encoder_checksum)
     index_path = d / "index.json"

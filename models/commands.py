@@ -46,12 +46,10 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
                    help=f"model size preset (default {d.config})")
     p.add_argument("--out", required=True, type=Path, help="the planner checkpoint to write (P.pt)")
     p.add_argument("--run-dir", type=Path, default=None, help="per-epoch checkpoint + metrics.csv (default OUT.run)")
-    p.add_argument("--epochs", type=positive_int, default=d.epochs,
-                   help=f"default {d.epochs}")
+    p.add_argument("--epochs", type=positive_int, default=d.epochs, help=f"default {d.epochs}")
     p.add_argument("--batch-size", type=positive_int, default=d.batch_size,
                    help=f"global batch, scenes (default {d.batch_size})")
-    p.add_argument("--lr", type=float, default=d.lr,
-                   help=f"AdamW peak learning rate, cosine to 0 (default {d.lr})")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"AdamW peak learning rate, cosine to 0 (default {d.lr})")
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--bev-weight", type=float, default=d.bev_weight,
                    help=f"mini-drivor: weight of the auxiliary BEV loss (0 disables it; default {d.bev_weight})")

@@ -7,7 +7,7 @@ Stage options (one per command; field names are the commands' argument names, so
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from drivever.parallel import Parallel
@@ -26,6 +26,11 @@ def _check_loop(epochs: int, batch_size: int, lr: float, weight_decay: float) ->
 def _check_fraction(name: str, v: float) -> None:
     if not 0.0 <= v < 1.0:
         raise ValueError(f"{name} must be a fraction in [0, 1), got {v}")
+
+
+def _loop_options(cls: type, options):
+    """The loop options `cls` made of the same-named fields of a stage's `options` (validated by `cls`)."""
+    return cls(**{f.name: getattr(options, f.name) for f in fields(cls)})
 
 
 # ------------------------------------------------------------------------------------------------ training loops
@@ -96,8 +101,7 @@ class TrainPlannerOptions:
         self.loop()
 
     def loop(self) -> PlannerTrainOptions:
-        return PlannerTrainOptions(epochs=self.epochs, batch_size=self.batch_size, lr=self.lr,
-                                   weight_decay=self.weight_decay, seed=self.seed)
+        return _loop_options(PlannerTrainOptions, self)
 
 
 @dataclass(frozen=True)
@@ -156,8 +160,7 @@ class TrainOptions:
         self.loop()
 
     def loop(self) -> VerifierTrainOptions:
-        return VerifierTrainOptions(epochs=self.epochs, batch_size=self.batch_size, lr=self.lr,
-                                    weight_decay=self.weight_decay, lam=self.lam, seed=self.seed)
+        return _loop_options(VerifierTrainOptions, self)
 
 
 def run_dir_of(out: Path, run_dir: Path | None) -> Path:

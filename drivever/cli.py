@@ -31,13 +31,10 @@ def commands() -> list:
 
 
 def _module_commands(module) -> tuple:
-    # TRANSITION (removed when models/, dataset/, calibration/ define Command tuples): old (add, main, help) forms
+    # TRANSITION (removed when calibration/ defines Command tuples): old (add, main, help) forms
     from drivever.stage import Command
 
     legacy = getattr(module, "COMMANDS", None)
-    if legacy is None and module.__name__ == "dataset.dataset_commands":
-        legacy = {"dataset": (module.add_dataset_arguments, module.main_dataset, "build the condition-driven dataset"),
-                  "dataset-stats": (module.add_stats_arguments, module.main_dataset_stats, "dataset statistics")}
     if legacy is None and module.__name__ == "calibration.commands":
         legacy = {"calibrate": (module.add_calibrate_arguments, module.main_calibrate, "static INT8 calibration"),
                   "profile": (module.add_profile_arguments, module.main_profile, "per-stage latency report")}

@@ -24,6 +24,11 @@ def calibration_available() -> bool:
     return True
 
 
+def _call(stage: Callable, options) -> None:
+    """Run a stage for its files (its return value is not a stage record's info)."""
+    stage(options)
+
+
 class _Pipeline:
     """The stages of one run, in order; each method runs (or skips) one stage and returns its record/outputs."""
 
@@ -86,14 +91,15 @@ class _Pipeline:
                               parallel=self.parallel, quiet=self.quiet)
         params = {k: self.sc[k] for k in ("n_candidates", "n_half", "state_clusters", "seed")}
         return self.run.stage("dataset", {**params, "scene_filter": self.filter},
-                              [self.data_in], [self.ds_out], lambda: build_dataset(opts) and None,
+                              [self.data_in], [self.ds_out], lambda: _call(build_dataset, opts),
                               ["drivever", "dataset", "--data", str(self.P.data), "--split", TRAIN_SPLIT, "--out",
                                str(self.P.dataset), "--n-candidates", str(s.n_candidates), "--n-half", str(s.n_half),
                                "--state-clusters", str(s.state_clusters), "--seed", str(s.seed),
                                "--scene-filter", self.filter])
 
     def planners(self) -> None:
-        from models.commands import TrainPlannerOptions, train_planner
+        from models.options import TrainPlannerOptions
+        from models.stages import train_planner
 
         epochs = dict(self.scale.planner_epochs)
         for name in TRAINED_PLANNERS:
@@ -102,25 +108,27 @@ class _Pipeline:
                                        seed=self.scale.seed, scene_filter=self.filter, device="cpu", quiet=self.quiet)
             self.run.stage(f"planner-{name}", {"epochs": epochs[name], "seed": self.scale.seed,
                                                "scene_filter": self.filter}, [self.data_in],
-                           [Output(self.P.planner(name))], lambda opts=opts: train_planner(opts) and None,
+                           [Output(self.P.planner(name))], lambda opts=opts: _call(train_planner, opts),
                            ["drivever", "train-planner", "--data", str(self.P.data), "--split", TRAIN_SPLIT,
                             "--planner", name, "--out", str(opts.out), "--run-dir", str(opts.run_dir), "--epochs",
                             str(opts.epochs), "--seed", str(opts.seed), "--scene-filter", self.filter,
                             "--device", "cpu"])
 
     def tokens(self) -> None:
-        from models.commands import CacheTokensOptions, cache_tokens
+        from models.options import CacheTokensOptions
+        from models.stages import cache_tokens
 
         encoder = self.P.planner("mini-drivor")  # mini-drivor's frozen encoder is DriveVer's
         opts = CacheTokensOptions(data=self.P.data, split=TRAIN_SPLIT, encoder=encoder, out=self.P.dataset,
                                   device="cpu", quiet=self.quiet)
-        self.run.stage("tokens", {}, [self.ds_out, Output(encoder)], [self.tok_out], lambda: cache_tokens(opts) and None,
+        self.run.stage("tokens", {}, [self.ds_out, Output(encoder)], [self.tok_out], lambda: _call(cache_tokens, opts),
                        ["drivever", "cache-tokens", "--data", str(self.P.data), "--split", TRAIN_SPLIT, "--encoder",
                         str(encoder), "--out", str(self.P.dataset), "--device", "cpu"])
 
     def verifiers(self) -> None:
         """DriveVer: direction (cosine, the paper's) and residual (L1, the ablation)."""
-        from models.commands import TrainOptions, train_verifier
+        from models.options import TrainOptions
+        from models.stages import train_verifier
 
         s, encoder = self.scale, self.P.planner("mini-drivor")
         for target in ("direction", "residual"):
@@ -130,7 +138,7 @@ class _Pipeline:
             self.run.stage(f"train-{target}", {"epochs": s.verifier_epochs, "batch": s.verifier_batch, "seed": s.seed,
                                                "target": target},
                            [self.ds_out, self.tok_out, Output(encoder)], [Output(opts.out)],
-                           lambda opts=opts: train_verifier(opts) and None,
+                           lambda opts=opts: _call(train_verifier, opts),
                            ["drivever", "train", "--dataset", str(self.P.dataset), "--out", str(opts.out),
                             "--encoder", str(encoder), "--target", target, "--epochs", str(opts.epochs),
                             "--batch-size", str(opts.batch_size), "--seed", str(opts.seed), "--run-dir",
@@ -142,7 +150,7 @@ class _Pipeline:
         for target in ("direction", "residual"):
             opts = ExportOptions(checkpoint=self.P.verifier(target), out=self.P.onnx / target, quiet=True)
             self.run.stage(f"export-{target}", {}, [Output(opts.checkpoint)], [Output(opts.out)],
-                           lambda opts=opts: export_onnx(opts) and None,
+                           lambda opts=opts: _call(export_onnx, opts),
                            ["python", "export/to_onnx.py", "--checkpoint", str(opts.checkpoint), "--out",
                             str(opts.out)])
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import zipfile
 from contextlib import contextmanager
@@ -79,6 +80,16 @@ def write_npz(path: str | os.PathLike, arrays: dict, meta: dict | None = None) -
     return Path(path)
 
 
+def read_npz_if_valid(path: str | os.PathLike) -> tuple[dict, dict] | None:
+    """(arrays, meta) of a readable `write_npz` file; None when it is missing or corrupt (to be rebuilt)."""
+    if not Path(path).is_file():
+        return None
+    try:
+        return read_npz(path)
+    except ValueError:
+        return None
+
+
 def read_npz(path: str | os.PathLike) -> tuple[dict, dict]:
     """(arrays, meta) of a file written by `write_npz`; a missing or corrupt file raises naming it."""
     path = Path(path)
@@ -96,6 +107,13 @@ def read_npz(path: str | os.PathLike) -> tuple[dict, dict]:
 def write_json(path: str | os.PathLike, obj) -> Path:
     data = (json.dumps(obj, indent=2, sort_keys=True, allow_nan=True) + "\n").encode()
     return atomic_write_bytes(path, data)
+
+
+def copy_file(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy `src` to `dst` atomically (its folder made if needed), so an interrupted copy never leaves half a file."""
+    with open(src, "rb") as fin, atomic_open(dst, "wb") as fout:
+        shutil.copyfileobj(fin, fout)
+    return Path(dst)
 
 
 def read_json(path: str | os.PathLike) -> dict:

@@ -17,11 +17,10 @@ import numpy as np
 
 from drivever.parallel import Parallel, map_logs
 from evaluation.scaling import best_of_n, candidate_variants, iterative_refine
-from runtime.contract import CAMERA_ORDER, wrap_heading
+from runtime.contract import BLANK_RGB, CAMERA_ORDER, wrap_heading
 from scoring.config import V2_SUBSCORES
 from scenes.loader import scene_inputs
 
-BLANK_RGB = (124, 116, 104)  # ImageNet mean colour: a blank camera is all zeros after normalisation
 PDMS_SUBSCORES = ("NC", "DAC", "TTC", "C", "EP")  # the v1.1 table's columns (DDC has no weight in v1.1's PDMS)
 EPDMS_SUBSCORES = V2_SUBSCORES
 METRICS = {"pdms": ("pdms-v1.1", PDMS_SUBSCORES), "epdms": ("epdms-v2", EPDMS_SUBSCORES)}

@@ -11,8 +11,8 @@ import time
 from typing import Callable
 
 from drivever.parallel import Parallel
-from evaluation.run_layout import (PLANNERS, SCALES, TEST_SPLIT, TRAIN_SPLIT, TRAINED_PLANNERS, BenchmarkOptions,
-                                   Paths)
+from evaluation.run_layout import (BLIND_PLANNERS, PLANNERS, SCALES, TEST_SPLIT, TRAIN_SPLIT, TRAINED_PLANNERS,
+                                   BenchmarkOptions, Paths)
 from evaluation.stage_cache import Output, Run, StageRecord
 
 
@@ -196,7 +196,8 @@ class _Pipeline:
         self.run.stage("plan", {"planners": list(PLANNERS), "scene_filter": self.filter},
                        [self.data_in] + [Output(P.planner(n)) for n in TRAINED_PLANNERS], [Output(P.plans)],
                        lambda: plan_all(P.data, TEST_SPLIT, {n: P.planner(n) for n in TRAINED_PLANNERS}, P.plans,
-                                        progress=self.options.progress, scene_filter=self.filter),
+                                        progress=self.options.progress, scene_filter=self.filter,
+                                        blind=BLIND_PLANNERS),
                        ["drivever", "plan", "--planner", "P.pt|constant-velocity", "--data", str(P.data), "--split",
                         TEST_SPLIT, "--scene-filter", self.filter, "--out", "PLANS.npz"])
 

@@ -15,8 +15,10 @@ from scenes.plans import read_plans, write_plans
 
 
 def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool = False,
-             scene_filter: str = "all") -> dict:
-    """Write out_dir/<planner>.npz for every planner on the split's (filtered) scenes; {planner: {"scenes", "seconds"}}."""
+             scene_filter: str = "all", blind: dict | None = None) -> dict:
+    """Write out_dir/<planner>.npz for every planner on the split's (filtered) scenes; {planner: {"scenes", "seconds"}}.
+
+    blind: {name: planner in `checkpoints`}: that planner again, fed blank cameras, written as `name`."""
     from models.planners import plan_split
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
@@ -31,10 +33,12 @@ def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool =
     kept = resolve_scene_filter(data_root, split, scene_filter).tokens
     loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1, tokens=kept))
     tokens = list(loader.tokens)
-    for name in ("constant-velocity", *checkpoints):
+    runs = [(n, n, False) for n in ("constant-velocity", *checkpoints)] + [(n, p, True) for n, p in (blind or {}).items()]
+    for name, planner, blank in runs:
         t0 = time.perf_counter()
-        src = name if name == "constant-velocity" else checkpoints[name]
-        toks, traj = plan_split(src, data_root, split, frame_interval=1, progress=progress, scene_tokens=kept)
+        src = planner if planner == "constant-velocity" else checkpoints[planner]
+        toks, traj = plan_split(src, data_root, split, frame_interval=1, progress=progress, scene_tokens=kept,
+                                blank_cameras=blank)
         if list(map(str, toks)) != tokens:
             raise ValueError(f"{name}: planned tokens differ from the split's scenes")
         write_plans(out_dir / f"{name}.npz", toks, traj)

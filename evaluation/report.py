@@ -160,6 +160,9 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
          "bootstrap interval over scenes; `refined` = share of scenes where the gate opened."),
         ("Table 2: EPDMS (NAVSIM v2) on navtest", t2),
         ("Findings (computed)", _findings(evals)),
+        ("Planners compared: does the planner see?", tables.planner_table(evals) + "\n\nEach planner's own plans "
+         "(no verifier) on the same scenes; `mini-drivor, blank cameras` is the same checkpoint fed mean-grey "
+         "cameras with the same ego status and command. Δ in points, 95% paired bootstrap interval."),
         ("Ablation: the confidence gate", gate + "\n\n`no gate` refines every trajectory (threshold 0)."),
         ("Ablation: direction (cosine) vs. residual (L1) target", target + "\n\nThe residual model is a second "
          "DriveVer trained with `--target residual` on the same dataset and token cache; it is gated the same way."),

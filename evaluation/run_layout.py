@@ -11,8 +11,9 @@ from pathlib import Path
 from drivever.parallel import Parallel
 from evaluation.evaluate import EvalOptions
 
-PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human")
 TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
+BLIND_PLANNERS = {"mini-drivor-blank": "mini-drivor"}  # the camera planner fed blank cameras: does it see?
+PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human", *BLIND_PLANNERS)
 TRAIN_SPLIT, TEST_SPLIT = "navtrain", "navtest"
 SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challenging scenes (scoring/scene_filter.py)
 BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages

@@ -17,7 +17,8 @@ METRIC_LABEL = {"pdms": "PDMS", "epdms": "EPDMS"}
 SUBSCORES = {"pdms": PDMS_SUBSCORES, "epdms": EPDMS_SUBSCORES}
 ROW_LABEL = {"original": "original", "drivever-fp32": "+ DriveVer (FP32)", "drivever-int8": "+ DriveVer (INT8)"}
 PLANNER_LABEL = {"constant-velocity": "constant velocity", "ego-mlp": "ego-mlp", "mini-drivor": "mini-drivor",
-                 "pdm-closed": "PDM-Closed (privileged)", "human": "human"}
+                 "pdm-closed": "PDM-Closed (privileged)", "human": "human",
+                 "mini-drivor-blank": "mini-drivor, blank cameras"}
 
 
 def pct(x: float, digits: int = 2) -> str:
@@ -138,18 +139,43 @@ def sweep_intervals(evals: list[PlannerEval], prefix: str, values) -> dict[str, 
 
 
 def image_table(evals: list[PlannerEval]) -> str:
-    """Ablation: the same verifier fed blank (mean-grey) cameras."""
-    header = ["planner", "with images: ΔPDMS", "blank cameras: ΔPDMS", "refined (images / blank)",
-              "same gate decision", "mean abs(p_images - p_blank)"]
+    """Ablation: the same verifier fed blank (mean-grey) cameras; `images - blank` is the paired difference of the
+    two refined PDMS (does the verifier use vision: does its interval exclude 0?)."""
+    header = ["planner", "with images: ΔPDMS", "blank cameras: ΔPDMS", "images - blank: ΔPDMS",
+              "refined (images / blank)", "same gate decision", "mean abs(p_images - p_blank)"]
     rows = []
     for pe in evals:
         gi, gb = pe.ev["gated_fp32"][pe.valid], pe.ev["gated_blank"][pe.valid]
         dp = np.abs(pe.ev["p_fp32"][pe.valid] - pe.ev["p_blank"][pe.valid])
         rows.append([PLANNER_LABEL.get(pe.name, pe.name), pe.delta("pdms", "drivever-fp32").format(),
-                     pe.delta("pdms", "no-images").format(),
+                     pe.delta("pdms", "no-images").format(), pe.delta("pdms", "drivever-fp32", "no-images").format(),
                      f"{100 * gi.mean():.1f}% / {100 * gb.mean():.1f}%" if len(gi) else "n/a",
                      f"{100 * np.mean(gi == gb):.1f}%" if len(gi) else "n/a", f"{nan_mean(dp):.3f}"])
     return _md(header, rows)
+
+
+PLANNER_PAIRS = (("mini-drivor", "ego-mlp"), ("mini-drivor", "mini-drivor-blank"), ("ego-mlp", "constant-velocity"))
+
+
+def planner_table(evals: list[PlannerEval], pairs=PLANNER_PAIRS) -> str:
+    """Planners against each other on the same scenes (their own plans, no verifier): PDMS and the paired
+    difference with its bootstrap interval. mini-drivor against itself with blank cameras: does the planner see?"""
+    by = {pe.name: pe for pe in evals}
+    header = ["planner A", "planner B", "PDMS A", "PDMS B", "A - B: ΔPDMS", "scenes"]
+    rows = []
+    for a, b in pairs:
+        if a not in by or b not in by:
+            continue
+        pa, pb = by[a], by[b]
+        if list(pa.ev["tokens"]) != list(pb.ev["tokens"]):
+            raise ValueError(f"planners {a} and {b} were evaluated on different scenes")
+        ok = pa.valid & pb.valid
+        sa = pa.ev["scores"]["pdms/score"][ok, pa.col["original"]]
+        sb = pb.ev["scores"]["pdms/score"][ok, pb.col["original"]]
+        iv = paired_bootstrap(sa, sb, pa.n_boot, pa.seed)
+        rows.append([PLANNER_LABEL.get(a, a), PLANNER_LABEL.get(b, b), pct(nan_mean(sa)), pct(nan_mean(sb)),
+                     iv.format(), str(iv.n)])
+    return _md(header, rows, ["---", "---"] + ["---:"] * 4)
 
 
 def _ms(lat: dict, key: str, stat=np.median) -> float:

@@ -21,6 +21,7 @@ CAMERA_ORDER = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")  # DriveVer's order: row
 N_CAMERAS = len(CAMERA_ORDER)
 IMAGE_MEAN = (0.485, 0.456, 0.406)  # ImageNet, applied after /255
 IMAGE_STD = (0.229, 0.224, 0.225)
+BLANK_RGB = tuple(int(round(255 * m)) for m in IMAGE_MEAN)  # (124, 116, 104): a blank camera, ~0 after normalising
 
 # gate
 DEFAULT_THRESHOLD = 0.75  # p_th: refine when p > p_th

@@ -11,13 +11,18 @@ from models.const import N_POSES, POSE_DIM
 from models.planners.checkpoint import is_builtin, load_planner
 from models.planners.data import preprocessing, scene_loader
 from models.planners.nets import constant_velocity
+from runtime.contract import BLANK_RGB
 
 
 @torch.no_grad()
 def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: str, batch_size: int = 16,
                frame_interval: int = 1, device: str = "cpu", max_scenes: int | None = None,
-               progress: bool = True, scene_tokens: tuple[str, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(tokens (S,), trajectories (S, 1, 8, 3) float32) for a planner checkpoint or "constant-velocity"."""
+               progress: bool = True, scene_tokens: tuple[str, ...] | None = None,
+               blank_cameras: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(tokens (S,), trajectories (S, 1, 8, 3) float32) for a planner checkpoint or "constant-velocity".
+
+    blank_cameras: feed mean-grey images (`runtime.contract.BLANK_RGB`) of the cameras' sizes instead of the
+    cameras, the same ego status and command (does the planner see?)."""
     from tqdm import tqdm
 
     builtin = is_builtin(str(planner))
@@ -42,7 +47,10 @@ def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: 
             ego.append(status.as_vector())
             cmd.append(status.command)
             if images_needed:
-                imgs.append(pre(scene.current_frame.cameras.images(cams)))
+                images = scene.current_frame.cameras.images(cams)
+                if blank_cameras:
+                    images = {c: np.full_like(img, BLANK_RGB) for c, img in images.items()}
+                imgs.append(pre(images))
         ego_t = torch.from_numpy(np.stack(ego)).to(device)
         if model is None:
             traj = constant_velocity(ego_t)

@@ -11,13 +11,13 @@ from typing import Any
 import numpy as np
 
 from calibration.data import SceneSample, fixed_candidates
-from calibration.reader import head_feeds
 
 MIN_GATE_AGREEMENT = 0.99
 MIN_DIRECTION_COSINE = 0.99
 
 
-def _session(path, threads):
+def session(path, threads: int | None):
+    """A CPU ONNX Runtime session of one graph file, threads and spinning as the Verifier's."""
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -36,8 +36,6 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
     if not samples:
         raise ValueError("no evaluation samples")
     ver = {p: Verifier(onnx_dir, precision=p, threads=threads) for p in (reference, precision)}
-    m = ver[reference].manifest
-    refine_sess = {p: _session(m.graph_path(p, "refinement"), threads) for p in ver}
     th = ver[reference].threshold
     gate_eq, conf_err, cos, token_cos, l2, l2_open = [], [], [], [], [], []
     gin: dict[str, list] = {reference: [], precision: []}
@@ -47,7 +45,7 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
     pdms_failed = 0
     for i, s in enumerate(samples):
         x = ver[reference].preprocess(s.images)
-        tok = {p: v._encode(x) for p, v in ver.items()}  # the same preprocessed input for both
+        tok = {p: v.encode(x) for p, v in ver.items()}  # the same preprocessed input for both
         a, b = tok[reference].ravel(), tok[precision].ravel()
         token_cos.append(float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-30)))
         cands = fixed_candidates(s.candidates, max(n_candidates, len(s.candidates)), seed=1000 + i)
@@ -57,7 +55,7 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
             gin[k].append(p[k] > th)
             p_all[k].append(p[k])
         conf_err.append(np.abs(p[reference] - p[precision]))
-        d = {k: refine_sess[k].run(None, head_feeds(tok[k], s, cands))[0] for k in ver}
+        d = {k: v.direction(tok[k], s.ego_status, s.command, cands) for k, v in ver.items()}
         cos.append(np.sum(d[reference] * d[precision], axis=(1, 2)) /
                    (np.linalg.norm(d[reference], axis=(1, 2)) * np.linalg.norm(d[precision], axis=(1, 2)) + 1e-30))
         refined = {k: v.refine(None, s.ego_status, s.command, cands, scene_tokens=tok[k]).trajectory
@@ -114,13 +112,9 @@ def _score_scene(s: SceneSample, ver, tok, reference: str, precision: str, metri
     sets = {"input": base}
     for k in (reference, precision):
         sets[k] = ver[k].refine(None, s.ego_status, s.command, base, scene_tokens=tok[k]).trajectory
-        v_open = ver[k]
-        saved = v_open.threshold
-        try:
-            v_open.threshold = 0.0  # every candidate gated in: the refinement's own effect on the score
-            sets[f"{k}_open"] = v_open.refine(None, s.ego_status, s.command, base, scene_tokens=tok[k]).trajectory
-        finally:
-            v_open.threshold = saved
+        # threshold 0: every candidate gated in, the refinement's own effect on the score
+        sets[f"{k}_open"] = ver[k].refine(None, s.ego_status, s.command, base, scene_tokens=tok[k],
+                                          threshold=0.0).trajectory
     allc = np.concatenate([sets[k] for k in sets]).astype(np.float64)
     res = score_candidates(cache, allc, metric)
     sc = np.asarray(res.score, np.float64).reshape(len(sets), len(base))

@@ -14,7 +14,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,12 +23,23 @@ import numpy as np
 from calibration.accuracy import compare_precisions, markdown as accuracy_markdown
 from calibration.data import load_samples, pick_tokens, split_scene_tokens, split_tokens
 from calibration.quantize import QuantConfig, preprocess, quantize_graph
-from calibration.reader import EncoderReader, HeadsReader
+from calibration.reader import EncoderReader, HeadsReader, encode_all
+from runtime.contract import GRAPH_NAMES, HEAD_GRAPHS, TRAJECTORY
 
-INT8_FILES = {"encoder": "encoder.int8.onnx", "confidence": "confidence.int8.onnx",
-              "refinement": "refinement.int8.onnx"}
-HEADS = ("confidence", "refinement")
+INT8_FILES = {g: f"{g}.int8.onnx" for g in GRAPH_NAMES}
+HEADS = HEAD_GRAPHS
 DEBUG_WORST_FRACTION = 0.25  # share of quantized MatMul/Gemm inputs (lowest SQNR) the debugger rung keeps in float
+
+
+@dataclass(frozen=True)
+class Rung:
+    """One step of the fallback ladder: the encoder's quantization and the heads' (None: FP32 heads).
+
+    `encoder` None marks the debugger step, whose exclusions are known only when it is reached."""
+
+    label: str
+    encoder: QuantConfig | None
+    heads: QuantConfig | None
 
 
 def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", samples: int = 32,
@@ -36,8 +47,12 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
               n_candidates: int = 16, heads: str = "auto", threads: int = 2, seed: int = 0,
               report: str | os.PathLike | None = None, debug_layers: bool = False,
               scene_filter: str | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown)."""
-    from runtime.manifest import add_precision_variant, read_manifest
+    """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown).
+
+    Steps: pick the calibration and held-out scenes, quantize on demand (`Quantizer`), decide whether INT8 heads
+    pay (`heads_pay`), climb the fallback ladder (`fallback_ladder`, `climb`) and register the accepted rung.
+    """
+    from runtime.manifest import read_manifest
     from runtime.preprocess import Preprocessing
 
     onnx_dir = Path(onnx_dir)
@@ -45,6 +60,57 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
     if heads not in ("auto", "int8", "fp32"):
         raise ValueError(f"heads {heads!r} is not auto, int8 or fp32")
     t_start = time.perf_counter()
+    calib_tok, eval_tok, eval_split = pick_scenes(data_root, split, samples, eval_split, eval_samples, seed,
+                                                  scene_filter)
+    log(f"calibration: {len(calib_tok)} scenes of {split}; evaluation: {len(eval_tok)} scenes of {eval_split}")
+    calib = load_samples(data_root, split, m.camera_order, calib_tok)
+    held = load_samples(data_root, eval_split, m.camera_order, eval_tok)
+    pre = Preprocessing.from_manifest(m)
+    base = QuantConfig(name=f"static-{method}" + ("-per-channel" if per_channel else ""), method=method,
+                       per_channel=per_channel)
+
+    work = Path(tempfile.mkdtemp(prefix=".calib.", dir=onnx_dir))
+    try:
+        enc_reader = EncoderReader(calib, pre)
+        heads_reader = HeadsReader(calib, encode_all(m.graph_path("fp32", "encoder"), enc_reader, threads),
+                                   n_candidates, seed)
+        q = Quantizer(m, work, enc_reader, heads_reader, log)
+        head_timing = None
+        use_int8_heads = heads == "int8"
+        if heads == "auto":
+            head_timing = heads_pay(m, q, base, threads, log)
+            use_int8_heads = all(t["pays"] for t in head_timing.values())
+        rungs = fallback_ladder(base, use_int8_heads)
+        tried, chosen, debug = climb(rungs, base, q, held, onnx_dir, m, n_candidates, threads, work, log)
+        if debug_layers and debug is None:
+            debug = q.debug(base)
+        result: dict[str, Any] = {
+            "onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "data": str(data_root),
+            "calibration_split": split, "calibration_scenes": len(calib), "evaluation_split": eval_split,
+            "evaluation_scenes": len(held), "method": method, "per_channel": per_channel,
+            "n_candidates_calibration": n_candidates, "threads": threads,
+            "heads_timing": head_timing, "tried": tried, "layer_debug": debug,
+            "quantization": {f"{g}/{c.name}": {k: v for k, v in info.items() if k != "path"}
+                             for (g, c), info in q.cache.items() if c is not None},
+        }
+        if chosen is None:
+            result["accepted"] = None
+            log("no INT8 configuration passed; the manifest is unchanged")
+        else:
+            result["accepted"] = register(onnx_dir, m, chosen, tried[-1]["metrics"], split, len(calib), n_candidates)
+            log(f"wrote INT8 graphs ({chosen[0].label}) and listed them in {onnx_dir / 'manifest.json'}")
+        result["seconds"] = round(time.perf_counter() - t_start, 1)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    report = Path(report) if report is not None else onnx_dir / "calibration_report.json"
+    write_report(result, report)
+    log(f"wrote {report} and {report.with_suffix('.md')}")
+    return result
+
+
+def pick_scenes(data_root, split: str, samples: int, eval_split: str | None, eval_samples: int, seed: int,
+                scene_filter: str | None) -> tuple[list[str], list[str], str]:
+    """(calibration tokens, held-out tokens, held-out split): disjoint scenes of `split` unless `eval_split`."""
     tokens = split_scene_tokens(data_root, split, scene_filter=scene_filter)
     if eval_split is None or eval_split == split:
         calib_tok, eval_tok = split_tokens(tokens, samples, eval_samples, seed)
@@ -56,142 +122,136 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
     if not eval_tok:
         raise ValueError(f"no held-out scenes: split {split!r} has {len(tokens)} scenes, all used for calibration "
                          "(lower --samples or pass --eval-split)")
-    log(f"calibration: {len(calib_tok)} scenes of {split}; evaluation: {len(eval_tok)} scenes of {eval_split}")
-    calib = load_samples(data_root, split, m.camera_order, calib_tok)
-    held = load_samples(data_root, eval_split, m.camera_order, eval_tok)
-    pre = Preprocessing.from_manifest(m)
-    base = QuantConfig(name=f"static-{method}" + ("-per-channel" if per_channel else ""), method=method,
-                       per_channel=per_channel)
+    return calib_tok, eval_tok, eval_split
 
-    work = Path(tempfile.mkdtemp(prefix=".calib.", dir=onnx_dir))
-    try:
-        prepped = {g: preprocess(m.graph_path("fp32", g), work / f"{g}.pre.onnx") for g in INT8_FILES}
-        enc_reader = EncoderReader(calib, pre)
-        tokens_fp32 = _encode_all(m.graph_path("fp32", "encoder"), enc_reader, threads)
-        heads_reader = HeadsReader(calib, tokens_fp32, n_candidates, seed)
-        cache: dict[tuple, dict] = {}
 
-        def build(graph: str, cfg: QuantConfig) -> dict:
-            key = (graph, cfg)
-            if key not in cache:
-                out = work / f"{graph}.{len(cache)}.int8.onnx"
-                t0 = time.perf_counter()
-                reader = enc_reader if graph == "encoder" else heads_reader
-                info = quantize_graph(m.graph_path("fp32", graph), out, cfg, reader, pre_path=prepped[graph])
-                info["seconds"] = round(time.perf_counter() - t0, 2)
-                info["path"] = str(out)
-                cache[key] = info
-                log(f"  quantized {graph} ({cfg.name}): {info['matmul_gemm_quantized']}/{info['matmul_gemm_total']} "
-                    f"MatMul/Gemm in INT8, {info['seconds']} s")
-            return cache[key]
+class Quantizer:
+    """Quantized graphs built on demand, once per (graph, config), in the scratch folder `work`."""
 
-        # Do the heads pay? Time FP32 vs INT8 (static, requested config) at N = 1 and N = 64.
-        head_timing = None
-        use_int8_heads = heads == "int8"
-        if heads == "auto":
-            head_timing = {g: _time_head(m.graph_path("fp32", g), Path(build(g, base)["path"]), heads_reader.feeds[0],
-                                         threads) for g in HEADS}
-            use_int8_heads = all(t["pays"] for t in head_timing.values())
-            log(f"  INT8 heads {'pay' if use_int8_heads else 'do not pay'}: " + "; ".join(
-                f"{g} N=1 {t['fp32_ms'][0]:.2f}/{t['int8_ms'][0]:.2f} ms, N=64 {t['fp32_ms'][1]:.2f}/{t['int8_ms'][1]:.2f} ms"
-                for g, t in head_timing.items()))
+    def __init__(self, m, work: Path, enc_reader: EncoderReader, heads_reader: HeadsReader,
+                 log: Callable[[str], None]):
+        self.m, self.work, self.enc_reader, self.heads_reader, self.log = m, work, enc_reader, heads_reader, log
+        self.prepped = {g: preprocess(m.graph_path("fp32", g), work / f"{g}.pre.onnx") for g in INT8_FILES}
+        self.cache: dict[tuple, dict] = {}
 
-        rungs: list[tuple[str, QuantConfig, QuantConfig | None]] = []
-        if use_int8_heads:
-            rungs.append((f"{base.name}, INT8 heads", base, base))
-        rungs.append((f"{base.name}, FP32 heads", base, None))
-        if not per_channel:
-            pc = replace(base, name=base.name + "-per-channel", per_channel=True)
-            rungs.append((f"{pc.name}, FP32 heads", pc, None))
-        rungs.append(("debugger", None, None))  # filled in when reached
-        dyn = QuantConfig(name="dynamic", mode="dynamic", per_channel=per_channel)
-        rungs.append(("dynamic, FP32 heads", dyn, None))
+    def build(self, graph: str, cfg: QuantConfig) -> dict:
+        """quantize_graph's info for `graph` under `cfg`, with "path" (the INT8 file) and "seconds"."""
+        key = (graph, cfg)
+        if key not in self.cache:
+            out = self.work / f"{graph}.{len(self.cache)}.int8.onnx"
+            t0 = time.perf_counter()
+            reader = self.enc_reader if graph == "encoder" else self.heads_reader
+            info = quantize_graph(self.m.graph_path("fp32", graph), out, cfg, reader, pre_path=self.prepped[graph])
+            info["seconds"] = round(time.perf_counter() - t0, 2)
+            info["path"] = str(out)
+            self.cache[key] = info
+            self.log(f"  quantized {graph} ({cfg.name}): {info['matmul_gemm_quantized']}/"
+                     f"{info['matmul_gemm_total']} MatMul/Gemm in INT8, {info['seconds']} s")
+        return self.cache[key]
 
-        tried: list[dict] = []
-        chosen = None
-        debug = None
-        for label, enc_cfg, head_cfg in rungs:
-            if label == "debugger":
-                if debug is None:
-                    debug = debug_layers_report(prepped["encoder"], Path(build("encoder", base)["path"]), enc_reader)
-                worst = debug["exclude_suggestion"]
-                if not worst:
-                    continue
-                enc_cfg = replace(base, name=base.name + "-debug-excluded", extra_exclude=tuple(worst))
-                label = f"{enc_cfg.name} ({len(worst)} layers in float), FP32 heads"
-            files = {"encoder": build("encoder", enc_cfg)["path"]}
-            for g in HEADS:
-                files[g] = build(g, head_cfg)["path"] if head_cfg is not None else None
-            metrics = _evaluate_variant(onnx_dir, m, files, held, n_candidates, threads, work)
-            tried.append({"label": label, "encoder": enc_cfg.to_dict(),
-                          "heads": head_cfg.to_dict() if head_cfg else "fp32", "metrics": metrics})
-            log(f"  {label}: gate agreement {100 * metrics['gate_agreement']:.2f} %, direction cosine "
-                f"{metrics['direction_cosine_mean']:.5f}, token cosine {metrics['scene_token_cosine_mean']:.5f} -> "
-                f"{'accepted' if metrics['accepted'] else 'rejected'}")
-            if not metrics["accepted"] and debug is None:
-                debug = debug_layers_report(prepped["encoder"], Path(build("encoder", base)["path"]), enc_reader)
-            if metrics["accepted"]:
-                chosen = (label, enc_cfg, head_cfg, files)
-                break
-        if debug_layers and debug is None:
-            debug = debug_layers_report(prepped["encoder"], Path(build("encoder", base)["path"]), enc_reader)
+    def path(self, graph: str, cfg: QuantConfig) -> Path:
+        return Path(self.build(graph, cfg)["path"])
 
-        result: dict[str, Any] = {
-            "onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "data": str(data_root),
-            "calibration_split": split, "calibration_scenes": len(calib), "evaluation_split": eval_split,
-            "evaluation_scenes": len(held), "method": method, "per_channel": per_channel,
-            "n_candidates_calibration": n_candidates, "threads": threads,
-            "heads_timing": head_timing, "tried": tried, "layer_debug": debug,
-            "quantization": {f"{g}/{c.name}": {k: v for k, v in info.items() if k != "path"}
-                             for (g, c), info in cache.items() if c is not None},
-        }
-        if chosen is None:
-            result["accepted"] = None
-            log("no INT8 configuration passed; the manifest is unchanged")
+    def debug(self, cfg: QuantConfig) -> dict[str, Any]:
+        """The QDQ layer debugger on the encoder quantized with `cfg`."""
+        return debug_layers_report(self.prepped["encoder"], self.path("encoder", cfg), self.enc_reader)
+
+
+def heads_pay(m, q: Quantizer, base: QuantConfig, threads, log: Callable[[str], None]) -> dict[str, dict]:
+    """Per head: FP32 vs INT8 (static, `base`) p50 at N = 1 and N = 64, and whether INT8 pays (`_time_head`)."""
+    timing = {g: _time_head(m.graph_path("fp32", g), q.path(g, base), q.heads_reader.feeds[0], threads)
+              for g in HEADS}
+    pays = all(t["pays"] for t in timing.values())
+    log(f"  INT8 heads {'pay' if pays else 'do not pay'}: " + "; ".join(
+        f"{g} N=1 {t['fp32_ms'][0]:.2f}/{t['int8_ms'][0]:.2f} ms, N=64 {t['fp32_ms'][1]:.2f}/{t['int8_ms'][1]:.2f} ms"
+        for g, t in timing.items()))
+    return timing
+
+
+def fallback_ladder(base: QuantConfig, int8_heads: bool) -> list[Rung]:
+    """The rungs in order: requested config with INT8 heads (when they pay), with FP32 heads, per-channel weights,
+    the debugger's worst layers kept in float, dynamic quantization."""
+    rungs = [Rung(f"{base.name}, INT8 heads", base, base)] if int8_heads else []
+    rungs.append(Rung(f"{base.name}, FP32 heads", base, None))
+    if not base.per_channel:
+        pc = replace(base, name=base.name + "-per-channel", per_channel=True)
+        rungs.append(Rung(f"{pc.name}, FP32 heads", pc, None))
+    rungs.append(Rung("debugger", None, None))  # filled in when reached
+    rungs.append(Rung("dynamic, FP32 heads", QuantConfig(name="dynamic", mode="dynamic", per_channel=base.per_channel),
+                      None))
+    return rungs
+
+
+def debugger_rung(base: QuantConfig, debug: dict[str, Any]) -> Rung | None:
+    """The debugger step: `base` with the suggested layers kept in float (None when it suggests none)."""
+    worst = debug["exclude_suggestion"]
+    if not worst:
+        return None
+    cfg = replace(base, name=base.name + "-debug-excluded", extra_exclude=tuple(worst))
+    return Rung(f"{cfg.name} ({len(worst)} layers in float), FP32 heads", cfg, None)
+
+
+def climb(rungs: list[Rung], base: QuantConfig, q: Quantizer, held, onnx_dir: Path, m, n_candidates: int, threads,
+          work: Path, log: Callable[[str], None]):
+    """Evaluate the rungs in order until one is accepted -> (tried, (rung, files) or None, layer debug or None).
+
+    The debugger report is made when the first rung fails (and for the debugger rung itself)."""
+    tried: list[dict] = []
+    debug = None
+    for rung in rungs:
+        if rung.encoder is None:
+            if debug is None:
+                debug = q.debug(base)
+            rung = debugger_rung(base, debug)
+            if rung is None:
+                continue
+        files = {"encoder": str(q.path("encoder", rung.encoder))}
+        for g in HEADS:
+            files[g] = str(q.path(g, rung.heads)) if rung.heads is not None else None
+        metrics = _evaluate_variant(onnx_dir, m, files, held, n_candidates, threads, work)
+        tried.append({"label": rung.label, "encoder": rung.encoder.to_dict(),
+                      "heads": rung.heads.to_dict() if rung.heads else "fp32", "metrics": metrics})
+        log(f"  {rung.label}: gate agreement {100 * metrics['gate_agreement']:.2f} %, direction cosine "
+            f"{metrics['direction_cosine_mean']:.5f}, token cosine {metrics['scene_token_cosine_mean']:.5f} -> "
+            f"{'accepted' if metrics['accepted'] else 'rejected'}")
+        if metrics["accepted"]:
+            return tried, (rung, files), debug
+        if debug is None:
+            debug = q.debug(base)
+    return tried, None, debug
+
+
+def register(onnx_dir: Path, m, chosen, metrics: dict, split: str, n_scenes: int, n_candidates: int) -> dict:
+    """Copy the accepted rung's INT8 graphs into the onnx_dir and list them as precision `int8`."""
+    from runtime.manifest import add_precision_variant
+
+    rung, files = chosen
+    listed = {}
+    for g in INT8_FILES:
+        if files[g] is None:
+            listed[g] = m.graphs["fp32"][g].file  # the FP32 graph is reused
         else:
-            label, enc_cfg, head_cfg, files = chosen
-            listed = {}
-            for g in INT8_FILES:
-                if files[g] is None:
-                    listed[g] = m.graphs["fp32"][g].file  # the FP32 graph is reused
-                else:
-                    shutil.copyfile(files[g], onnx_dir / INT8_FILES[g])
-                    listed[g] = INT8_FILES[g]
-            final = tried[-1]["metrics"]
-            notes = {"configuration": label, "encoder": enc_cfg.to_dict(),
-                     "heads": head_cfg.to_dict() if head_cfg else "fp32",
-                     "calibration": {"split": split, "scenes": len(calib), "method": enc_cfg.method,
-                                     "n_candidates": n_candidates},
-                     "accuracy": {k: final[k] for k in ("gate_agreement", "direction_cosine_mean",
-                                                        "confidence_mae", "refined_l2_mean_m")}}
-            add_precision_variant(onnx_dir, "int8", listed, notes)
-            result["accepted"] = {"configuration": label, "files": listed, "metrics": final}
-            log(f"wrote INT8 graphs ({label}) and listed them in {onnx_dir / 'manifest.json'}")
-        result["seconds"] = round(time.perf_counter() - t_start, 1)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    report = Path(report) if report is not None else onnx_dir / "calibration_report.json"
-    write_report(result, report)
-    log(f"wrote {report} and {report.with_suffix('.md')}")
-    return result
-
-
-def _encode_all(path, reader: EncoderReader, threads) -> list[np.ndarray]:
-    from calibration.accuracy import _session
-
-    sess = _session(path, threads)
-    return [sess.run(None, reader.feed(i))[0][0] for i in range(len(reader))]
+            shutil.copyfile(files[g], onnx_dir / INT8_FILES[g])
+            listed[g] = INT8_FILES[g]
+    notes = {"configuration": rung.label, "encoder": rung.encoder.to_dict(),
+             "heads": rung.heads.to_dict() if rung.heads else "fp32",
+             "calibration": {"split": split, "scenes": n_scenes, "method": rung.encoder.method,
+                             "n_candidates": n_candidates},
+             "accuracy": {k: metrics[k] for k in ("gate_agreement", "direction_cosine_mean", "confidence_mae",
+                                                  "refined_l2_mean_m")}}
+    add_precision_variant(onnx_dir, "int8", listed, notes)
+    return {"configuration": rung.label, "files": listed, "metrics": metrics}
 
 
 def _time_head(fp32: Path, int8: Path, feed: dict, threads, rounds: int = 30) -> dict[str, Any]:
     """Interleaved p50 of FP32 vs INT8 at N = 1 and N = 64; INT8 pays if faster at 64 and not slower at 1."""
-    from calibration.accuracy import _session
+    from calibration.accuracy import session
     from calibration.data import fixed_candidates
 
-    sess = {"fp32": _session(fp32, threads), "int8": _session(int8, threads)}
+    sess = {"fp32": session(fp32, threads), "int8": session(int8, threads)}
     res = {"fp32_ms": [], "int8_ms": []}
     for n in (1, 64):
-        f = dict(feed, trajectory=fixed_candidates(feed["trajectory"], n))
+        f = {**feed, TRAJECTORY: fixed_candidates(feed[TRAJECTORY], n)}
         times = {k: [] for k in sess}
         for k, s in sess.items():
             for _ in range(3):

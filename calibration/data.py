@@ -98,7 +98,9 @@ def fixed_candidates(base: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     idx = np.arange(n) % len(base)
     out = base[idx].copy()
     extra = np.arange(n) >= len(base)
-    growth = np.linspace(0.2, 1.0, 8, dtype=np.float32)[None, :, None]  # jitter grows along the horizon
-    noise = rng.normal(0.0, 1.0, (n, 8, 3)).astype(np.float32) * np.array([0.5, 0.5, 0.05], np.float32) * growth
+    n_poses = base.shape[1]
+    growth = np.linspace(0.2, 1.0, n_poses, dtype=np.float32)[None, :, None]  # jitter grows along the horizon
+    scale = np.array([0.5, 0.5, 0.05], np.float32)  # x, y [m], heading [rad]
+    noise = rng.normal(0.0, 1.0, (n, *base.shape[1:])).astype(np.float32) * scale * growth
     out[extra] += noise[extra]
     return out

@@ -11,6 +11,7 @@ import numpy as np
 from onnxruntime.quantization import CalibrationDataReader
 
 from calibration.data import SceneSample, fixed_candidates
+from runtime.contract import COMMAND, EGO_STATUS, IMAGES, N_COMMANDS, SCENE_TOKENS, STATUS_DIM, TRAJECTORY
 
 
 class EncoderReader(CalibrationDataReader):
@@ -26,7 +27,7 @@ class EncoderReader(CalibrationDataReader):
 
     def feed(self, i: int) -> dict[str, np.ndarray]:
         x = self.preprocessing(self.samples[i].images)  # (4, 3, H, W) float32
-        return {"images": np.ascontiguousarray(x[None], dtype=np.float32)}
+        return {IMAGES: np.ascontiguousarray(x[None], dtype=np.float32)}
 
     def get_next(self):
         if self._i >= len(self.samples):
@@ -38,13 +39,22 @@ class EncoderReader(CalibrationDataReader):
         self._i = 0
 
 
+def encode_all(path, reader: EncoderReader, threads: int | None) -> list[np.ndarray]:
+    """Scene tokens (S, D) of every sample of `reader` from the encoder graph file `path` (one session)."""
+    from calibration.accuracy import session
+
+    sess = session(path, threads)
+    return [sess.run(None, reader.feed(i))[0][0] for i in range(len(reader))]
+
+
 def head_feeds(tokens: np.ndarray, sample: SceneSample, candidates: np.ndarray) -> dict[str, np.ndarray]:
-    command = np.zeros((1, 4), np.float32)
+    """The heads' four inputs for one scene: tokens (1, S, D), candidates (N, 8, 3), ego status, one-hot command."""
+    command = np.zeros((1, N_COMMANDS), np.float32)
     command[0, sample.command] = 1.0
-    return {"scene_tokens": np.ascontiguousarray(tokens.reshape(1, *tokens.shape[-2:]), dtype=np.float32),
-            "trajectory": np.ascontiguousarray(candidates, dtype=np.float32),
-            "ego_status": sample.ego_status.reshape(1, 4).astype(np.float32),
-            "command": command}
+    return {SCENE_TOKENS: np.ascontiguousarray(tokens.reshape(1, *tokens.shape[-2:]), dtype=np.float32),
+            TRAJECTORY: np.ascontiguousarray(candidates, dtype=np.float32),
+            EGO_STATUS: sample.ego_status.reshape(1, STATUS_DIM).astype(np.float32),
+            COMMAND: command}
 
 
 class HeadsReader(CalibrationDataReader):

@@ -47,7 +47,8 @@ def graph_macs(cfg: dict[str, Any], graph: str, n: int = 1, lora: bool = True) -
     return encoder_macs(cfg, lora=lora) if graph == "encoder" else head_macs(cfg, graph, n)
 
 
-def _matmul_model(dtype: str, m: int, k: int, n: int):
+def matmul_model(dtype: str, m: int, k: int, n: int):
+    """Serialized ONNX model of one (m, k) x (k, n) MatMul ("fp32") or MatMulInteger ("int8"), random weights."""
     from onnx import TensorProto, helper, numpy_helper
 
     rng = np.random.default_rng(0)
@@ -78,7 +79,7 @@ def matmul_peak(dtype: str = "fp32", threads: int = 2, size: tuple[int, int, int
     m, k, n = size
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
-    sess = ort.InferenceSession(_matmul_model(dtype, m, k, n), so, providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(matmul_model(dtype, m, k, n), so, providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(1)
     a = rng.standard_normal((m, k)).astype(np.float32) if dtype == "fp32" else \
         rng.integers(0, 256, (m, k)).astype(np.uint8)

@@ -12,7 +12,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-CAMERAS = ("CAM_F0", "CAM_L0", "CAM_R0", "CAM_B0")
+from runtime.contract import CAMERA_ORDER, N_COMMANDS, N_POSES, STATUS_DIM
+
 STAGES = ("preprocess", "encoder", "confidence", "refinement", "heads", "e2e_closed", "e2e_open")
 N_STAGES = ("confidence", "refinement", "heads", "e2e_closed", "e2e_open")  # depend on the candidate count
 
@@ -27,7 +28,7 @@ def synthetic_jpegs(out_dir: str | os.PathLike, size: tuple[int, int] = (640, 36
     rng = np.random.default_rng(seed)
     w, h = size
     paths = {}
-    for i, c in enumerate(CAMERAS):
+    for i, c in enumerate(CAMERA_ORDER):
         if source is not None:
             img = cv2.imread(str(source[c]), cv2.IMREAD_COLOR)
             img = cv2.resize(img, (w, h), interpolation=cv2.INTER_CUBIC)
@@ -45,7 +46,7 @@ def synthetic_jpegs(out_dir: str | os.PathLike, size: tuple[int, int] = (640, 36
 def candidates(n: int, seed: int = 0) -> np.ndarray:
     """n plausible (8, 3) candidates: straight-ish at 5-12 m/s with lateral spread."""
     rng = np.random.default_rng(seed)
-    t = 0.5 * np.arange(1, 9, dtype=np.float32)
+    t = 0.5 * np.arange(1, N_POSES + 1, dtype=np.float32)  # [s]
     v = rng.uniform(5, 12, (n, 1)).astype(np.float32)
     curv = rng.normal(0, 0.01, (n, 1)).astype(np.float32)
     x = v * t
@@ -53,44 +54,45 @@ def candidates(n: int, seed: int = 0) -> np.ndarray:
     return np.stack([x, y, np.arctan(curv * x)], -1).astype(np.float32)
 
 
-EGO = np.array([8.0, 0.0, 0.2, 0.0], np.float32)
-COMMAND = 1
+EGO = np.array([8.0, 0.0, 0.2, 0.0], np.float32)  # (vx, vy, ax, ay) of the timed calls
+assert EGO.shape == (STATUS_DIM,)
+COMMAND = 1  # straight
+GATE_OPEN, GATE_CLOSED = 0.0, 1.0  # per-call thresholds: every finite p > 0 is refined / none is (p <= 1)
 
 
 class OrtStages:
-    """Callables over one `Verifier` (a precision and a thread count) for given JPEG paths."""
+    """Callables over one `Verifier` (a precision and a thread count) for given JPEG paths.
+
+    Only the Verifier's public API is used: the gate is opened (threshold 0) or closed (threshold 1) per call.
+    """
 
     def __init__(self, onnx_dir, precision: str = "fp32", threads: int = 2, images: dict | None = None):
         from runtime import Verifier
 
-        self.closed = Verifier(onnx_dir, precision=precision, threads=threads, threshold=1.0)
-        self.open = Verifier(onnx_dir, precision=precision, threads=threads, threshold=0.0)
-        self.open._sessions = self.closed._sessions  # one set of sessions: only the threshold differs
-        self.manifest = self.closed.manifest
+        self.verifier = Verifier(onnx_dir, precision=precision, threads=threads)
+        self.manifest = self.verifier.manifest
         self.images = images
-        self._x = self.closed.preprocess(images) if images is not None else \
-            np.zeros((4, 3, *self.closed.manifest.image_size), np.float32)
-        self._tokens = self.closed._encode(self._x)
+        self._x = self.verifier.preprocess(images) if images is not None else \
+            np.zeros((len(self.manifest.camera_order), 3, *self.manifest.image_size), np.float32)
+        self._tokens = self.verifier.encode(self._x)
 
     def make(self, stage: str, n: int = 1) -> Callable[[], Any]:
-        v, tok, traj = self.closed, self._tokens, candidates(n)
+        v, tok, traj = self.verifier, self._tokens, candidates(n)
         if stage == "preprocess":
             return lambda: v.preprocess(self.images)
         if stage == "encoder":
             x = self._x
-            return lambda: v._encode(x)
+            return lambda: v.encode(x)
         if stage == "confidence":
             return lambda: v.confidence(tok, EGO, COMMAND, traj)
         if stage == "refinement":
-            feeds = v._head_feeds(tok, v._check_status(EGO), v._check_command(COMMAND), traj)
-            sess, out = v._sessions["refinement"], v._out["refinement"]
-            return lambda: sess.run(out, feeds)
+            return lambda: v.direction(tok, EGO, COMMAND, traj)
         if stage == "heads":
-            return lambda: self.open.refine(None, EGO, COMMAND, traj, scene_tokens=tok)
+            return lambda: v.refine(None, EGO, COMMAND, traj, scene_tokens=tok, threshold=GATE_OPEN)
         if stage == "e2e_closed":
-            return lambda: self.closed.refine(self.images, EGO, COMMAND, traj)
+            return lambda: v.refine(self.images, EGO, COMMAND, traj, threshold=GATE_CLOSED)
         if stage == "e2e_open":
-            return lambda: self.open.refine(self.images, EGO, COMMAND, traj)
+            return lambda: v.refine(self.images, EGO, COMMAND, traj, threshold=GATE_OPEN)
         raise ValueError(f"unknown stage {stage!r}, expected one of {STAGES}")
 
 
@@ -118,12 +120,12 @@ class TorchStages:
                   "refinement": RefinementGraph(model).eval()}
         self.pre = Preprocessing.from_manifest(m)
         self.images = images
-        x = self.pre(images) if images is not None else np.zeros((4, 3, *m.image_size), np.float32)
+        x = self.pre(images) if images is not None else np.zeros((len(m.camera_order), 3, *m.image_size), np.float32)
         self.x = torch.from_numpy(x)[None]
         with torch.inference_mode():
             self.tokens = self.g["encoder"](self.x)
         self.ego = torch.from_numpy(EGO)[None]
-        self.cmd = torch.zeros(1, 4)
+        self.cmd = torch.zeros(1, N_COMMANDS)
         self.cmd[0, COMMAND] = 1
         self.threshold = m.threshold
 

@@ -192,16 +192,16 @@ def build_parser() -> argparse.ArgumentParser:
     from models import commands as model_commands
 
     stage_commands = dict(model_commands.COMMANDS)
-    stage_commands["calibrate"] = (calibration_commands.add_calibrate_arguments, calibration_commands.main_calibrate,
-                                   "static INT8 calibration of an onnx_dir on rendered scenes, with an accuracy report")
-    stage_commands["profile"] = (calibration_commands.add_profile_arguments, calibration_commands.main_profile,
-                                 "per-stage latency report (p50/p90/p99, plot, verdict against the budget)")
     stage_commands.update(evaluation_commands.COMMANDS)
     stage_commands.update(browser_commands.COMMANDS)
     for name, (add_arguments, handler, help_text) in stage_commands.items():
         sp = sub.add_parser(name, help=help_text)
         add_arguments(sp)
         sp.set_defaults(func=handler)
+    for cmd in calibration_commands.COMMANDS:
+        sp = sub.add_parser(cmd.name, help=cmd.help)
+        cmd.add_arguments(sp)
+        sp.set_defaults(func=cmd)
 
     from navsim_import.importer import add_import_arguments, main_import
 

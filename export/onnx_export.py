@@ -24,20 +24,29 @@ import torch.nn.functional as F
 
 from models.checkpoint import load_checkpoint
 from models.config import PRESETS, ModelConfig
-from models.const import (
+from models.verifier import ConfidenceGraph, DriveVer, EncoderGraph, RefinementGraph, parameter_breakdown
+from runtime.contract import (
+    COMMAND,
     DEFAULT_ALPHA,
     DEFAULT_THRESHOLD,
+    EGO_STATUS,
+    GRAPH_NAMES,
     IMAGE_MEAN,
     IMAGE_STD,
+    IMAGES,
     N_COMMANDS,
     N_POSES,
     POSE_DIM,
+    SCENE_KV,
+    SCENE_KV_GRAPH,
+    SCENE_TOKENS,
     STATUS_DIM,
+    TRAJECTORY,
 )
-from models.verifier import ConfidenceGraph, DriveVer, EncoderGraph, RefinementGraph, parameter_breakdown
 from runtime.manifest import (
-    GRAPH_NAMES,
     MANIFEST_FORMAT,
+    graph_names,
+    scene_kv_shape,
     check_alpha,
     check_threshold,
     expected_signature,
@@ -51,7 +60,7 @@ EXAMPLE_N = 64  # candidates in the traced example: >= 2 so the axis stays symbo
 EXAMPLE_B = 2  # scenes in the encoder's traced example, for the same reason
 PARITY_N = (1, 7, 64)  # candidate counts compared against torch
 PARITY_ATOL = 1e-4  # max abs difference allowed on every output (FP32)
-FILES = {"encoder": "encoder.onnx", "confidence": "confidence.onnx", "refinement": "refinement.onnx"}
+FILES = {g: f"{g}.onnx" for g in GRAPH_NAMES + (SCENE_KV_GRAPH,)}
 _ARCH_FREE = ("image_size", "dropout", "refine_target", "layerscale_init")  # may differ from the preset
 
 # Edge image size (H, W), chosen by measurement (perf/edge_sweep.py, README "Edge profile"): the largest size whose
@@ -119,21 +128,22 @@ def resize_encoder(model: DriveVer, image_size: tuple[int, int]) -> DriveVer:
 
 def export_onnx(checkpoint: str | os.PathLike, out_dir: str | os.PathLike, profile: str | None = None, *,
                 threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
-                realtime_budget_ms: float | None = None, lora_fold: bool = True,
+                realtime_budget_ms: float | None = None, lora_fold: bool = True, shared_kv: bool = False,
                 log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Export a checkpoint to out_dir (three graphs + manifest.json); returns the manifest."""
+    """Export a checkpoint to out_dir (three graphs, four with `shared_kv`, + manifest.json); returns the manifest."""
     checkpoint = Path(checkpoint)
     ckpt = load_checkpoint(checkpoint)
     log(f"loaded {checkpoint} ({ckpt.config.image_size[0]}x{ckpt.config.image_size[1]} per camera)")
     source = {"file": checkpoint.name, "sha256": sha256_file(checkpoint)}
     return export_model(ckpt.model, out_dir, profile, threshold=threshold, alpha=alpha,
                         check_encoder=check_encoder, source=source, realtime_budget_ms=realtime_budget_ms,
-                        lora_fold=lora_fold, log=log)
+                        lora_fold=lora_fold, shared_kv=shared_kv, log=log)
 
 
 def export_random(out_dir: str | os.PathLike, profile: str, seed: int = 0, *, threshold: float | None = None,
                   alpha: float | None = None, check_encoder: bool = True, realtime_budget_ms: float | None = None,
-                  lora_fold: bool = True, log: Callable[[str], None] = print) -> dict[str, Any]:
+                  lora_fold: bool = True, shared_kv: bool = False,
+                  log: Callable[[str], None] = print) -> dict[str, Any]:
     """A complete onnx_dir of `profile` with seeded random weights, so `drivever profile` can be run on a target
     machine before any training; the manifest says `trained: false` and the Verifier warns when it loads one.
 
@@ -146,7 +156,7 @@ def export_random(out_dir: str | os.PathLike, profile: str, seed: int = 0, *, th
     source = {"random_weights": True, "seed": seed}
     return export_model(model, out_dir, profile, threshold=threshold, alpha=alpha, check_encoder=check_encoder,
                         source=source, realtime_budget_ms=realtime_budget_ms, trained=False, lora_fold=lora_fold,
-                        log=log)
+                        shared_kv=shared_kv, log=log)
 
 
 def random_weights_model(profile: str, seed: int = 0) -> DriveVer:
@@ -204,8 +214,11 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
                  threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
                  images: np.ndarray | None = None, source: dict | None = None,
                  realtime_budget_ms: float | None = None, trained: bool = True, lora_fold: bool = True,
-                 log: Callable[[str], None] = print) -> dict[str, Any]:
+                 shared_kv: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check.
+
+    `shared_kv` adds scene_kv.onnx (both heads' cross-attention K/V of the scene tokens, export/kv_graphs.py)
+    and exports the heads to take its output instead of the scene tokens (manifest "scene_kv").
 
     `trained=False` marks the manifest as untrained (random weights: latency profiling only). `lora_fold` merges
     LoRA into qkv (`fold_lora`) and LayerScale into the Linear before it (`fold_layerscale`) in the exported
@@ -223,11 +236,11 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
     graph_model = fold_layerscale(fold_lora(model)) if lora_fold else model
-    for g in GRAPH_NAMES:
+    for g in graph_names(_contract(cfg, shared_kv)):
         log(f"exporting {g} (opset {OPSET})")
-        export_graph(graph_model, g, out_dir / FILES[g])
+        export_graph(graph_model, g, out_dir / FILES[g], shared_kv=shared_kv)
         onnx.checker.check_model(str(out_dir / FILES[g]), full_check=True)
-    manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source)
+    manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source, shared_kv)
     manifest["realtime_budget_ms"] = budget  # read by `drivever profile` for its verdict
     manifest["trained"] = bool(trained)  # False: random weights; runtime.Verifier warns on load
     manifest["export_transforms"] = {"lora_folded_into_qkv": bool(lora_fold and cfg.lora_rank > 0),
@@ -237,7 +250,7 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
                                            "pos_embed": "bicubic, antialiased"}
     write_manifest(out_dir, manifest)
     log("checking against torch")
-    report = check_parity(model, out_dir, images=images, check_encoder=check_encoder)
+    report = check_parity(model, out_dir, images=images, check_encoder=check_encoder, shared_kv=shared_kv)
     manifest["export_check"] = report
     write_manifest(out_dir, manifest)
     from runtime.verifier import Verifier  # the runtime's own load checks the manifest against the graphs
@@ -248,8 +261,13 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
     return manifest
 
 
-def _graph_module(model: DriveVer, graph: str) -> torch.nn.Module:
-    return {"encoder": EncoderGraph, "confidence": ConfidenceGraph, "refinement": RefinementGraph}[graph](model).eval()
+def _graph_module(model: DriveVer, graph: str, shared_kv: bool = False) -> torch.nn.Module:
+    from export.kv_graphs import SceneKVGraph, with_given_kv
+
+    if shared_kv and graph in ("confidence", "refinement"):
+        model = with_given_kv(model)
+    return {"encoder": EncoderGraph, "confidence": ConfidenceGraph, "refinement": RefinementGraph,
+            SCENE_KV_GRAPH: SceneKVGraph}[graph](model).eval()
 
 
 def example_inputs(cfg: ModelConfig, graph: str, n: int = EXAMPLE_N, b: int = EXAMPLE_B, seed: int = 0):
@@ -264,13 +282,20 @@ def example_inputs(cfg: ModelConfig, graph: str, n: int = EXAMPLE_N, b: int = EX
     return tokens, traj, status, command
 
 
-def export_graph(model: DriveVer, graph: str, path: Path, opset: int = OPSET) -> None:
+def export_graph(model: DriveVer, graph: str, path: Path, opset: int = OPSET, shared_kv: bool = False) -> None:
     """torch.onnx.export (dynamo) of one graph into a single .onnx file with named inputs/outputs/axes."""
-    ins, outs = expected_signature(_contract(model.cfg), graph)
+    from export.kv_graphs import scene_kv
+
+    ins, outs = expected_signature(_contract(model.cfg, shared_kv), graph)
     args = example_inputs(model.cfg, graph)
     if graph == "encoder":
         dynamic = ({0: "B"},)
+    elif graph == SCENE_KV_GRAPH:
+        args, dynamic = args[:1], (None,)
     else:
+        if shared_kv:
+            with torch.no_grad():
+                args = (scene_kv(model, args[0]),) + args[1:]
         dynamic = (None, {0: "N"}, None, None)
     # the exporter logs a warning per torchvision op it cannot register; our graphs use none of them
     registration_log = logging.getLogger("torch.onnx._internal.exporter._registration")
@@ -279,7 +304,7 @@ def export_graph(model: DriveVer, graph: str, path: Path, opset: int = OPSET) ->
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            prog = torch.onnx.export(_graph_module(model, graph), args, input_names=[s.name for s in ins],
+            prog = torch.onnx.export(_graph_module(model, graph, shared_kv), args, input_names=[s.name for s in ins],
                                      output_names=[s.name for s in outs], dynamo=True, dynamic_shapes=dynamic,
                                      opset_version=opset, optimize=True, verbose=False)
     finally:
@@ -289,18 +314,22 @@ def export_graph(model: DriveVer, graph: str, path: Path, opset: int = OPSET) ->
     os.replace(tmp, path)
 
 
-def _contract(cfg: ModelConfig) -> dict[str, Any]:
-    return {"image_size": list(cfg.image_size), "camera_order": list(cfg.camera_order),
-            "contract": {"n_poses": N_POSES, "pose_dim": POSE_DIM, "status_dim": STATUS_DIM,
-                         "n_commands": N_COMMANDS, "n_scene_tokens": cfg.n_scene_tokens, "token_dim": cfg.d_model}}
+def _contract(cfg: ModelConfig, shared_kv: bool = False) -> dict[str, Any]:
+    out = {"image_size": list(cfg.image_size), "camera_order": list(cfg.camera_order),
+           "contract": {"n_poses": N_POSES, "pose_dim": POSE_DIM, "status_dim": STATUS_DIM,
+                        "n_commands": N_COMMANDS, "n_scene_tokens": cfg.n_scene_tokens, "token_dim": cfg.d_model}}
+    if shared_kv:
+        out["scene_kv"] = {"graph": SCENE_KV_GRAPH, "shape": list(scene_kv_shape(
+            cfg.to_dict(), cfg.n_scene_tokens, cfg.d_model))}
+    return out
 
 
 def build_manifest(model: DriveVer, out_dir: Path, profile: str, threshold: float, alpha: float,
-                   source: dict | None) -> dict[str, Any]:
+                   source: dict | None, shared_kv: bool = False) -> dict[str, Any]:
     cfg = model.cfg
-    base = _contract(cfg)
+    base = _contract(cfg, shared_kv)
     graphs = {}
-    for g in GRAPH_NAMES:
+    for g in graph_names(base):
         ins, outs = expected_signature(base, g)
         graphs[g] = {"file": FILES[g], "sha256": sha256_file(out_dir / FILES[g]),
                      "inputs": [s.to_dict() for s in ins], "outputs": [s.to_dict() for s in outs]}
@@ -332,6 +361,7 @@ def build_manifest(model: DriveVer, out_dir: Path, profile: str, threshold: floa
         "opset": OPSET,
         "precision": "fp32",
         "contract": base["contract"],
+        **({"scene_kv": base["scene_kv"]} if shared_kv else {}),
         "graphs": {"fp32": graphs},
         "parameter_counts": counts,
         "versions": {"torch": torch.__version__, "onnx": onnx.__version__, "onnxruntime": ort.__version__,
@@ -343,26 +373,33 @@ def build_manifest(model: DriveVer, out_dir: Path, profile: str, threshold: floa
 
 @torch.no_grad()
 def check_parity(model: DriveVer, out_dir: Path, images: np.ndarray | None = None, check_encoder: bool = True,
-                 n_values=PARITY_N, atol: float = PARITY_ATOL) -> dict[str, Any]:
-    """Max abs difference ONNX Runtime vs torch for every output; raises ValueError above atol."""
+                 n_values=PARITY_N, atol: float = PARITY_ATOL, shared_kv: bool = False) -> dict[str, Any]:
+    """Max abs difference ONNX Runtime vs torch for every output; raises ValueError above atol.
+
+    With `shared_kv` the heads run on scene_kv.onnx's output and are compared with the torch heads on the tokens."""
     cfg = model.cfg
     so = ort.SessionOptions()
     sess = {g: ort.InferenceSession(str(out_dir / FILES[g]), so, providers=["CPUExecutionProvider"])
-            for g in GRAPH_NAMES}
+            for g in graph_names(_contract(cfg, shared_kv))}
     diffs: dict[str, float] = {}
     tokens = None
     if check_encoder:
         x = torch.from_numpy(np.ascontiguousarray(images, dtype=np.float32)) if images is not None \
             else example_inputs(cfg, "encoder", b=1)[0]
         ref = EncoderGraph(model)(x).numpy()
-        got = sess["encoder"].run(None, {"images": x.numpy()})[0]
+        got = sess["encoder"].run(None, {IMAGES: x.numpy()})[0]
         diffs["encoder"] = _maxdiff(got, ref)
         tokens = torch.from_numpy(ref[:1])
     for n in n_values:
         t, traj, status, cmd = example_inputs(cfg, "confidence", n=n, seed=n)
         t = tokens if tokens is not None else t
-        feeds = {"scene_tokens": t.numpy(), "trajectory": traj.numpy(), "ego_status": status.numpy(),
-                 "command": cmd.numpy()}
+        feeds = {SCENE_TOKENS: t.numpy(), TRAJECTORY: traj.numpy(), EGO_STATUS: status.numpy(), COMMAND: cmd.numpy()}
+        if shared_kv:
+            from export.kv_graphs import scene_kv
+
+            kv = sess[SCENE_KV_GRAPH].run(None, {SCENE_TOKENS: feeds.pop(SCENE_TOKENS)})[0]
+            diffs[f"{SCENE_KV_GRAPH}@N={n}"] = _maxdiff(kv, scene_kv(model, t).numpy())
+            feeds[SCENE_KV] = kv
         for g, cls in (("confidence", ConfidenceGraph), ("refinement", RefinementGraph)):
             ref = cls(model)(t, traj, status, cmd).numpy()
             got = sess[g].run(None, feeds)[0]

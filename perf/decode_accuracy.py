@@ -35,7 +35,7 @@ def decode_accuracy(onnx_dir, data, split, scenes: int = 32, candidates: int = 1
     for i, s in enumerate(samples):
         x = {k: p(s.images) for k, p in pre.items()}
         px.append(float(np.abs(x["reduced"] - x["full"]).mean()))
-        tok = {k: v._encode(xx) for k, xx in x.items()}
+        tok = {k: v.encode(xx) for k, xx in x.items()}
         d = np.abs(tok["reduced"] - tok["full"])
         a, b = tok["full"].ravel(), tok["reduced"].ravel()
         scale.append(float(np.abs(tok["full"]).mean()))
@@ -52,7 +52,7 @@ def decode_accuracy(onnx_dir, data, split, scenes: int = 32, candidates: int = 1
     first = samples[0].images[v.camera_order[0]]
     src = jpeg_size(np.fromfile(first, np.uint8))
     return {"onnx_dir": str(onnx_dir), "trained": v.trained, "precision": precision, "data": str(data),
-            "split": split, "scenes": len(samples), "candidates": int(gate_eq.size), "source_size": list(src) if src else None,
+            "split": split, "scenes": len(samples), "candidates": int(gate_eq.size), "source_hw": list(src) if src else None,
             "image_size": list(v.manifest.image_size), "threshold": th,
             "input_mean_abs_diff_normalised": float(np.mean(px)),
             "token_max_abs_diff": float(np.max(dmax)), "token_mean_abs_diff": float(np.mean(dmean)),

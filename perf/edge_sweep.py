@@ -72,13 +72,12 @@ def main(argv=None) -> int:
 
     import builders
 
-    from calibration.calibrate import _encode_all
     from calibration.data import load_samples, pick_tokens, split_scene_tokens
     from calibration.quantize import QuantConfig, quantize_graph
-    from calibration.reader import EncoderReader, HeadsReader, head_feeds
+    from calibration.reader import EncoderReader, HeadsReader, encode_all, head_feeds
     from calibration.stages import candidates
     from export.onnx_export import export_graph, fold_layerscale, fold_lora
-    from models.const import IMAGE_MEAN, IMAGE_STD
+    from runtime.contract import HEAD_GRAPHS, IMAGE_MEAN, IMAGE_STD, IMAGES
     from runtime.preprocess import Preprocessing
 
     work = Path(tempfile.mkdtemp(prefix="edge_sweep."))
@@ -103,18 +102,18 @@ def main(argv=None) -> int:
             quantize_graph(d / "encoder.onnx", d / "encoder.int8att.onnx",
                            QuantConfig(name="attention-int8", exclude_attention=False), reader)
             sess["int8_attention"] = _session(d / "encoder.int8att.onnx")
-        x = {"images": pre(probe.images)[None]}
+        x = {IMAGES: pre(probe.images)[None]}
         if heads is None:  # the heads do not depend on the image size: export + quantize once
-            for g in ("confidence", "refinement"):
+            for g in HEAD_GRAPHS:
                 export_graph(m, g, work / f"{g}.onnx")
-            toks = _encode_all(d / "encoder.onnx", reader, 2)
+            toks = encode_all(d / "encoder.onnx", reader, 2)
             hr = HeadsReader(calib, toks, 16)
-            for g in ("confidence", "refinement"):
+            for g in HEAD_GRAPHS:
                 quantize_graph(work / f"{g}.onnx", work / f"{g}.int8.onnx", QuantConfig(), hr)
             tok = sess["fp32"].run(None, x)[0][0]
             feeds = head_feeds(tok, probe, candidates(1))
             hs = {f"{g}_{q}": _session(work / (f"{g}.int8.onnx" if q == "int8" else f"{g}.onnx"))
-                  for g in ("confidence", "refinement") for q in ("fp32", "int8")}
+                  for g in HEAD_GRAPHS for q in ("fp32", "int8")}
             heads = interleaved({k: (lambda s=s: s.run(None, feeds)) for k, s in hs.items()}, 200, 20)
             print("heads N=1:", {k: round(v["p50"], 3) for k, v in heads.items()}, flush=True)
         fns = {"preprocess": lambda: pre(probe.images)}

@@ -39,6 +39,12 @@ CONFIDENCE = "confidence"  # confidence output (N,) in [0, 1]
 DIRECTION = "direction"  # refinement output (N, N_POSES, POSE_DIM)
 HEAD_INPUTS = (SCENE_TOKENS, TRAJECTORY, EGO_STATUS, COMMAND)  # in graph input order
 
+# optional shared scene K/V (manifest key "scene_kv"; absent in older onnx_dirs, whose heads take SCENE_TOKENS):
+# a fourth graph projects the scene tokens into every decoder layer's cross-attention keys and values of both
+# heads once per scene, and both heads take that one tensor in place of SCENE_TOKENS.
+SCENE_KV_GRAPH = "scene_kv"  # graph: SCENE_TOKENS (1, S, D) -> SCENE_KV
+SCENE_KV = "scene_kv"  # (len(HEAD_GRAPHS), n_layers, 2 = key/value, n_heads, S, D / n_heads) float32
+
 
 def wrap_heading(angle):
     """Wrap angles to [-pi, pi) (nuPlan's `principal_value`, the convention of trajectories and the golden data)."""

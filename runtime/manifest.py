@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from runtime.contract import (COMMAND, CONFIDENCE, DIRECTION, EGO_STATUS, GRAPH_NAMES, IMAGES, REFINE_TARGETS,
-                              SCENE_TOKENS, TRAJECTORY)
+from runtime.contract import (COMMAND, CONFIDENCE, DIRECTION, EGO_STATUS, GRAPH_NAMES, HEAD_GRAPHS, IMAGES,
+                              REFINE_TARGETS, SCENE_KV, SCENE_KV_GRAPH, SCENE_TOKENS, TRAJECTORY)
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "drivever-onnx/1"
@@ -84,18 +84,37 @@ class Manifest:
     token_dim: int
     graphs: dict[str, dict[str, GraphEntry]]  # precision -> graph name -> entry
     raw: dict[str, Any]
+    scene_kv_shape: tuple[int, ...] | None = None  # SCENE_KV's shape when the heads share a K/V graph, else None
 
     @property
     def precisions(self) -> tuple[str, ...]:
         return tuple(self.graphs)
 
+    @property
+    def graph_names(self) -> tuple[str, ...]:
+        """The graphs every precision lists: GRAPH_NAMES, plus SCENE_KV_GRAPH when the heads share scene K/V."""
+        return graph_names(self.raw)
+
     def graph_path(self, precision: str, graph: str) -> Path:
         return self.path.parent / self.graphs[precision][graph].file
+
+
+def graph_names(raw: dict) -> tuple[str, ...]:
+    """The graph names a manifest document must list per precision."""
+    return GRAPH_NAMES + ((SCENE_KV_GRAPH,) if raw.get("scene_kv") is not None else ())
+
+
+def scene_kv_shape(cfg: dict, n_scene_tokens: int, token_dim: int) -> tuple[int, ...]:
+    """SCENE_KV's shape for a model config (its `n_layers` and `n_heads` decoder settings)."""
+    layers, heads = int(cfg["n_layers"]), int(cfg["n_heads"])
+    return (len(HEAD_GRAPHS), layers, 2, heads, int(n_scene_tokens), int(token_dim) // heads)
 
 
 def expected_signature(m: "Manifest | dict", graph: str) -> tuple[tuple[TensorSpec, ...], tuple[TensorSpec, ...]]:
     """The inputs and outputs every `graph` must have under the manifest's contract (any precision)."""
     if isinstance(m, dict):
+        kv = m.get("scene_kv")
+        kv = tuple(kv["shape"]) if kv is not None else None
         h, w = m["image_size"]
         c = m["contract"]
         n_cams = len(m["camera_order"])
@@ -104,16 +123,20 @@ def expected_signature(m: "Manifest | dict", graph: str) -> tuple[tuple[TensorSp
     else:
         (h, w), n_cams = m.image_size, len(m.camera_order)
         s, d, t, p, st, nc = m.n_scene_tokens, m.token_dim, m.n_poses, m.pose_dim, m.status_dim, m.n_commands
+        kv = m.scene_kv_shape
     f = "float32"
     if graph == "encoder":
         return (TensorSpec(IMAGES, f, ("B", n_cams, 3, h, w)),), (TensorSpec(SCENE_TOKENS, f, ("B", s, d)),)
-    heads_in = (TensorSpec(SCENE_TOKENS, f, (1, s, d)), TensorSpec(TRAJECTORY, f, ("N", t, p)),
-                TensorSpec(EGO_STATUS, f, (1, st)), TensorSpec(COMMAND, f, (1, nc)))
+    if graph == SCENE_KV_GRAPH and kv is not None:
+        return (TensorSpec(SCENE_TOKENS, f, (1, s, d)),), (TensorSpec(SCENE_KV, f, kv),)
+    scene = TensorSpec(SCENE_KV, f, kv) if kv is not None else TensorSpec(SCENE_TOKENS, f, (1, s, d))
+    heads_in = (scene, TensorSpec(TRAJECTORY, f, ("N", t, p)), TensorSpec(EGO_STATUS, f, (1, st)),
+                TensorSpec(COMMAND, f, (1, nc)))
     if graph == "confidence":
         return heads_in, (TensorSpec(CONFIDENCE, f, ("N",)),)
     if graph == "refinement":
         return heads_in, (TensorSpec(DIRECTION, f, ("N", t, p)),)
-    raise ValueError(f"unknown graph {graph!r}, expected one of {GRAPH_NAMES}")
+    raise ValueError(f"unknown graph {graph!r}, expected one of {graph_names(m if isinstance(m, dict) else m.raw)}")
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -171,15 +194,26 @@ def read_manifest(onnx_dir: str | os.PathLike) -> Manifest:
         if not _is_pos_int(contract[k]):
             raise ValueError(f"{where}: contract.{k} {contract[k]!r} must be a positive int")
 
+    kv_shape = None
+    if raw.get("scene_kv") is not None:
+        _need(raw["scene_kv"], ("shape",), f"{where} scene_kv")
+        kv_shape = tuple(raw["scene_kv"]["shape"])
+        want = scene_kv_shape(raw["model_config"], contract["n_scene_tokens"], contract["token_dim"]) \
+            if isinstance(raw["model_config"], dict) and {"n_layers", "n_heads"} <= set(raw["model_config"]) else None
+        if not all(_is_pos_int(v) for v in kv_shape) or kv_shape != want:
+            raise ValueError(f"{where}: scene_kv.shape {list(kv_shape)} is not the model config's "
+                             f"{list(want) if want else '(n_layers/n_heads missing)'} = (heads, decoder layers, "
+                             "key/value, attention heads, scene tokens, head dim)")
+    names = graph_names(raw)
     graphs: dict[str, dict[str, GraphEntry]] = {}
     if not isinstance(raw["graphs"], dict) or not raw["graphs"]:
         raise ValueError(f"{where}: graphs must map precision -> {{graph -> entry}}")
     for precision, entries in raw["graphs"].items():
-        missing = [g for g in GRAPH_NAMES if g not in entries]
+        missing = [g for g in names if g not in entries]
         if missing:
             raise ValueError(f"{where}: precision {precision!r} lacks graphs {missing}")
         graphs[precision] = {}
-        for g in GRAPH_NAMES:
+        for g in names:
             e, w = entries[g], f"{where} graphs.{precision}.{g}"
             _need(e, ("file", "sha256", "inputs", "outputs"), w)
             if Path(e["file"]).is_absolute() or ".." in Path(e["file"]).parts:
@@ -197,7 +231,7 @@ def read_manifest(onnx_dir: str | os.PathLike) -> Manifest:
         interpolation=interp, jpeg_decode=jpeg_decode, threshold=threshold, alpha=alpha, refine_target=raw["refine_target"],
         n_poses=contract["n_poses"], pose_dim=contract["pose_dim"], status_dim=contract["status_dim"],
         n_commands=contract["n_commands"], n_scene_tokens=contract["n_scene_tokens"],
-        token_dim=contract["token_dim"], graphs=graphs, raw=raw,
+        token_dim=contract["token_dim"], graphs=graphs, raw=raw, scene_kv_shape=kv_shape,
     )
     for precision, entries in graphs.items():  # the listed signatures must be the contract's
         for g, e in entries.items():
@@ -257,11 +291,12 @@ def add_precision_variant(onnx_dir: str | os.PathLike, precision: str, files: di
     """
     onnx_dir = Path(onnx_dir)
     raw = json.loads((onnx_dir / MANIFEST_NAME).read_text())
-    missing = [g for g in GRAPH_NAMES if g not in files]
-    if missing or set(files) - set(GRAPH_NAMES):
-        raise ValueError(f"files must name exactly the graphs {GRAPH_NAMES}, got {sorted(files)}")
+    names = graph_names(raw)
+    missing = [g for g in names if g not in files]
+    if missing or set(files) - set(names):
+        raise ValueError(f"files must name exactly the graphs {names}, got {sorted(files)}")
     entry = {}
-    for g in GRAPH_NAMES:
+    for g in names:
         p = onnx_dir / files[g]
         if not p.is_file():
             raise FileNotFoundError(f"graph file not found: {p}")

@@ -1,7 +1,8 @@
 """Camera images -> the encoder's input, defined once (numpy + OpenCV); training calls this same code.
 
-Steps per camera: decode the JPEG (OpenCV, BGR -> RGB) or take the RGB uint8 array; `cv2.resize` the uint8 image
-to the model's (W, H) with INTER_AREA (the manifest names the flag; INTER_AREA is the default because it
+Every size in this module is (H, W) [px], as the model config and the manifest write it (`*_hw` names); only
+the `cv2.resize` call takes (W, H). Steps per camera: decode the JPEG (OpenCV, BGR -> RGB) or take the RGB uint8
+array; `cv2.resize` the uint8 image to the model's (H, W) with INTER_AREA (the manifest names the flag; INTER_AREA is the default because it
 averages like PIL's antialiased resize, which DrivoR used when shrinking 1920x1080 to 1148x672); then /255,
 ImageNet mean/std, HWC -> CHW, cameras stacked in the manifest's order. A torch pipeline that needs these
 tensors should call `Preprocessing.__call__` and wrap the result (`torch.from_numpy`), not re-implement it:
@@ -40,7 +41,7 @@ ImageLike = Union[np.ndarray, str, os.PathLike]
 
 
 def jpeg_size(data: np.ndarray | bytes) -> tuple[int, int] | None:
-    """(W, H) from a JPEG's start-of-frame header, or None when the bytes are not a JPEG with one."""
+    """(H, W) from a JPEG's start-of-frame header, or None when the bytes are not a JPEG with one."""
     b = memoryview(data).cast("B") if isinstance(data, np.ndarray) else memoryview(data)
     n = len(b)
     if n < 4 or b[0] != 0xFF or b[1] != 0xD8:
@@ -61,16 +62,16 @@ def jpeg_size(data: np.ndarray | bytes) -> tuple[int, int] | None:
             if i + 9 > n:
                 return None
             h, w = (b[i + 5] << 8) | b[i + 6], (b[i + 7] << 8) | b[i + 8]
-            return (w, h) if w and h else None
+            return (h, w) if w and h else None
         if marker in (0xDA, 0xD9) or length < 2:  # scan data or end of image before any frame header
             return None
         i += 2 + length
     return None
 
 
-def reduction_factor(source_wh: tuple[int, int], target_hw: tuple[int, int]) -> int:
-    """Largest r in (8, 4, 2, 1) whose DCT-scaled decode (ceil(W / r), ceil(H / r)) still covers target (H, W)."""
-    w, h = source_wh
+def reduction_factor(source_hw: tuple[int, int], target_hw: tuple[int, int]) -> int:
+    """Largest r in (8, 4, 2, 1) whose DCT-scaled decode (ceil(H / r), ceil(W / r)) still covers target (H, W)."""
+    h, w = source_hw
     th, tw = target_hw
     for r in (8, 4, 2):
         if -(-w // r) >= tw and -(-h // r) >= th:
@@ -85,7 +86,7 @@ def read_rgb(path: str | os.PathLike, what: str = "image") -> np.ndarray:
 
 def decode_rgb(path: str | os.PathLike, what: str = "image", target_hw: tuple[int, int] | None = None
                ) -> tuple[np.ndarray, tuple[int, int]]:
-    """Decode an image file -> ((h, w, 3) uint8 RGB, (W, H) of the full image).
+    """Decode an image file -> ((h, w, 3) uint8 RGB, (H, W) of the full image).
 
     With `target_hw` (H, W) a JPEG is decoded at the largest DCT reduction that still covers it (module
     docstring); without it, and for other formats, at full size.
@@ -95,7 +96,7 @@ def decode_rgb(path: str | os.PathLike, what: str = "image", target_hw: tuple[in
         raise FileNotFoundError(f"{what}: image file not found: {path}")
     data = np.fromfile(path, dtype=np.uint8)
     size = jpeg_size(data) if target_hw is not None and data.size else None
-    r = reduction_factor(size, target_hw) if size is not None else 1
+    r = reduction_factor(size, target_hw) if size is not None else 1  # size: (H, W) from the header
     img = cv2.imdecode(data, _REDUCED_FLAGS[r]) if r > 1 else None
     if img is not None and (img.shape[0] < target_hw[0] or img.shape[1] < target_hw[1]):
         img = None  # EXIF orientation swapped the axes and the reduced image no longer covers: decode in full
@@ -103,8 +104,8 @@ def decode_rgb(path: str | os.PathLike, what: str = "image", target_hw: tuple[in
         img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None  # IMREAD_COLOR: always 3 channels
         if img is None:
             raise ValueError(f"{what}: cannot decode {path} as an image (corrupt, empty or not an image file)")
-        size = (img.shape[1], img.shape[0])
-    elif (img.shape[1] >= img.shape[0]) != (size[0] >= size[1]):
+        size = img.shape[:2]
+    elif (img.shape[0] >= img.shape[1]) != (size[0] >= size[1]):
         size = (size[1], size[0])  # rotated by its EXIF orientation, as cv2 decodes it
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), size
 
@@ -113,12 +114,12 @@ def decode_rgb(path: str | os.PathLike, what: str = "image", target_hw: tuple[in
 class Preprocessing:
     """The encoder's image preprocessing; build it from a manifest (`from_manifest`) or a model config."""
 
-    image_size: tuple[int, int]  # (H, W) [px] at the model input
+    image_hw: tuple[int, int]  # (H, W) [px] at the model input
     camera_order: tuple[str, ...]
     mean: tuple[float, float, float]  # after /255
     std: tuple[float, float, float]
     interpolation: str = DEFAULT_INTERPOLATION  # a cv2.resize flag name, one of INTERPOLATIONS
-    source_size: tuple[int, int] | None = None  # (W, H) [px] every camera image must have; None: any size
+    source_hw: tuple[int, int] | None = None  # (H, W) [px] every camera image must have; None: any size
     jpeg_decode: str = DEFAULT_JPEG_DECODE  # one of JPEG_DECODES: "reduced" (DCT-domain downscale) or "full"
 
     def __post_init__(self) -> None:
@@ -126,12 +127,14 @@ class Preprocessing:
             raise ValueError(f"interpolation {self.interpolation!r} is not one of {INTERPOLATIONS}")
         if self.jpeg_decode not in JPEG_DECODES:
             raise ValueError(f"jpeg_decode {self.jpeg_decode!r} is not one of {JPEG_DECODES}")
-        if len(self.image_size) != 2 or min(self.image_size) < 1:
-            raise ValueError(f"image_size must be (H, W) positive, got {self.image_size!r}")
-        object.__setattr__(self, "image_size", tuple(int(v) for v in self.image_size))
+        for name in ("image_hw", "source_hw"):
+            v = getattr(self, name)
+            if v is None and name == "source_hw":
+                continue
+            if len(v) != 2 or min(v) < 1:
+                raise ValueError(f"{name} must be (H, W) positive, got {v!r}")
+            object.__setattr__(self, name, tuple(int(x) for x in v))
         object.__setattr__(self, "camera_order", tuple(self.camera_order))
-        if self.source_size is not None:
-            object.__setattr__(self, "source_size", tuple(int(v) for v in self.source_size))
         scale = np.float32(1.0 / 255.0)
         std = np.asarray(self.std, dtype=np.float32)
         # x / 255 - mean) / std  ==  x * (1 / (255 std)) - mean / std, one fused multiply-add per pixel
@@ -139,15 +142,15 @@ class Preprocessing:
         object.__setattr__(self, "_add", (-np.asarray(self.mean, dtype=np.float32) / std).astype(np.float32))
 
     @classmethod
-    def from_manifest(cls, m, source_size: tuple[int, int] | None = None) -> "Preprocessing":
-        return cls(m.image_size, m.camera_order, m.mean, m.std, m.interpolation, source_size, m.jpeg_decode)
+    def from_manifest(cls, m, source_hw: tuple[int, int] | None = None) -> "Preprocessing":
+        return cls(m.image_size, m.camera_order, m.mean, m.std, m.interpolation, source_hw, m.jpeg_decode)
 
     def load(self, image: ImageLike, camera: str) -> tuple[np.ndarray, tuple[int, int]]:
-        """A path or an array -> (checked (h, w, 3) uint8 RGB, (W, H) of the camera image before any reduction)."""
+        """A path or an array -> (checked (h, w, 3) uint8 RGB, (H, W) of the camera image before any reduction)."""
         what = f"images[{camera!r}]"
         if isinstance(image, (str, os.PathLike)):
-            target = self.image_size if self.jpeg_decode == "reduced" else None
-            image, (w, h) = decode_rgb(image, what, target)
+            target = self.image_hw if self.jpeg_decode == "reduced" else None
+            image, (h, w) = decode_rgb(image, what, target)
         elif not isinstance(image, np.ndarray):
             raise ValueError(f"{what} must be an RGB uint8 array (H, W, 3) or an image path, "
                              f"got {type(image).__name__}")
@@ -159,13 +162,13 @@ class Preprocessing:
             h, w = image.shape[:2]
         if min(h, w) < MIN_SOURCE_SIDE:
             raise ValueError(f"{what} is {w}x{h}, expected at least {MIN_SOURCE_SIDE}x{MIN_SOURCE_SIDE} px")
-        if self.source_size is not None and (w, h) != self.source_size:
-            raise ValueError(f"{what} is {w}x{h}, expected {self.source_size[0]}x{self.source_size[1]} (WxH)")
-        return image, (w, h)
+        if self.source_hw is not None and (h, w) != self.source_hw:
+            raise ValueError(f"{what} is {w}x{h} (WxH), expected {self.source_hw[1]}x{self.source_hw[0]}")
+        return image, (h, w)
 
     def image(self, rgb: np.ndarray) -> np.ndarray:
         """(h, w, 3) uint8 RGB -> (3, H, W) float32 normalised."""
-        hh, ww = self.image_size
+        hh, ww = self.image_hw
         if rgb.shape[:2] != (hh, ww):
             rgb = cv2.resize(rgb, (ww, hh), interpolation=_CV2_FLAGS[self.interpolation])  # uint8 in, uint8 out
         x = rgb.astype(np.float32) * self._mul + self._add  # (H, W, 3)
@@ -182,7 +185,7 @@ class Preprocessing:
             raise ValueError(f"images: unknown cameras {unknown}, missing cameras {missing}; "
                              f"expected exactly {list(self.camera_order)}")
         loaded = [self.load(images[c], c) for c in self.camera_order]
-        sizes = {c: wh for c, (_, wh) in zip(self.camera_order, loaded)}
+        sizes = {c: hw for c, (_, hw) in zip(self.camera_order, loaded)}
         if len(set(sizes.values())) != 1:
-            raise ValueError(f"images: cameras differ in size (WxH) {sizes}; expected one size for the rig")
+            raise ValueError(f"images: cameras differ in size (H, W) {sizes}; expected one size for the rig")
         return np.stack([self.image(img) for img, _ in loaded])  # (4, 3, H, W)

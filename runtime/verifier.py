@@ -12,8 +12,9 @@ from typing import Mapping, Sequence
 import numpy as np
 import onnxruntime as ort
 
+from runtime.contract import (COMMAND, EGO_STATUS, IMAGES, SCENE_KV, SCENE_KV_GRAPH, SCENE_TOKENS, TRAJECTORY,
+                              wrap_heading)
 from runtime.manifest import (
-    GRAPH_NAMES,
     Manifest,
     check_alpha,
     check_session_signature,
@@ -103,11 +104,19 @@ def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
 
 
 class Verifier:
-    """DriveVer's three ONNX graphs, run by ONNX Runtime; thread-safe (sessions are created once and shared)."""
+    """DriveVer's ONNX graphs, run by ONNX Runtime; thread-safe (sessions are created once and shared).
+
+    The graphs are the encoder, the confidence gate and the refinement, each loadable on its own; an onnx_dir
+    exported with shared scene K/V (manifest "scene_kv", `shared_scene_kv` True) adds a fourth, which projects the
+    scene tokens into both heads' cross-attention keys/values once per scene (its time counts in the
+    "confidence" stage). Public API: `preprocess`, `encode`, `confidence`, `direction` and `refine`, whose
+    keyword-only `threshold=` / `alpha=` change the gate for one call (`refine(..., threshold=0.0)` refines every
+    candidate, `threshold=1.0` none), so one Verifier serves every gate setting.
+    """
 
     def __init__(self, onnx_dir: str | os.PathLike, precision: str = "fp32", threads: int | None = None,
                  threshold: float | None = None, alpha: float | None = None,
-                 providers: str | Sequence[str] | None = None, source_size: tuple[int, int] | None = None,
+                 providers: str | Sequence[str] | None = None, source_hw: tuple[int, int] | None = None,
                  spinning: bool = False):
         """Load and check an onnx_dir.
 
@@ -116,7 +125,8 @@ class Verifier:
             threads: intra-op threads per session (None: onnxruntime's default, one per physical core).
             threshold, alpha: override the manifest's p_th and step.
             providers: None (CPU), "auto" (TensorRT / CUDA when available, then CPU) or a list of provider names.
-            source_size: (W, H) every decoded camera image must have; None accepts any size >= 16x16.
+            source_hw: (H, W) [px] every decoded camera image must have (1080, 1920 for NAVSIM); None accepts any
+                size >= 16x16.
             spinning: let ORT's worker threads busy-wait between calls. Off by default: on 2 cores shared with
                 the planner (or anything else) spinning workers steal the CPU from the next stage; measured on the
                 shared 2-core VM, gate-open end to end went from ~460 to ~150 ms with spinning off.
@@ -135,7 +145,7 @@ class Verifier:
         self.alpha = m.alpha if alpha is None else check_alpha(alpha)
         self.refine_target = m.refine_target
         self.camera_order = m.camera_order
-        self.preprocessing = Preprocessing.from_manifest(m, source_size)
+        self.preprocessing = Preprocessing.from_manifest(m, source_hw)
         self.providers = resolve_providers(providers)
         verify_files(m, precision)
         so = ort.SessionOptions()
@@ -145,12 +155,14 @@ class Verifier:
         so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         if threads is not None:
             so.intra_op_num_threads = threads
+        self.shared_scene_kv = m.scene_kv_shape is not None
         self._sessions: dict[str, ort.InferenceSession] = {}
-        for g in GRAPH_NAMES:
+        for g in m.graph_names:
             sess = ort.InferenceSession(str(m.graph_path(precision, g)), sess_options=so, providers=self.providers)
             check_session_signature(m, precision, g, sess)
             self._sessions[g] = sess
-        self._out = {g: [o.name for o in self._sessions[g].get_outputs()] for g in GRAPH_NAMES}
+        self._out = {g: [o.name for o in self._sessions[g].get_outputs()] for g in m.graph_names}
+        self._kv_last: tuple[bytes, np.ndarray] | None = None  # (scene tokens, their K/V): one scene remembered
 
     def __repr__(self) -> str:
         return (f"Verifier({str(self.manifest.path.parent)!r}, precision={self.precision!r}, "
@@ -161,23 +173,27 @@ class Verifier:
         """{camera: RGB uint8 array or image path} -> (n_cameras, 3, H, W) float32 (see runtime.preprocess)."""
         return self.preprocessing(images)
 
-    def encode(self, images: Mapping[str, ImageLike]) -> np.ndarray:
-        """Camera images -> scene tokens (n_scene_tokens, token_dim) float32, reusable via refine(scene_tokens=)."""
+    def encode(self, images: Mapping[str, ImageLike] | np.ndarray) -> np.ndarray:
+        """Camera images, or the (n_cameras, 3, H, W) array `preprocess` made of them -> scene tokens
+        (n_scene_tokens, token_dim) float32, reusable via refine(scene_tokens=)."""
+        if isinstance(images, np.ndarray):
+            return self._encode(self._check_preprocessed(images))
         return self._encode(self.preprocess(images))
-
-    def _encode(self, x: np.ndarray) -> np.ndarray:
-        (tokens,) = self._sessions["encoder"].run(self._out["encoder"], {"images": x[None]})
-        return tokens[0]
 
     def confidence(self, scene_tokens: np.ndarray, ego_status, command, trajectory) -> np.ndarray:
         """Raw gate output p (N,) for (N, 8, 3) candidates (may hold NaN if the model misbehaves)."""
-        feeds = self._head_feeds(self._check_tokens(scene_tokens), self._check_status(ego_status),
-                                 self._check_command(command), self._check_trajectory(trajectory)[0])
-        return self._sessions["confidence"].run(self._out["confidence"], feeds)[0]
+        return self._run_head("confidence", *self._head_inputs(scene_tokens, ego_status, command, trajectory))
+
+    def direction(self, scene_tokens: np.ndarray, ego_status, command, trajectory) -> np.ndarray:
+        """Raw refinement output (N, 8, 3) for (N, 8, 3) candidates, no gate: the unit direction u of a
+        "direction" model (refine moves by alpha * u), the residual [m, m, rad] of a "residual" one (may hold NaN
+        if the model misbehaves)."""
+        return self._run_head("refinement", *self._head_inputs(scene_tokens, ego_status, command, trajectory))
 
     # ------------------------------------------------------------------ the verb
     def refine(self, images: Mapping[str, ImageLike] | None, ego_status, command, trajectory,
-               scene_tokens: np.ndarray | None = None) -> RefineResult:
+               scene_tokens: np.ndarray | None = None, *, threshold: float | None = None,
+               alpha: float | None = None) -> RefineResult:
         """Gate every candidate, refine the gated-in ones.
 
         Args:
@@ -187,7 +203,14 @@ class Verifier:
             command: int 0..3 (left, straight, right, unknown) or a one-hot (4,) vector.
             trajectory: (8, 3) or (N, 8, 3) rear-axle poses (x [m], y [m], heading [rad]).
             scene_tokens: tokens from `encode`; the encoder is skipped.
+            threshold: p_th for this call only (a number in [0, 1]; default the Verifier's `threshold`):
+                a candidate is refined when p > threshold, so 1.0 closes the gate for every finite p.
+            alpha: step along u for this call only (a finite number >= 0; default the Verifier's `alpha`);
+                "direction" models move by alpha * u, "residual" models by their output (alpha is recorded only).
+                One Verifier serves any number of gate settings: nothing is reloaded.
         """
+        threshold = self.threshold if threshold is None else check_threshold(threshold)
+        alpha = self.alpha if alpha is None else check_alpha(alpha)
         t_start = time.perf_counter()
         timings = dict.fromkeys(STAGES, 0.0)
         traj, single = self._check_trajectory(trajectory)
@@ -210,24 +233,24 @@ class Verifier:
                 raise ValueError("the encoder produced non-finite scene tokens for these images")
 
         t0 = time.perf_counter()
-        p = self._sessions["confidence"].run(self._out["confidence"], self._head_feeds(tokens, status_vec, cmd, traj))[0]
+        scene = self._scene(tokens)  # shared K/V: made once here, read by both heads
+        p = self._run_head("confidence", scene, status_vec, cmd, traj)
         timings["confidence"] = _ms(time.perf_counter() - t0)
         n = traj.shape[0]
         status = np.full(n, PASSED, dtype=object)
         finite_p = np.isfinite(p)
         status[~finite_p] = NONFINITE_CONFIDENCE
-        gate = finite_p & (p > self.threshold)
+        gate = finite_p & (p > threshold)
         out = traj.copy()
         if gate.any():
             idx = np.flatnonzero(gate)
             t0 = time.perf_counter()
-            step = self._sessions["refinement"].run(
-                self._out["refinement"], self._head_feeds(tokens, status_vec, cmd, np.ascontiguousarray(traj[idx])))[0]
+            step = self._run_head("refinement", scene, status_vec, cmd, np.ascontiguousarray(traj[idx]))
             timings["refinement"] = _ms(time.perf_counter() - t0)
             if self.refine_target == "direction":
-                step = self.alpha * step  # unit u, scaled
+                step = alpha * step  # unit u, scaled
             moved = traj[idx] + step  # "residual": metres / radians as is
-            moved[..., 2] = np.remainder(moved[..., 2] + np.pi, 2 * np.pi) - np.pi  # heading back to [-pi, pi)
+            moved[..., 2] = wrap_heading(moved[..., 2])  # heading back to [-pi, pi)
             ok = np.all(np.isfinite(moved), axis=(1, 2))
             out[idx[ok]] = moved[ok]
             status[idx[ok]] = REFINED
@@ -238,17 +261,50 @@ class Verifier:
         timings["total"] = _ms(time.perf_counter() - t_start)
         if single:
             return RefineResult(out[0], confidence[0], refined[0], failed[0], (str(status[0]),), timings,
-                                self.threshold, self.alpha)
+                                threshold, alpha)
         return RefineResult(out, confidence, refined, failed, tuple(str(s) for s in status), timings,
-                            self.threshold, self.alpha)
+                            threshold, alpha)
+
+    # ------------------------------------------------------------------ graphs
+    def _encode(self, x: np.ndarray) -> np.ndarray:
+        (tokens,) = self._sessions["encoder"].run(self._out["encoder"], {IMAGES: x[None]})
+        return tokens[0]
+
+    def _scene(self, tokens: np.ndarray) -> dict[str, np.ndarray]:
+        """The heads' scene input: the tokens, or (shared K/V onnx_dirs) their keys/values for both heads, made
+        by the K/V graph once per scene (the last scene's are kept, so calls that reuse its tokens skip it)."""
+        if not self.shared_scene_kv:
+            return {SCENE_TOKENS: tokens[None]}
+        key = tokens.tobytes()
+        last = self._kv_last  # one read: another thread may replace it
+        if last is None or last[0] != key:
+            kv = self._sessions[SCENE_KV_GRAPH].run(self._out[SCENE_KV_GRAPH], {SCENE_TOKENS: tokens[None]})[0]
+            last = self._kv_last = (key, kv)
+        return {SCENE_KV: last[1]}
+
+    def _run_head(self, graph: str, scene, status_vec, cmd, traj) -> np.ndarray:
+        """One head graph; `scene` is `_scene(tokens)` or the tokens themselves."""
+        if isinstance(scene, np.ndarray):
+            scene = self._scene(scene)
+        feeds = {**scene, TRAJECTORY: traj, EGO_STATUS: status_vec, COMMAND: cmd}
+        return self._sessions[graph].run(self._out[graph], feeds)[0]
 
     # ------------------------------------------------------------------ input checks
-    def _head_feeds(self, tokens, status_vec, cmd, traj) -> dict[str, np.ndarray]:
-        return {"scene_tokens": tokens[None], "trajectory": traj, "ego_status": status_vec, "command": cmd}
+    def _head_inputs(self, scene_tokens, ego_status, command, trajectory) -> tuple[np.ndarray, ...]:
+        return (self._check_tokens(scene_tokens), self._check_status(ego_status), self._check_command(command),
+                self._check_trajectory(trajectory)[0])
+
+    def _check_preprocessed(self, x) -> np.ndarray:
+        want = (len(self.camera_order), 3, *self.manifest.image_size)
+        a = _float_array(IMAGES, x)
+        if a.shape != want:
+            raise ValueError(f"images has shape {a.shape}, expected {want} (n_cameras, 3, H, W) as returned by "
+                             "Verifier.preprocess")
+        return np.ascontiguousarray(a, dtype=np.float32)
 
     def _check_trajectory(self, trajectory) -> tuple[np.ndarray, bool]:
         m = self.manifest
-        a = _float_array("trajectory", trajectory)
+        a = _float_array(TRAJECTORY, trajectory)
         if a.ndim == 2:
             a, single = a[None], True
         else:
@@ -260,7 +316,7 @@ class Verifier:
 
     def _check_status(self, ego_status) -> np.ndarray:
         d = self.manifest.status_dim
-        a = _float_array("ego_status", ego_status)
+        a = _float_array(EGO_STATUS, ego_status)
         if a.shape not in ((d,), (1, d)):
             raise ValueError(f"ego_status has shape {a.shape}, expected ({d},) or (1, {d}) = (vx, vy, ax, ay)")
         return np.ascontiguousarray(a.reshape(1, d), dtype=np.float32)
@@ -287,7 +343,7 @@ class Verifier:
 
     def _check_tokens(self, scene_tokens) -> np.ndarray:
         m = self.manifest
-        a = _float_array("scene_tokens", scene_tokens)
+        a = _float_array(SCENE_TOKENS, scene_tokens)
         if a.shape not in ((m.n_scene_tokens, m.token_dim), (1, m.n_scene_tokens, m.token_dim)):
             raise ValueError(f"scene_tokens has shape {a.shape}, expected ({m.n_scene_tokens}, {m.token_dim}) "
                              "as returned by Verifier.encode")

@@ -63,9 +63,9 @@ def synthetic_samples(camera_order, n: int, size=(640, 360), out_dir=None):
 
 def quantize_dir(onnx_dir, samples, cfg=None, heads: bool = True, n_candidates: int = 16) -> dict:
     """Static INT8 of the encoder (and heads) with `samples`; lists `int8` in the manifest (no accuracy gate)."""
-    from calibration.calibrate import INT8_FILES, _encode_all
+    from calibration.calibrate import INT8_FILES
     from calibration.quantize import QuantConfig, quantize_graph
-    from calibration.reader import EncoderReader, HeadsReader
+    from calibration.reader import EncoderReader, HeadsReader, encode_all
     from runtime.manifest import add_precision_variant, read_manifest
     from runtime.preprocess import Preprocessing
 
@@ -76,7 +76,7 @@ def quantize_dir(onnx_dir, samples, cfg=None, heads: bool = True, n_candidates: 
     info = {"encoder": quantize_graph(m.graph_path("fp32", "encoder"), onnx_dir / INT8_FILES["encoder"], cfg, enc)}
     files = {"encoder": INT8_FILES["encoder"]}
     if heads:
-        hr = HeadsReader(samples, _encode_all(m.graph_path("fp32", "encoder"), enc, 2), n_candidates)
+        hr = HeadsReader(samples, encode_all(m.graph_path("fp32", "encoder"), enc, 2), n_candidates)
         for g in ("confidence", "refinement"):
             info[g] = quantize_graph(m.graph_path("fp32", g), onnx_dir / INT8_FILES[g], cfg, hr)
             files[g] = INT8_FILES[g]

@@ -11,12 +11,12 @@ def test_matmul_peak(benchmark, dtype, threads):
     import numpy as np
     import onnxruntime as ort
 
-    from calibration.roofline import _matmul_model
+    from calibration.roofline import matmul_model
 
     m = k = n = 1024
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
-    sess = ort.InferenceSession(_matmul_model(dtype, m, k, n), so, providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(matmul_model(dtype, m, k, n), so, providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(0)
     a = rng.standard_normal((m, k)).astype(np.float32) if dtype == "fp32" else rng.integers(0, 256, (m, k)).astype(np.uint8)
     benchmark.group = "matmul-peak"

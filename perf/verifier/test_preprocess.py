@@ -30,6 +30,6 @@ def test_preprocess(benchmark, onnx_dirs, jpegs, profile, decode, source):
     fn = lambda: pre(paths)  # noqa: E731
     benchmark.group = f"{profile}-preprocess"
     benchmark.extra_info.update({"profile": profile, "source": f"{source[0]}x{source[1]}", "decode": decode,
-                                 "model_input": list(pre.image_size)})
+                                 "model_input": list(pre.image_hw)})
     x = benchmark.pedantic(fn, rounds=30, warmup_rounds=3)
-    assert x.shape == (4, 3, *pre.image_size)
+    assert x.shape == (len(pre.camera_order), 3, *pre.image_hw)

@@ -38,16 +38,16 @@ def big_jpegs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("source, target, factor", [
-    ((1920, 1080), (126, 224), 8),  # 240x135 covers 224x126
-    ((1920, 1080), (98, 168), 8),
-    ((1920, 1080), (140, 238), 4),  # 1/8 gives 240x135: 135 < 140, so 1/4 (480x270)
-    ((1920, 1080), (135, 240), 8),  # exactly covered
-    ((1920, 1080), (136, 240), 4),
-    ((1920, 1080), (540, 960), 2),
-    ((1920, 1080), (672, 1148), 1),
-    ((1921, 1081), (136, 241), 8),  # ceil(1921 / 8) = 241, ceil(1081 / 8) = 136: libjpeg rounds up
-    ((320, 180), (112, 196), 1),
-    ((640, 360), (112, 196), 2),
+    ((1080, 1920), (126, 224), 8),  # 135x240 covers 126x224 (H, W)
+    ((1080, 1920), (98, 168), 8),
+    ((1080, 1920), (140, 238), 4),  # 1/8 gives 135x240: 135 < 140, so 1/4 (270x480)
+    ((1080, 1920), (135, 240), 8),  # exactly covered
+    ((1080, 1920), (136, 240), 4),
+    ((1080, 1920), (540, 960), 2),
+    ((1080, 1920), (672, 1148), 1),
+    ((1081, 1921), (136, 241), 8),  # ceil(1921 / 8) = 241, ceil(1081 / 8) = 136: libjpeg rounds up
+    ((180, 320), (112, 196), 1),
+    ((360, 640), (112, 196), 2),
 ])
 def test_reduction_is_the_largest_that_covers(source, target, factor):
     assert reduction_factor(source, target) == factor
@@ -59,7 +59,7 @@ def test_header_size_of_baseline_progressive_and_non_jpeg(tmp_path):
     ok2, prog = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])  # SOF2
     ok3, png = cv2.imencode(".png", img)
     assert ok and ok2 and ok3
-    assert jpeg_size(base) == (53, 37) and jpeg_size(prog) == (53, 37)
+    assert jpeg_size(base) == (37, 53) and jpeg_size(prog) == (37, 53)  # (H, W)
     assert jpeg_size(png) is None and jpeg_size(b"") is None and jpeg_size(base[:20]) is None
 
 
@@ -69,8 +69,8 @@ def test_reduced_decode_matches_full_decode_and_resize(big_jpegs, target):
     for c, p in big_jpegs.items():
         ref = cv2.resize(read_rgb(p), (w, h), interpolation=cv2.INTER_AREA).astype(np.float64)
         small, size = decode_rgb(p, target_hw=target)
-        r = reduction_factor((1920, 1080), target)
-        assert size == (1920, 1080) and small.shape == (-(-1080 // r), -(-1920 // r), 3)  # decoded small
+        r = reduction_factor((1080, 1920), target)
+        assert size == (1080, 1920) and small.shape == (-(-1080 // r), -(-1920 // r), 3)  # decoded small
         got = cv2.resize(small, (w, h), interpolation=cv2.INTER_AREA).astype(np.float64)
         d = np.abs(got - ref)
         assert d.mean() <= MEAN_TOL and np.percentile(d, 99) <= P99_TOL, (c, target, d.mean(), np.percentile(d, 99))
@@ -97,14 +97,14 @@ def test_png_is_decoded_in_full(big_jpegs, tmp_path):
         paths[c] = tmp_path / f"{c}.png"
         cv2.imwrite(str(paths[c]), cv2.imread(str(p)))
     img, size = decode_rgb(paths["CAM_F0"], target_hw=(126, 224))
-    assert img.shape == (1080, 1920, 3) and size == (1920, 1080)
+    assert img.shape == (1080, 1920, 3) and size == (1080, 1920)
 
 
-def test_source_size_checks_the_full_size(big_jpegs):
-    pre = Preprocessing((126, 224), tuple(big_jpegs), MEAN, STD, source_size=(1920, 1080))
+def test_source_hw_checks_the_full_size(big_jpegs):
+    pre = Preprocessing((126, 224), tuple(big_jpegs), MEAN, STD, source_hw=(1080, 1920))
     assert pre(big_jpegs).shape == (4, 3, 126, 224)
-    with pytest.raises(ValueError, match="is 1920x1080, expected 1280x720"):
-        Preprocessing((126, 224), tuple(big_jpegs), MEAN, STD, source_size=(1280, 720))(big_jpegs)
+    with pytest.raises(ValueError, match=r"is 1920x1080 \(WxH\), expected 1280x720"):
+        Preprocessing((126, 224), tuple(big_jpegs), MEAN, STD, source_hw=(720, 1280))(big_jpegs)
     with pytest.raises(ValueError, match="jpeg_decode 'fast' is not one of"):
         Preprocessing((126, 224), tuple(big_jpegs), MEAN, STD, jpeg_decode="fast")
 

@@ -306,8 +306,8 @@ def test_bad_images(v, images, tmp_path):
     (tmp_path / "empty.jpg").write_bytes(b"")
     with pytest.raises(ValueError, match="cannot decode"):
         call({**images, "CAM_B0": tmp_path / "empty.jpg"})
-    fixed = Verifier(v.manifest.path.parent, source_size=(1920, 1080))
-    with pytest.raises(ValueError, match=r"images\['CAM_F0'\] is 320x180, expected 1920x1080"):
+    fixed = Verifier(v.manifest.path.parent, source_hw=(1080, 1920))
+    with pytest.raises(ValueError, match=r"images\['CAM_F0'\] is 320x180 \(WxH\), expected 1920x1080"):
         fixed.refine(images, STATUS, 1, candidates(2))
 
 
@@ -325,7 +325,7 @@ def test_bad_tokens_and_arguments(v, images, tokens):
                       ({"alpha": float("nan")}, "alpha must be"), ({"threads": 0}, "threads must be"),
                       ({"precision": "int8"}, r"precision 'int8' is not in .* \(available: \['fp32'\]\)"),
                       ({"providers": ["NoSuchExecutionProvider"]}, "not available"),
-                      ({"source_size": None, "threshold": True}, "threshold must be")):
+                      ({"source_hw": None, "threshold": True}, "threshold must be")):
         with pytest.raises(ValueError, match=match):
             Verifier(d, **kw)
 
@@ -408,7 +408,7 @@ def test_int8_variant_listed_by_calibration_runs(copy_dir, tokens):
 # ---------------------------------------------------------------------------------------------- misc
 def test_preprocessing_is_cv2_inter_area_then_imagenet(v, images):
     pre = v.preprocessing
-    assert isinstance(pre, Preprocessing) and pre.interpolation == "INTER_AREA" and pre.image_size == (112, 196)
+    assert isinstance(pre, Preprocessing) and pre.interpolation == "INTER_AREA" and pre.image_hw == (112, 196)
     x = pre(images)
     assert x.shape == (4, 3, 112, 196) and x.dtype == np.float32 and x.flags["C_CONTIGUOUS"]
     for i, c in enumerate(v.camera_order):

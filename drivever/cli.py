@@ -23,24 +23,11 @@ ORDER = ("world", "show", "scene-filter", "score", "dataset", "dataset-stats", "
 
 def commands() -> list:
     """Every registered Command, in ORDER (unlisted ones last, by name)."""
-    found = [cmd for module in COMMAND_MODULES for cmd in _module_commands(importlib.import_module(module))]
+    found = [cmd for module in COMMAND_MODULES for cmd in importlib.import_module(module).COMMANDS]
     names = [c.name for c in found]
     if len(set(names)) != len(names):
         raise RuntimeError(f"duplicate command names in {names}")
     return sorted(found, key=lambda c: (ORDER.index(c.name) if c.name in ORDER else len(ORDER), c.name))
-
-
-def _module_commands(module) -> tuple:
-    # TRANSITION (removed when calibration/ defines Command tuples): old (add, main, help) forms
-    from drivever.stage import Command
-
-    legacy = getattr(module, "COMMANDS", None)
-    if legacy is None and module.__name__ == "calibration.commands":
-        legacy = {"calibrate": (module.add_calibrate_arguments, module.main_calibrate, "static INT8 calibration"),
-                  "profile": (module.add_profile_arguments, module.main_profile, "per-stage latency report")}
-    if isinstance(legacy, dict):
-        return tuple(Command(n, h, a, argparse.Namespace, m, lambda args: args) for n, (a, m, h) in legacy.items())
-    return tuple(legacy)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -71,7 +71,6 @@ class VerifierSet:
         th = options.threads
         self.main = Verifier(direction_dir, threads=th)
         self.threshold, self.alpha = self.main.threshold, self.main.alpha
-        self.all = Verifier(direction_dir, threads=th, threshold=0.0, alpha=1.0)  # p and u of every candidate
         self.int8 = Verifier(direction_dir, precision="int8", threads=th) if "int8" in self.main.manifest.graphs else None
         self.residual = Verifier(residual_dir, threads=th) if residual_dir is not None else None
         self.residual_shares_encoder = (self.residual is not None and
@@ -128,7 +127,7 @@ def run_variants(vs: VerifierSet, loader, tokens, plans: np.ndarray, options: Ev
                 lat[f"int8/{k}"][i] = r8.timings[k]
         tok = encoded["direction"][i]
         # p and the unit direction u of the candidate (threshold 0, alpha 1): every gate / step variant from them
-        ra = vs.all.refine(None, ego, cmd, tau, scene_tokens=tok)
+        ra = vs.main.refine(None, ego, cmd, tau, scene_tokens=tok, threshold=0.0, alpha=1.0)
         p = float(ra.confidence)
         u = (ra.trajectory - tau).astype(np.float64)
         u[:, 2] = wrap_heading(u[:, 2])

@@ -148,7 +148,7 @@ class _Pipeline:
         from export.to_onnx import ExportOptions, export_onnx
 
         for target in ("direction", "residual"):
-            opts = ExportOptions(checkpoint=self.P.verifier(target), out=self.P.onnx / target, quiet=True)
+            opts = ExportOptions(checkpoint=self.P.verifier(target), out=self.P.onnx / target)
             self.run.stage(f"export-{target}", {}, [Output(opts.checkpoint)], [Output(opts.out)],
                            lambda opts=opts: _call(export_onnx, opts),
                            ["python", "export/to_onnx.py", "--checkpoint", str(opts.checkpoint), "--out",
@@ -170,7 +170,7 @@ class _Pipeline:
                 r = calibrate(CalibrateOptions(onnx=calibrated, data=P.data, split=TRAIN_SPLIT, samples=s.calib_samples,
                                                eval_samples=s.calib_eval_samples,
                                                threads=min(self.parallel.workers, 2), seed=s.seed,
-                                               scene_filter=self.filter, quiet=True))
+                                               scene_filter=self.filter, log=lambda m: None))
             except (ValueError, RuntimeError) as e:  # recorded: the INT8 rows are then left out with this note
                 (calibrated / "INT8_SKIPPED.txt").write_text(f"calibration failed: {e}\n")
                 return {"int8": False, "note": f"calibration failed: {e}"}

@@ -2,7 +2,8 @@
 
 A plans file is a pickle-free `.npz` with `tokens` (S,) scene tokens and `trajectories` (S, N, 8, 3) float32: N
 candidate trajectories per scene, each 8 poses (x, y, heading) at 0.5 s .. 4.0 s in the scene's ego frame. An
-optional `names` (N,) names the candidates (one official score CSV per name in `drivever parity --cache`).
+optional `names` names the candidates: (N,) the same for every scene (one official score CSV per name in
+`drivever parity --cache`), or (S, N) per scene (the dataset's candidate export: each candidate's source).
 """
 from __future__ import annotations
 
@@ -20,11 +21,11 @@ TRAJECTORY_SHAPE = ("S", "N", N_POSES, POSE_DIM)
 
 @dataclass(frozen=True)
 class Plans:
-    """A read plans file: tokens (S,) str, trajectories (S, N, 8, 3) float32, names (N,) or None."""
+    """A read plans file: tokens (S,) str, trajectories (S, N, 8, 3) float32, names (N,) or (S, N) str, or None."""
 
     tokens: np.ndarray
     trajectories: np.ndarray
-    names: tuple[str, ...] | None = None
+    names: np.ndarray | None = None
 
     def by_token(self) -> dict[str, np.ndarray]:
         """token -> (N, 8, 3) float64 (the scorer's precision)."""
@@ -37,8 +38,9 @@ def _check(where: str, tokens: np.ndarray, traj: np.ndarray, names) -> None:
                          f"(S, N, {N_POSES}, {POSE_DIM}) and (S,)")
     if traj.dtype.kind != "f" or not np.all(np.isfinite(traj)):
         raise ValueError(f"{where}: trajectories must be finite floats (dtype {traj.dtype})")
-    if names is not None and len(names) != traj.shape[1]:
-        raise ValueError(f"{where}: {len(names)} names for {traj.shape[1]} candidates per scene")
+    if names is not None and np.shape(names) not in (traj.shape[1:2], traj.shape[:2]):
+        raise ValueError(f"{where}: names of shape {np.shape(names)} for {traj.shape[0]} scenes x {traj.shape[1]} "
+                         f"candidates, expected (N,) or (S, N)")
 
 
 def write_plans(path: str | os.PathLike, tokens, trajectories, names=None) -> Path:
@@ -48,7 +50,7 @@ def write_plans(path: str | os.PathLike, tokens, trajectories, names=None) -> Pa
     _check(f"plans for {path}", tok, traj, names)
     arrays = {"tokens": tok, "trajectories": traj}
     if names is not None:
-        arrays["names"] = str_array(names)
+        arrays["names"] = str_array(np.ravel(names)).reshape(np.shape(names))
     return write_npz(path, arrays)
 
 
@@ -63,6 +65,6 @@ def read_plans(path: str | os.PathLike) -> Plans:
         raise ValueError(f"{path} lacks arrays {missing}; expected `tokens` (S,) and `trajectories` "
                          f"(S, N, {N_POSES}, {POSE_DIM})")
     tokens, traj = z["tokens"], z["trajectories"]
-    names = tuple(str(n) for n in z["names"]) if "names" in z else None
+    names = z["names"].astype(str) if "names" in z else None
     _check(str(path), tokens, traj, names)
     return Plans(tokens.astype(str), traj.astype(np.float32), names)

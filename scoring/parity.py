@@ -378,7 +378,9 @@ def run_cache_parity(cache_dir: str | Path, plans: str | Path, official_csvs, re
     report = report if report is not None else ParityReport()
     read = read_plans(plans)
     table = read.by_token()
-    names = list(read.names) if read.names is not None else [str(i) for i in range(read.trajectories.shape[1])]
+    if read.names is not None and read.names.ndim != 1:
+        raise ValueError(f"{plans}: names must be one per candidate (N,), got shape {read.names.shape}")
+    names = [str(n) for n in read.names] if read.names is not None else [str(i) for i in range(read.trajectories.shape[1])]
     csvs = {name: read_official_csv(path) for name, path in _official_csv_names(official_csvs, names).items()}
     for name, off in csvs.items():
         if off.metric != METRIC_V1:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import ClassVar
 
 from drivever.parallel import Parallel
 from models.const import DEFAULT_LOSS_LAMBDA, REFINE_TARGETS
@@ -28,9 +29,27 @@ def _check_fraction(name: str, v: float) -> None:
         raise ValueError(f"{name} must be a fraction in [0, 1), got {v}")
 
 
-def _loop_options(cls: type, options):
-    """The loop options `cls` made of the same-named fields of a stage's `options` (validated by `cls`)."""
-    return cls(**{f.name: getattr(options, f.name) for f in fields(cls)})
+class _TrainingStage:
+    """A training stage's options: its hyperparameter fields make up the loop options `LOOP`; `val_fraction` of
+    the logs is held out; `KIND` names the field that must be one of `KINDS`. Checked on construction."""
+
+    LOOP: ClassVar[type]
+    KIND: ClassVar[str]
+    KINDS: ClassVar[tuple[str, ...]]
+
+    def __post_init__(self) -> None:
+        if getattr(self, self.KIND) not in self.KINDS:
+            raise ValueError(f"{self.KIND} {getattr(self, self.KIND)!r} is not one of {self.KINDS}")
+        _check_fraction("val_fraction", self.val_fraction)
+        self.loop()
+
+    def loop(self):
+        """The training loop's options: the same-named fields of these options."""
+        return self.LOOP(**{f.name: getattr(self, f.name) for f in fields(self.LOOP)})
+
+    def run_directory(self) -> Path:
+        """The per-epoch folder: `run_dir`, or OUT.run beside the checkpoint."""
+        return Path(self.run_dir) if self.run_dir else Path(str(self.out) + ".run")
 
 
 # ------------------------------------------------------------------------------------------------ training loops
@@ -71,8 +90,12 @@ class PlannerTrainOptions:
 
 
 @dataclass(frozen=True)
-class TrainPlannerOptions:
+class TrainPlannerOptions(_TrainingStage):
     """`train_planner`: imitate the human on `split` of `data`; write the planner checkpoint `out`."""
+
+    LOOP: ClassVar[type] = PlannerTrainOptions
+    KIND: ClassVar[str] = "planner"
+    KINDS: ClassVar[tuple[str, ...]] = TRAINABLE_KINDS
 
     data: Path  # data root with navsim_logs/, sensor_blobs/, metric_cache/
     planner: str  # one of TRAINABLE_KINDS
@@ -93,15 +116,6 @@ class TrainPlannerOptions:
     stop_after: int | None = None  # run at most this many epochs now
     device: str | None = None  # default: cuda when available
     quiet: bool = False
-
-    def __post_init__(self) -> None:
-        if self.planner not in TRAINABLE_KINDS:
-            raise ValueError(f"planner {self.planner!r} is not one of {TRAINABLE_KINDS}")
-        _check_fraction("val_fraction", self.val_fraction)
-        self.loop()
-
-    def loop(self) -> PlannerTrainOptions:
-        return _loop_options(PlannerTrainOptions, self)
 
 
 @dataclass(frozen=True)
@@ -133,8 +147,12 @@ class CacheTokensOptions:
 
 
 @dataclass(frozen=True)
-class TrainOptions:
+class TrainOptions(_TrainingStage):
     """`train_verifier`: train DriveVer on the dataset `dataset` and its token cache; write the checkpoint `out`."""
+
+    LOOP: ClassVar[type] = VerifierTrainOptions
+    KIND: ClassVar[str] = "target"
+    KINDS: ClassVar[tuple[str, ...]] = REFINE_TARGETS
 
     dataset: Path
     out: Path  # V.pt
@@ -152,17 +170,3 @@ class TrainOptions:
     resume: bool = False
     stop_after: int | None = None
     device: str | None = None
-
-    def __post_init__(self) -> None:
-        if self.target not in REFINE_TARGETS:
-            raise ValueError(f"target {self.target!r} is not one of {REFINE_TARGETS}")
-        _check_fraction("val_fraction", self.val_fraction)
-        self.loop()
-
-    def loop(self) -> VerifierTrainOptions:
-        return _loop_options(VerifierTrainOptions, self)
-
-
-def run_dir_of(out: Path, run_dir: Path | None) -> Path:
-    """The per-epoch folder of a training stage: `run_dir`, or OUT.run beside the checkpoint."""
-    return Path(run_dir) if run_dir else Path(str(out) + ".run")

@@ -17,7 +17,7 @@ import torch
 
 from models.config import PRESETS
 from models.ddp import init_distributed, shutdown
-from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions, run_dir_of
+from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions
 from scenes.scene_filters import resolve_scene_filter
 
 # Fields that must agree between the cached tokens' encoder and the DriveVer config (the tokens' shape and
@@ -60,7 +60,7 @@ def train_planner(options: TrainPlannerOptions) -> list[dict]:
         torch.manual_seed(o.seed)
         model = build_planner(pc)
         loop = o.loop()
-        rows = fit_planner(model, train_data, run_dir_of(o.out, o.run_dir), loop, val_data, resume=o.resume,
+        rows = fit_planner(model, train_data, o.run_directory(), loop, val_data, resume=o.resume,
                            stop_after=o.stop_after, log=log, ctx=ctx)
         if ctx.is_main and rows and rows[-1]["epoch"] == loop.epochs - 1:
             save_planner(o.out, model.cpu(), metrics=rows, options=asdict(loop), val_logs=val_logs,
@@ -228,7 +228,7 @@ def train_verifier(options: TrainOptions) -> list[dict]:
         model.encoder.load_state_dict(encoder.state_dict())
         loop = o.loop()
         info = {"encoder_checksum": checksum, "dataset": str(o.dataset), "val_logs": val_logs}
-        rows = train(model, train_data, run_dir_of(o.out, o.run_dir), loop, val_data, resume=o.resume,
+        rows = train(model, train_data, o.run_directory(), loop, val_data, resume=o.resume,
                      stop_after=o.stop_after, log=log, ctx=ctx, extra=info)
         if ctx.is_main and rows and rows[-1]["epoch"] == loop.epochs - 1:
             save_checkpoint(o.out, model.cpu(), metrics=rows, options=asdict(loop), **info)

@@ -10,8 +10,7 @@ import pytest
 
 from dataset import dataset_commands
 from models import commands as model_commands
-from models.options import (PlannerTrainOptions, TrainOptions, TrainPlannerOptions, VerifierTrainOptions,
-                            run_dir_of)
+from models.options import PlannerTrainOptions, TrainOptions, TrainPlannerOptions, VerifierTrainOptions
 
 # the required arguments of each command and the same values as options fields
 REQUIRED = {
@@ -45,7 +44,7 @@ def test_stage_hyperparameters_are_the_loops():
     assert o.loop() == PlannerTrainOptions()
     v = TrainOptions(dataset="DS", out="V.pt", epochs=3, lam=0.25)
     assert v.loop() == VerifierTrainOptions(epochs=3, lam=0.25)
-    assert run_dir_of(v.out, v.run_dir).name == "V.pt.run"
+    assert v.run_directory().name == "V.pt.run" and o.run_directory().name == "P.pt.run"
     with pytest.raises(ValueError, match="val_fraction"):
         TrainOptions(dataset="DS", out="V.pt", val_fraction=1.0)
     with pytest.raises(ValueError, match="planner"):

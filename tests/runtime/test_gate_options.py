@@ -10,20 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _candidates import candidates
 
 from runtime import Verifier
 from runtime.contract import wrap_heading
 
 REPO = Path(__file__).resolve().parents[2]
 STATUS = np.array([6.0, 0.1, 0.3, -0.05])
-
-
-def candidates(n: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    t = 0.5 * np.arange(1, 9)
-    v = rng.uniform(2, 12, (n, 1))
-    yaw = rng.uniform(-0.3, 0.3, (n, 1))
-    return np.stack([v * t, 0.5 * v * yaw * t ** 2, yaw * t], -1).astype(np.float32)
 
 
 @pytest.fixture(scope="module")

@@ -23,8 +23,8 @@ import numpy as np
 from calibration.accuracy import compare_precisions, markdown as accuracy_markdown
 from calibration.data import load_samples, pick_tokens, split_scene_tokens, split_tokens
 from calibration.quantize import QuantConfig, preprocess, quantize_graph
-from calibration.reader import EncoderReader, HeadsReader, encode_all
-from runtime.contract import GRAPH_NAMES, HEAD_GRAPHS, TRAJECTORY
+from calibration.reader import EncoderReader, HeadsReader, encode_all, scene_kv_all
+from runtime.contract import GRAPH_NAMES, HEAD_GRAPHS, SCENE_KV_GRAPH, TRAJECTORY
 
 INT8_FILES = {g: f"{g}.int8.onnx" for g in GRAPH_NAMES}
 HEADS = HEAD_GRAPHS
@@ -72,8 +72,9 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
     work = Path(tempfile.mkdtemp(prefix=".calib.", dir=onnx_dir))
     try:
         enc_reader = EncoderReader(calib, pre)
-        heads_reader = HeadsReader(calib, encode_all(m.graph_path("fp32", "encoder"), enc_reader, threads),
-                                   n_candidates, seed)
+        tokens_fp32 = encode_all(m.graph_path("fp32", "encoder"), enc_reader, threads)
+        kv = scene_kv_all(m.graph_path("fp32", SCENE_KV_GRAPH), tokens_fp32, threads) if m.scene_kv_shape else None
+        heads_reader = HeadsReader(calib, tokens_fp32, n_candidates, seed, scene_kv=kv)
         q = Quantizer(m, work, enc_reader, heads_reader, log)
         head_timing = None
         use_int8_heads = heads == "int8"
@@ -227,8 +228,8 @@ def register(onnx_dir: Path, m, chosen, metrics: dict, split: str, n_scenes: int
 
     rung, files = chosen
     listed = {}
-    for g in INT8_FILES:
-        if files[g] is None:
+    for g in m.graph_names:
+        if files.get(g) is None:
             listed[g] = m.graphs["fp32"][g].file  # the FP32 graph is reused
         else:
             shutil.copyfile(files[g], onnx_dir / INT8_FILES[g])
@@ -274,12 +275,13 @@ def _evaluate_variant(onnx_dir: Path, m, files: dict, held, n_candidates, thread
     scratch = Path(tempfile.mkdtemp(prefix="variant.", dir=work))
     try:
         listed = {}
-        for g in INT8_FILES:
-            src = Path(files[g]) if files[g] is not None else m.graph_path("fp32", g)
-            dst = scratch / (INT8_FILES[g] if files[g] is not None else m.graphs["fp32"][g].file)
+        for g in m.graph_names:  # a shared-K/V dir's scene_kv graph stays FP32
+            int8 = files.get(g) is not None
+            src = Path(files[g]) if int8 else m.graph_path("fp32", g)
+            dst = scratch / (INT8_FILES[g] if int8 else m.graphs["fp32"][g].file)
             _link_or_copy(src, dst)
             listed[g] = dst.name
-        for g in INT8_FILES:  # the FP32 graphs, for the reference
+        for g in m.graph_names:  # the FP32 graphs, for the reference
             dst = scratch / m.graphs["fp32"][g].file
             if not dst.exists():
                 _link_or_copy(m.graph_path("fp32", g), dst)

@@ -4,7 +4,8 @@ Every round runs each stage once for OLD and once for NEW, back to back, so host
 2-core VM) hits both alike; the table gives both p50s and the ratio NEW / OLD from that one run. Each dir runs
 with its own manifest (image size, JPEG decode mode, precisions); the precision timed is INT8 when both list it,
 else FP32. Stages: preprocess of four camera JPEGs (1920x1080 by default), encoder, both heads with reused scene
-tokens (gate open) at each N, and `Verifier.refine` end to end from the JPEG paths with the gate open.
+tokens (gate open) at each N, both heads with new scene tokens every call at each N, and `Verifier.refine` end to
+end from the JPEG paths with the gate open.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from typing import Any, Callable
 
 from calibration.profile import machine_info, percentiles
 from calibration.roofline import graph_macs, lora_in_graph, matmul_peak
-from calibration.stages import OrtStages, synthetic_jpegs
+from calibration.stages import NEW_SCENE_HEADS, OrtStages, synthetic_jpegs
 
 COMPARE_SOURCE = (1920, 1080)  # (W, H): NAVSIM's camera JPEGs
 
@@ -25,6 +26,8 @@ def _stage_fns(st: OrtStages, n_values) -> dict[str, Callable[[], Any]]:
     fns = {"preprocess": st.make("preprocess"), "encoder": st.make("encoder")}
     for n in n_values:
         fns[f"heads N={n}"] = st.make("heads", n)
+    for n in n_values:
+        fns[f"heads new scene N={n}"] = st.make(NEW_SCENE_HEADS, n)
     fns["e2e_open N=1"] = st.make("e2e_open", 1)
     return fns
 
@@ -73,8 +76,10 @@ def compare(new_dir, old_dir, out_md, *, threads: int = 2, rounds: int = 30, n_v
         if graph is not None:
             for k in fns:  # each graph against the peak of the kernels it runs (an INT8 variant may reuse FP32 heads)
                 secs = 0.0
+                # a shared-K/V dir reuses the scene's K/V across "heads N=" calls: those MACs are not run
+                kv_run = man[k].scene_kv_shape is None or stage.startswith("heads new scene")
                 for g in graph:
-                    macs = graph_macs(man[k].raw["model_config"], g, n, lora_in_graph(man[k].raw))
+                    macs = graph_macs(man[k].raw["model_config"], g, n, lora_in_graph(man[k].raw), kv_run)
                     dtype = "int8" if ".int8." in man[k].graphs[precision][g].file else "fp32"
                     secs += macs / (peaks[dtype]["gmacs_per_s"] * 1e9)
                 row[f"{k}_fraction_of_peak"] = secs / (p[k]["p50"] * 1e-3)
@@ -97,7 +102,7 @@ def compare(new_dir, old_dir, out_md, *, threads: int = 2, rounds: int = 30, n_v
 def _graph_of(stage: str) -> tuple[tuple[str, ...] | None, int]:
     if stage == "encoder":
         return ("encoder",), 1
-    if stage.startswith("heads N="):
+    if stage.startswith("heads"):
         return ("confidence", "refinement"), int(stage.split("=")[1])
     return None, 1
 
@@ -122,7 +127,9 @@ def markdown(r: dict[str, Any]) -> str:
                 if "old_fraction_of_peak" in row else "")
         lines.append(f"| {row['stage']} | {o['p50']:.2f} / {o['p90']:.2f} | {n['p50']:.2f} / {n['p90']:.2f} | "
                      f"{row['ratio_p50']:.3f} | {peak} |")
-    lines += ["", "heads = confidence + refinement of every candidate with reused scene tokens (gate open); "
+    lines += ["", "heads = confidence + refinement of every candidate with reused scene tokens (gate open); heads new "
+              "scene = the same with different scene tokens every call (a shared-K/V onnx_dir remakes the scene K/V "
+              "each time; one without shared K/V projects them inside each head either way); "
               "e2e_open = `Verifier.refine` from the JPEG paths, gate open, one candidate. % of peak: the time the "
               "analytic MACs (calibration/roofline.py) would take at the measured peak of the kernels each graph "
               "runs (INT8 for `*.int8.onnx`, else FP32), over the p50."]

@@ -108,7 +108,8 @@ def profile(onnx_dir, out_md, *, n_values=(1, 16, 64, 256), threads=(2,), rounds
     report = {"onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "image_size": list(m.image_size),
               "budget_ms": budget, "machine": info, "peaks": peaks, "n_values": list(n_values),
               "threads": list(threads), "backends": backends, "results": results,
-              "model_config": m.raw["model_config"], "lora_in_graph": lora_in_graph(m.raw)}
+              "model_config": m.raw["model_config"], "lora_in_graph": lora_in_graph(m.raw),
+              "shared_scene_kv": m.scene_kv_shape is not None}
     report["roofline"] = roofline(report)
     report["verdict"] = verdict(report)
     out_md.parent.mkdir(parents=True, exist_ok=True)
@@ -135,7 +136,9 @@ def roofline(report) -> list[dict[str, Any]]:
                 r = _get(report, b, t, g, n)
                 if r is None:
                     continue
-                macs = graph_macs(cfg, g, n or 1, report.get("lora_in_graph", True))
+                # shared K/V: the timed calls reuse one scene, whose K/V projection ran once, not per call
+                macs = graph_macs(cfg, g, n or 1, report.get("lora_in_graph", True),
+                                  not report.get("shared_scene_kv", False))
                 rate = macs / (r["p50"] * 1e-3) / 1e9
                 rows.append({"backend": b, "threads": t, "graph": g, "n": n, "gmacs": macs / 1e9, "p50_ms": r["p50"],
                              "gmacs_per_s": rate, "peak_gmacs_per_s": peak, "fraction_of_peak": rate / peak})

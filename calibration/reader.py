@@ -11,7 +11,8 @@ import numpy as np
 from onnxruntime.quantization import CalibrationDataReader
 
 from calibration.data import SceneSample, fixed_candidates
-from runtime.contract import COMMAND, EGO_STATUS, IMAGES, N_COMMANDS, SCENE_TOKENS, STATUS_DIM, TRAJECTORY
+from runtime.contract import (COMMAND, EGO_STATUS, IMAGES, N_COMMANDS, SCENE_KV, SCENE_TOKENS, STATUS_DIM,
+                              TRAJECTORY)
 
 
 class EncoderReader(CalibrationDataReader):
@@ -47,11 +48,24 @@ def encode_all(path, reader: EncoderReader, threads: int | None) -> list[np.ndar
     return [sess.run(None, reader.feed(i))[0][0] for i in range(len(reader))]
 
 
-def head_feeds(tokens: np.ndarray, sample: SceneSample, candidates: np.ndarray) -> dict[str, np.ndarray]:
-    """The heads' four inputs for one scene: tokens (1, S, D), candidates (N, 8, 3), ego status, one-hot command."""
+def scene_kv_all(path, tokens: list[np.ndarray], threads: int | None) -> list[np.ndarray]:
+    """Each scene's shared K/V from the scene_kv graph file `path` (shared-K/V onnx_dirs)."""
+    from calibration.accuracy import session
+
+    sess = session(path, threads)
+    return [sess.run(None, {SCENE_TOKENS: np.ascontiguousarray(t.reshape(1, *t.shape[-2:]), np.float32)})[0]
+            for t in tokens]
+
+
+def head_feeds(tokens: np.ndarray, sample: SceneSample, candidates: np.ndarray,
+               scene_kv: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The heads' four inputs for one scene: tokens (1, S, D) (or, for shared-K/V heads, `scene_kv`), candidates
+    (N, 8, 3), ego status, one-hot command."""
     command = np.zeros((1, N_COMMANDS), np.float32)
     command[0, sample.command] = 1.0
-    return {SCENE_TOKENS: np.ascontiguousarray(tokens.reshape(1, *tokens.shape[-2:]), dtype=np.float32),
+    scene = {SCENE_KV: scene_kv} if scene_kv is not None else \
+        {SCENE_TOKENS: np.ascontiguousarray(tokens.reshape(1, *tokens.shape[-2:]), dtype=np.float32)}
+    return {**scene,
             TRAJECTORY: np.ascontiguousarray(candidates, dtype=np.float32),
             EGO_STATUS: sample.ego_status.reshape(1, STATUS_DIM).astype(np.float32),
             COMMAND: command}
@@ -60,11 +74,13 @@ def head_feeds(tokens: np.ndarray, sample: SceneSample, candidates: np.ndarray) 
 class HeadsReader(CalibrationDataReader):
     """Feeds of confidence.onnx / refinement.onnx with a fixed candidate count `n_candidates`."""
 
-    def __init__(self, samples: list[SceneSample], tokens: list[np.ndarray], n_candidates: int = 16, seed: int = 0):
-        if len(tokens) != len(samples):
+    def __init__(self, samples: list[SceneSample], tokens: list[np.ndarray], n_candidates: int = 16, seed: int = 0,
+                 scene_kv: list[np.ndarray] | None = None):
+        if len(tokens) != len(samples) or (scene_kv is not None and len(scene_kv) != len(samples)):
             raise ValueError(f"{len(tokens)} token sets for {len(samples)} samples")
-        self.feeds = [head_feeds(t, s, fixed_candidates(s.candidates, n_candidates, seed + i))
-                      for i, (t, s) in enumerate(zip(tokens, samples))]
+        kv = scene_kv if scene_kv is not None else [None] * len(samples)
+        self.feeds = [head_feeds(t, s, fixed_candidates(s.candidates, n_candidates, seed + i), k)
+                      for i, (t, s, k) in enumerate(zip(tokens, samples, kv))]
         self._i = 0
 
     def __len__(self) -> int:

@@ -31,20 +31,24 @@ def encoder_macs(cfg: dict[str, Any], batch: int = 1, lora: bool = True) -> int:
     return int(batch * N_CAMERAS * (embed + cfg["vit_depth"] * block + neck))
 
 
-def head_macs(cfg: dict[str, Any], graph: str, n: int) -> int:
-    """MACs of confidence.onnx or refinement.onnx for n candidates (trajectory encoder + decoder + head)."""
+def head_macs(cfg: dict[str, Any], graph: str, n: int, scene_kv: bool = True) -> int:
+    """MACs of confidence.onnx or refinement.onnx for n candidates (trajectory encoder + decoder + head).
+
+    `scene_kv` False leaves out the projection of the scene tokens into the cross-attention K/V (made once per
+    scene by scene_kv.onnx in a shared-K/V onnx_dir and reused while the scene is)."""
     d, hid, ffn, hh = cfg["d_model"], cfg["embed_hidden"], cfg["ffn_dim"], cfg["head_hidden"]
     s = N_CAMERAS * cfg["scene_registers"]
     tok = n * (1 + N_POSES)  # 9 tokens per candidate
     traj = n * N_POSES * (POSE_DIM * hid + hid * d) + n * (N_POSES * POSE_DIM * hid + hid * d) \
         + (STATUS_DIM + N_COMMANDS) * hid + hid * d
-    layer = tok * 4 * d * d + 2 * n * 9 * 9 * d + s * 2 * d * d + tok * 2 * d * d + 2 * tok * s * d + 2 * tok * d * ffn
+    kv = s * 2 * d * d if scene_kv else 0
+    layer = tok * 4 * d * d + 2 * n * 9 * 9 * d + kv + tok * 2 * d * d + 2 * tok * s * d + 2 * tok * d * ffn
     head = n * (2 * d * hh + hh) if graph == "confidence" else n * N_POSES * (2 * d * hh + hh * POSE_DIM)
     return int(traj + cfg["n_layers"] * layer + head)
 
 
-def graph_macs(cfg: dict[str, Any], graph: str, n: int = 1, lora: bool = True) -> int:
-    return encoder_macs(cfg, lora=lora) if graph == "encoder" else head_macs(cfg, graph, n)
+def graph_macs(cfg: dict[str, Any], graph: str, n: int = 1, lora: bool = True, scene_kv: bool = True) -> int:
+    return encoder_macs(cfg, lora=lora) if graph == "encoder" else head_macs(cfg, graph, n, scene_kv)
 
 
 def matmul_model(dtype: str, m: int, k: int, n: int):

@@ -6,6 +6,7 @@ JPEG paths with the gate closed: no candidate refined) and e2e_open (every candi
 """
 from __future__ import annotations
 
+import itertools
 import os
 from pathlib import Path
 from typing import Any, Callable
@@ -16,6 +17,7 @@ from runtime.contract import CAMERA_ORDER, N_COMMANDS, N_POSES, STATUS_DIM
 
 STAGES = ("preprocess", "encoder", "confidence", "refinement", "heads", "e2e_closed", "e2e_open")
 N_STAGES = ("confidence", "refinement", "heads", "e2e_closed", "e2e_open")  # depend on the candidate count
+NEW_SCENE_HEADS = "heads_new_scene"  # heads as "heads", but new scene tokens every call (compare's extra row)
 
 
 def synthetic_jpegs(out_dir: str | os.PathLike, size: tuple[int, int] = (640, 360), seed: int = 0,
@@ -89,11 +91,14 @@ class OrtStages:
             return lambda: v.direction(tok, EGO, COMMAND, traj)
         if stage == "heads":
             return lambda: v.refine(None, EGO, COMMAND, traj, scene_tokens=tok, threshold=GATE_OPEN)
+        if stage == NEW_SCENE_HEADS:  # a different scene every call (a shared-K/V Verifier remakes the K/V)
+            scenes = itertools.cycle((tok, tok + np.float32(1e-3)))
+            return lambda: v.refine(None, EGO, COMMAND, traj, scene_tokens=next(scenes), threshold=GATE_OPEN)
         if stage == "e2e_closed":
             return lambda: v.refine(self.images, EGO, COMMAND, traj, threshold=GATE_CLOSED)
         if stage == "e2e_open":
             return lambda: v.refine(self.images, EGO, COMMAND, traj, threshold=GATE_OPEN)
-        raise ValueError(f"unknown stage {stage!r}, expected one of {STAGES}")
+        raise ValueError(f"unknown stage {stage!r}, expected one of {STAGES + (NEW_SCENE_HEADS,)}")
 
 
 class TorchStages:

@@ -185,7 +185,7 @@ class Verifier:
         return self._run_head("confidence", *self._head_inputs(scene_tokens, ego_status, command, trajectory))
 
     def direction(self, scene_tokens: np.ndarray, ego_status, command, trajectory) -> np.ndarray:
-        """Raw refinement output (N, 8, 3) for (N, 8, 3) candidates, no gate: the unit direction u of a
+        """Raw refinement output (N, 8, 3) for (N, 8, 3) candidates ((1, 8, 3) for one (8, 3)), no gate: the unit direction u of a
         "direction" model (refine moves by alpha * u), the residual [m, m, rad] of a "residual" one (may hold NaN
         if the model misbehaves)."""
         return self._run_head("refinement", *self._head_inputs(scene_tokens, ego_status, command, trajectory))

@@ -9,6 +9,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
+from calibration.stages import candidates  # plausible (N, 8, 3) candidates
 from export.kv_graphs import scene_kv, with_given_kv
 from export.onnx_export import example_inputs, export_model, random_weights_model
 from runtime import Verifier
@@ -17,14 +18,6 @@ from runtime.manifest import read_manifest
 
 TOL = 1e-6  # shared-K/V heads vs separate heads, same inputs (issue 20)
 STATUS = np.array([7.0, 0.2, 0.4, -0.1], np.float32)
-
-
-def candidates(n: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    t = 0.5 * np.arange(1, 9)
-    v = rng.uniform(2, 12, (n, 1))
-    yaw = rng.uniform(-0.3, 0.3, (n, 1))
-    return np.stack([v * t, 0.5 * v * yaw * t ** 2, yaw * t], -1).astype(np.float32)
 
 
 @pytest.fixture(scope="module")

@@ -78,7 +78,8 @@ def test_direction_is_the_refinement_step(v, tokens):
         want = traj + np.float32(alpha) * u
         want[..., 2] = wrap_heading(want[..., 2])
         np.testing.assert_allclose(r.trajectory, want, atol=1e-6)
-    np.testing.assert_array_equal(v.direction(tokens, STATUS, 1, traj[0])[None], v.direction(tokens, STATUS, 1, traj[:1]))
+    np.testing.assert_array_equal(v.direction(tokens, STATUS, 1, traj[0]), v.direction(tokens, STATUS, 1, traj[:1]))
+    assert v.direction(tokens, STATUS, 1, traj[0]).shape == (1, 8, 3)  # as confidence: the N axis is kept
 
 
 @pytest.mark.parametrize("kw, match", [

@@ -40,12 +40,16 @@ def main(argv=None) -> int:
 
     from calibration.stages import COMMAND, EGO, GATE_OPEN, candidates, synthetic_jpegs
     from runtime import Verifier
+    from runtime.contract import CAMERA_ORDER
 
     w, h = (int(v) for v in args.source.split("x"))
     jpeg_dir = Path(tempfile.gettempdir()) / f"drivever-rss-{w}x{h}"
-    # made in a child process, so this process's peak (VmHWM) is the Verifier's and not the JPEG encoder's
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jpegs = pool.submit(synthetic_jpegs, jpeg_dir, (w, h)).result()
+    jpegs = {c: jpeg_dir / f"{c}_{w}x{h}.jpg" for c in CAMERA_ORDER}  # synthetic_jpegs' names
+    if not all(p.is_file() for p in jpegs.values()):
+        # made in a child process, so this process's peak (VmHWM) is the Verifier's and not the JPEG encoder's;
+        # `/usr/bin/time -v` counts the child too: run once to make them, then time a second run
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            jpegs = pool.submit(synthetic_jpegs, jpeg_dir, (w, h)).result()
     rss = [{"calls": 0, "rss_mb": _status_kb("VmRSS") / 1024}]
     v = Verifier(args.onnx, precision=args.precision, threads=2)
     traj = candidates(1)[0]

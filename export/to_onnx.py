@@ -87,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         description="Export a DriveVer checkpoint to encoder/confidence/refinement.onnx + manifest.json, checked "
         "against torch."))
     args = p.parse_args(argv)
+    if args.random_weights and args.profile is None:
+        p.error("--random-weights needs --profile (paper, edge or tiny): the architecture to build")
     try:
         options = options_from_args(ExportOptions, args)
     except ValueError as e:

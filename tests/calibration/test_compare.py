@@ -27,12 +27,15 @@ def test_compare_times_both_dirs_interleaved(tiny_fp32, old_dir, tmp_path):
     assert r["precision"] == "fp32" and r["rounds"] == 3
     assert r["jpeg_decode"] == {"old": "full", "new": "reduced"} and r["source_size"] == [1920, 1080]
     stages = [row["stage"] for row in r["rows"]]
-    assert stages == ["preprocess", "encoder", "heads N=1", "heads N=4", "e2e_open N=1"]
+    assert stages == ["preprocess", "encoder", "heads N=1", "heads N=4", "heads new scene N=1", "heads new scene N=4",
+                      "e2e_open N=1"]
     for row in r["rows"]:
         assert row["old"]["rounds"] == row["new"]["rounds"] == 3  # one call of each per round
         assert row["ratio_p50"] == pytest.approx(row["new"]["p50"] / row["old"]["p50"])
     enc = r["rows"][1]
     assert 0 < enc["old_fraction_of_peak"] and 0 < enc["new_fraction_of_peak"]
+    heads = {row["stage"]: row for row in r["rows"] if row["stage"].startswith("heads")}
+    assert all(0 < row["new_fraction_of_peak"] for row in heads.values())
     md = (tmp_path / "cmp.md").read_text()
     assert "| stage | old p50 / p90 [ms] | new p50 / p90 [ms] | new / old (p50) |" in md and "(full JPEG decode)" in md
     assert json.loads((tmp_path / "cmp.json").read_text())["rows"][0]["stage"] == "preprocess"

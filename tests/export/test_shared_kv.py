@@ -7,9 +7,9 @@ import shutil
 import numpy as np
 import onnxruntime as ort
 import pytest
-from _candidates import candidates
 import torch
 
+from calibration.stages import candidates  # plausible (N, 8, 3) candidates
 from export.kv_graphs import scene_kv, with_given_kv
 from export.onnx_export import example_inputs, export_model, random_weights_model
 from runtime import Verifier

@@ -10,13 +10,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _candidates import candidates
 
 from runtime import Verifier
 from runtime.contract import wrap_heading
 
 REPO = Path(__file__).resolve().parents[2]
 STATUS = np.array([6.0, 0.1, 0.3, -0.05])
+
+
+def candidates(n: int, seed: int = 0) -> np.ndarray:
+    """(n, 8, 3) float32: speeds 2-12 m/s, yaw rates -0.3..0.3 rad/s, seeded."""
+    rng = np.random.default_rng(seed)
+    t = 0.5 * np.arange(1, 9)
+    v = rng.uniform(2, 12, (n, 1))
+    yaw = rng.uniform(-0.3, 0.3, (n, 1))
+    return np.stack([v * t, 0.5 * v * yaw * t ** 2, yaw * t], -1).astype(np.float32)
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +79,8 @@ def test_direction_is_the_refinement_step(v, tokens):
         want = traj + np.float32(alpha) * u
         want[..., 2] = wrap_heading(want[..., 2])
         np.testing.assert_allclose(r.trajectory, want, atol=1e-6)
-    np.testing.assert_array_equal(v.direction(tokens, STATUS, 1, traj[0])[None], v.direction(tokens, STATUS, 1, traj[:1]))
+    np.testing.assert_array_equal(v.direction(tokens, STATUS, 1, traj[0]), v.direction(tokens, STATUS, 1, traj[:1]))
+    assert v.direction(tokens, STATUS, 1, traj[0]).shape == (1, 8, 3)  # as confidence: the N axis is kept
 
 
 @pytest.mark.parametrize("kw, match", [

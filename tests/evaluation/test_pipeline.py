@@ -91,7 +91,12 @@ def test_small_benchmark_end_to_end(small_run):
     assert (figs / "qualitative_0.png").stat().st_size > 1000
     report = json.loads((small_run / "run" / "report" / "report.json").read_text())
     ev = report["planners"]["human"]["pdms"]
-    assert set(report["planners"]) == {"constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human"}
+    assert set(report["planners"]) == {"constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human",
+                                       "mini-drivor-blank"}
+    assert report["scene_filter"] == "all" and report["scenes"]["navtest"] > 0
+    doc = (small_run / "out" / "results.md").read_text()
+    assert "## Planners compared: does the planner see?" in doc and "mini-drivor, blank cameras" in doc
+    assert "images - blank: ΔPDMS" in doc
     assert 0 <= ev["original"] <= 1 and "drivever-fp32" in ev and "no-confidence" in ev and "iter-2" in ev
     stages = [s["name"] for s in report["stages"]]
     assert stages[:2] == ["world", "dataset"] and "calibrate" in stages and stages[-1] == "evaluate"

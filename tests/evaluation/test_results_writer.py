@@ -113,3 +113,21 @@ def test_code_revision_ignores_the_document_being_written(tmp_path):
     assert "local changes" not in code_revision(tmp_path, ignore=(tmp_path / "docs" / "results.md",))
     (tmp_path / "code.py").write_text("x = 2\n")
     assert code_revision(tmp_path, ignore=(tmp_path / "docs" / "results.md",)).endswith(" + local changes")
+
+
+def test_planner_table_is_the_paired_difference_of_the_originals():
+    from evaluation.tables import planner_table
+
+    a = fake_eval(seed=1)
+    b = fake_eval(seed=1)
+    b["scores"]["pdms/score"] = b["scores"]["pdms/score"] - 0.1  # planner B: 10 points lower on every scene
+    evals = [PlannerEval("mini-drivor", a, n_boot=200, seed=0), PlannerEval("mini-drivor-blank", b, n_boot=200, seed=0)]
+    table = planner_table(evals, pairs=(("mini-drivor", "mini-drivor-blank"), ("mini-drivor", "absent")))
+    rows = [r for r in table.splitlines() if r.startswith("| mini-drivor |")]
+    assert len(rows) == 1  # pairs with a planner that was not evaluated are left out
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[1] == "mini-drivor, blank cameras" and cells[4] == "+10.00 [+10.00, +10.00]" and cells[5] == "39"
+    other = fake_eval(seed=1)
+    other["tokens"] = other["tokens"][::-1]
+    with pytest.raises(ValueError, match="different scenes"):
+        planner_table([evals[0], PlannerEval("ego-mlp", other, n_boot=200, seed=0)])

@@ -82,6 +82,20 @@ def _findings(evals: list[PlannerEval]) -> str:
     return "\n".join(lines)
 
 
+def _scene_counts(records, world: dict) -> tuple[str, dict, list[str]]:
+    """(the run's scene filter, kept scenes per split, one line per split) from the world stage's record."""
+    world_info = next((r.info for r in records if r.name == "world"), {})
+    scene_filter = world_info.get("scene_filter", "all")
+    kept = {s: world_info.get(s, {}).get("scenes", (world.get(s) or {}).get("num_scenes", 0)) for s in world}
+    counts = []
+    for s, wsum in world.items():
+        if wsum:
+            used = f", {kept[s]} kept by the {scene_filter} scene filter" if scene_filter != "all" else ""
+            counts.append(f"{s}: {wsum.get('num_logs')} logs, {wsum.get('num_scenes')} scenes{used} "
+                          f"(seed {wsum.get('seed')})")
+    return scene_filter, kept, counts
+
+
 def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=None, command_line=None,
                  wall_s_before_report: float = 0.0, started: float | None = None,
                  log: Callable[[str], None] = print) -> dict:
@@ -133,15 +147,7 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
     int8_note = ("INT8 rows: calibrated by `calibration.calibrate` on navtrain "
                  f"({calib_info.get('configuration', '')})." if calib_info.get("int8") else
                  f"INT8 rows are left out: {calib_info.get('note', 'no INT8 graphs')}.")
-    world_info = next((r.info for r in records if r.name == "world"), {})
-    scene_filter = world_info.get("scene_filter", "all")
-    kept = {s: world_info.get(s, {}).get("scenes", (world.get(s) or {}).get("num_scenes", 0)) for s in world}
-    counts = []
-    for s, wsum in world.items():
-        if wsum:
-            used = f", {kept[s]} kept by the {scene_filter} scene filter" if scene_filter != "all" else ""
-            counts.append(f"{s}: {wsum.get('num_logs')} logs, {wsum.get('num_scenes')} scenes{used} "
-                          f"(seed {wsum.get('seed')})")
+    scene_filter, kept, counts = _scene_counts(records, world)
     setup = "\n".join([
         "- splits (disjoint logs, different seeds): " + "; ".join(counts),
         f"- verification dataset (navtrain): {_dig(ds_manifest, 'counts')}, label threshold "

@@ -7,10 +7,11 @@ The pose is the rear axle: the route centerline point at arc length `s`, shifted
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from scenes.dataclasses import wrap_angle
 from scenes.vehicle import PACIFICA, VehicleParameters
 from scenes.world.lane_path import LanePath
 from scenes.world.road_map import RoadMap
@@ -24,10 +25,14 @@ from scenes.world.traffic import (
     idm_accel,
     obstacle_ahead,
     signal_gap,
+    smoothstep5,
 )
 
 EGO_TOKEN = "ego"
 EGO_PEDESTRIAN_LOOKAHEAD_S = 2.5  # [s] the human anticipates pedestrians heading into the road
+MERGE_LOOKAHEAD_S = 1.5  # [s] ... and vehicles moving into its lane (where they will be then)
+CAH_MIN_LEAD_SPEED = 2.0  # [m/s] leaders at least this fast get the ACC heuristic (slower ones: plain IDM)
+MERGE_MIN_LATERAL_SPEED = 0.3  # [m/s] lateral speed towards the ego's lane that marks a lane change
 
 
 @dataclass(frozen=True)
@@ -40,7 +45,11 @@ class DriverStyle:
     b_comf: float = 2.2  # [m/s^2]
     s0: float = 2.5  # [m] standstill gap to a leader
     stop_gap: float = 1.2  # [m] front bumper to stop line when stopped at a red
-    a_lat: float = 2.2  # [m/s^2] lateral acceleration accepted in curves
+    # [m/s^2] lateral acceleration accepted in curves and turns. NAVSIM scores a trajectory by replaying it with an
+    # LQR tracker that starts from zero steering; it lags a junction turn (radius 7-12 m) to the outside and then
+    # overshoots the exit, by more the faster the turn: at 1.8-2.8 m/s^2 the replayed human left the drivable area
+    # or touched the opposing queue in a quarter of its right-turn scenes (issue 16), at 1.1-1.7 in few.
+    a_lat: float = 1.4
     lateral_offset: float = 0.0  # [m] preferred offset from the lane centre (left positive)
     wander_amp: float = 0.1  # [m] slow lateral wander
     wander_period_s: float = 10.0  # [s]
@@ -58,7 +67,7 @@ class DriverStyle:
             b_comf=float(rng.uniform(1.8, 2.8)),
             s0=float(rng.uniform(2.0, 3.5)),
             stop_gap=float(rng.uniform(0.8, 2.0)),
-            a_lat=float(rng.uniform(1.8, 2.8)),
+            a_lat=float(rng.uniform(1.1, 1.7)),
             lateral_offset=float(rng.uniform(-0.25, 0.25)),
             wander_amp=float(rng.uniform(0.0, 0.15)),
             wander_period_s=float(rng.uniform(7.0, 15.0)),
@@ -73,9 +82,16 @@ class DriverStyle:
                          b_comf=self.b_comf, s0=self.s0, a_lat=self.a_lat)
 
 
-def _smoothstep5(u: float) -> float:
-    u = min(max(u, 0.0), 1.0)
-    return u**3 * (10 - 15 * u + 6 * u**2)
+def cah_blend(a_idm: float, v: float, gap: float, v_lead: float, b_comf: float, coolness: float = 0.99) -> float:
+    """The ACC model's constant-acceleration heuristic (Kesting, Treiber and Helbing 2010) with a leader that keeps
+    its speed: IDM brakes far harder than needed when a car cuts in close but faster than a standstill; the
+    heuristic asks only for the deceleration that avoids the collision, plus a margin."""
+    if not np.isfinite(gap) or a_idm >= 0.0:
+        return a_idm
+    a_cah = -max(v - v_lead, 0.0) ** 2 / (2.0 * max(gap, 0.1))
+    if a_idm >= a_cah:
+        return a_idm
+    return (1 - coolness) * a_idm + coolness * (a_cah + b_comf * np.tanh((a_idm - a_cah) / b_comf))
 
 
 class HumanDriver:
@@ -109,8 +125,8 @@ class HumanDriver:
             return 0.0, 0.0
         s0, dist, target, _ = self.lc
         u, du = (s - s0) / dist, 1e-3
-        o = target * _smoothstep5(u)
-        return o, target * (_smoothstep5(u + du) - _smoothstep5(u - du)) / (2 * du * dist)
+        o = target * smoothstep5(u)
+        return o, target * (smoothstep5(u + du) - smoothstep5(u - du)) / (2 * du * dist)
 
     def _offset(self, s: float, odometer: float) -> float:
         st = self.style
@@ -168,6 +184,12 @@ class HumanDriver:
                                         EGO_PEDESTRIAN_LOOKAHEAD_S)
             if g2 < min(gap, 3.0):  # only a true emergency aborts into braking
                 gap, v_lead, who = g2, v2, w2
+        merging = self._merging(snap, near, lane_off)
+        if len(merging):  # where a car moving into our lane will be: the human sees it coming and yields early
+            ahead = replace(snap, xy=snap.xy + snap.vel * MERGE_LOOKAHEAD_S)
+            g3, v3, w3 = obstacle_ahead(line, s_front, lane_off, self.params.half_width, ahead, merging, lookahead)
+            if g3 < gap:
+                gap, v_lead, who = g3, v3, w3
         if self.lc is None and self.allow_lane_change:
             self._maybe_change_lane(t, snap, near, gap, who, s_front)
         g_sig = signal_gap(self.path, s_front, self.v, lights)
@@ -175,12 +197,28 @@ class HumanDriver:
             g_sig = g_sig + self.style.s0 - self.style.stop_gap  # stop `stop_gap` before the line
         if g_sig < gap:
             gap, v_lead = g_sig, 0.0
-        a_cmd = min(idm_accel(self.v, v0, gap, v_lead, self.idm), curve_accel(line, self.s, self.v, self.style.a_lat))
+        a_idm = idm_accel(self.v, v0, gap, v_lead, self.idm)
+        if v_lead > CAH_MIN_LEAD_SPEED:  # a moving leader that is too close (a cut-in): brake as much as needed
+            a_idm = cah_blend(a_idm, self.v, gap, v_lead, self.style.b_comf)
+        a_cmd = min(a_idm, curve_accel(line, self.s, self.v, self.style.a_lat))
         a_cmd = float(np.clip(a_cmd, -8.0, self.style.a_max))
         if self.v < 0.05 and a_cmd < 0:
             a_cmd = 0.0  # at standstill the brake just holds
         jerk_down = self.style.jerk_brake if a_cmd > -3.0 else 25.0  # emergencies brake at once
         self.a = float(np.clip(a_cmd, self.a - jerk_down * DT_S, self.a + self.style.jerk_up * DT_S))
+
+    def _merging(self, snap: Snapshot, near: np.ndarray, lane_off: float) -> np.ndarray:
+        """Indices of vehicles beside or ahead whose heading points off their lane towards ours (a lane change
+        into our lane: its heading is measured against our path where the vehicle is, so curves do not count)."""
+        cand = near[~snap.is_ped[near] & ~snap.permanent[near]]
+        if len(cand) == 0:
+            return cand
+        s, lat = self.path.line.project(snap.xy[cand], s_min=self.s - 10.0, s_max=self.s + 80.0)
+        off = wrap_angle(snap.heading[cand] - np.interp(s, self.path.line.s, self.path.line.headings))
+        v_lat = np.hypot(snap.vel[cand, 0], snap.vel[cand, 1]) * np.sin(off)  # left positive
+        side = lat - lane_off
+        toward = (np.abs(v_lat) > MERGE_MIN_LATERAL_SPEED) & (np.sign(v_lat) == -np.sign(side))
+        return cand[toward & (np.abs(side) > 0.5) & (np.abs(side) < 6.0) & (np.abs(off) < 0.6)]
 
     def _maybe_change_lane(self, t, snap: Snapshot, near, gap, who, s_front) -> None:
         if who < 0 or not snap.permanent[who] or self.v < 3.0 or gap > 20.0 + 3.5 * self.v or gap < 8.0:

@@ -22,6 +22,11 @@ SPACING_M = 1.0  # [m] baseline sample spacing
 SHOULDER_M = 0.5  # [m] paved margin of roadblocks and intersections beyond the outer lane edge
 SEGMENT_M = 50.0  # [m] target roadblock length
 WALKWAY_M = 3.0  # [m] walkway width beyond the edge line
+# [m] stop lines stand this far before the junction edge (where the lane connectors start), as real stop lines are
+# recessed: a queue waiting at a red then stands clear of the sweep of cars turning into its road. With the stop
+# line at the edge, NAVSIM's LQR tracker (which starts from zero steering) replayed the human's right turn a metre
+# wide of its path, into the front car of the opposing queue (issue 16: NC/TTC failures of the human).
+STOP_LINE_SETBACK_M = 4.0
 SPEED_LIMITS_MPS = (11.18, 13.41, 15.65)  # 25, 30, 35 mph
 LAYOUT_KINDS = ("straight", "curve", "cross", "tee", "carpark")
 
@@ -229,7 +234,8 @@ class MapBuilder:
             along = np.array([np.cos(h0), np.sin(h0)])
             half_l, half_r = arm.n_bwd * arm.lane_width, arm.n_fwd * arm.lane_width
             if arm.bwd_blocks:
-                self.add_line("stop_line", np.stack([p0, p0 + normal * half_l]))
+                line0 = p0 + along * STOP_LINE_SETBACK_M
+                self.add_line("stop_line", np.stack([line0, line0 + normal * half_l]))
             # zebra crosswalk inside the intersection, just past the stop line
             cw = np.stack([p0 - along * 0.8 - normal * half_r, p0 - along * 0.8 + normal * half_l,
                            p0 - along * 3.8 + normal * half_l, p0 - along * 3.8 - normal * half_r])
@@ -237,7 +243,7 @@ class MapBuilder:
             if signalized and approach_conns[a]:
                 in_lanes = self.blocks[arm.bwd_blocks[-1]]["lanes"]
                 hid = self.new_id()
-                pole = p0 + normal * (half_l + 1.0) + along * 0.5
+                pole = p0 + normal * (half_l + 1.0) + along * (STOP_LINE_SETBACK_M + 0.5)
                 self.heads[hid] = dict(id=hid, x=float(pole[0]), y=float(pole[1]), heading=float(h0),
                                        lane_id=in_lanes[-1], connector_ids=list(approach_conns[a]))
                 phases.append(list(approach_conns[a]))
@@ -300,10 +306,10 @@ class MapBuilder:
 # ---------------------------------------------------------------------------------------------- layouts
 
 
-def _road_params(rng: np.random.Generator, max_lanes: int = 3) -> tuple[int, int, float, float]:
+def _road_params(rng: np.random.Generator, max_lanes: int = 3, min_fwd: int = 1) -> tuple[int, int, float, float]:
     lanes = [1, 2, 3][:max_lanes]
     p = np.array([0.35, 0.45, 0.2][:max_lanes])
-    n_fwd = int(rng.choice(lanes, p=p / p.sum()))
+    n_fwd = max(min_fwd, int(rng.choice(lanes, p=p / p.sum())))
     n_bwd = int(rng.choice(lanes, p=p / p.sum()))
     return n_fwd, n_bwd, float(rng.uniform(3.3, 3.8)), float(rng.choice(SPEED_LIMITS_MPS))
 
@@ -324,17 +330,17 @@ def _finish(b: MapBuilder, rng, kind: str, roads, seed_info: dict, junction=None
     return Layout(map=m, kind=kind, roads=list(roads), junction_id=junction, parking_slots=gslots)
 
 
-def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
-    n_fwd, n_bwd, w, v = _road_params(rng)
+def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = None, min_fwd_lanes: int = 1) -> Layout:
+    n_fwd, n_bwd, w, v = _road_params(rng, min_fwd=min_fwd_lanes)
     length = float(rng.uniform(550.0, 700.0))
     b = MapBuilder(name)
     road = b.add_road(np.array([[0.0, 0.0], [length, 0.0]]), n_fwd, n_bwd, w, v)
     return _finish(b, rng, "straight", [road], seed_info or {})
 
 
-def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
+def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None, min_fwd_lanes: int = 1) -> Layout:
     """Straight, one or two arcs (radius 50-150 m, up to 110 deg each), straight; 550 m or more."""
-    n_fwd, n_bwd, w, v = _road_params(rng)
+    n_fwd, n_bwd, w, v = _road_params(rng, min_fwd=min_fwd_lanes)
     pts = [np.array([0.0, 0.0])]
     heading = 0.0
     pos = np.array([float(rng.uniform(60.0, 120.0)), 0.0])
@@ -431,7 +437,13 @@ BUILDERS = {
 }
 
 
-def build_layout(kind: str, name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
+def build_layout(kind: str, name: str, rng: np.random.Generator, seed_info: dict | None = None,
+                 min_fwd_lanes: int = 1) -> Layout:
+    """Layout `kind`; `min_fwd_lanes` > 1 (straight and curved roads only) asks for that many forward lanes."""
     if kind not in BUILDERS:
         raise ValueError(f"unknown layout {kind!r}, expected one of {LAYOUT_KINDS}")
-    return BUILDERS[kind](name, rng, seed_info)
+    if min_fwd_lanes == 1:
+        return BUILDERS[kind](name, rng, seed_info)
+    if kind not in ("straight", "curve") or not 1 <= min_fwd_lanes <= 3:
+        raise ValueError(f"min_fwd_lanes={min_fwd_lanes} needs a straight or curve layout and 1-3 lanes, got {kind!r}")
+    return BUILDERS[kind](name, rng, seed_info, min_fwd_lanes=min_fwd_lanes)

@@ -23,8 +23,9 @@ from scenes.world.lane_path import LanePath, random_lane_walk
 from scenes.world.layouts import Layout, build_layout
 from scenes.world.road_map import RoadMap
 from scenes.world.route import dedupe
-from scenes.world.traffic import Actor, LaneFollower, SignalController
+from scenes.world.traffic import Actor, LaneChange, LaneFollower, SignalController
 
+LANE_CHANGE_EVENTS = ("cut_out", "cut_in")  # need a second lane in the ego's direction
 # label -> (sampling weight, layouts it may use)
 SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     "free_flow": (0.07, ("straight", "curve", "carpark")),
@@ -39,6 +40,14 @@ SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     "construction": (0.04, ("straight", "curve")),
     "hard_brake": (0.08, ("straight", "curve", "carpark")),
     "carpark": (0.04, ("carpark",)),
+    "cut_out": (0.08, ("straight",)),
+    "cut_in": (0.08, ("straight",)),
+}
+# what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
+DESCRIPTIONS: dict[str, str] = {
+    "cut_out": "the ego follows a leader that swerves into the next lane at the last moment, revealing a car "
+               "stopped in the ego's lane: the human brakes to a stop behind it",
+    "cut_in": "a slower car in the next lane cuts in close ahead of the ego: the human brakes to follow it",
 }
 
 
@@ -233,7 +242,7 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
         raise ValueError(f"unknown scenario {scenario!r}, expected one of {tuple(SCENARIOS)}")
     kinds = SCENARIOS[scenario][1]
     kind = layout_kind or kinds[int(rng.integers(len(kinds)))]
-    layout = build_layout(kind, map_name, rng, seed_info)
+    layout = build_layout(kind, map_name, rng, seed_info, min_fwd_lanes=2 if scenario in LANE_CHANGE_EVENTS else 1)
     m = layout.map
     tokens = TokenSource(token_key)
     style = DriverStyle.sample(rng)
@@ -243,6 +252,7 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
     signal_offset = float(rng.uniform(0.0, 200.0))
     clear_ahead = 150.0
     limit = None
+    extra_clear: list[tuple[LanePath, float, float]] = []  # other stretches kept free of random traffic
 
     if kind in ("cross", "tee") and scenario in ("turn_left", "turn_right", "straight_through", "red_light_stop",
                                                  "following"):
@@ -315,6 +325,17 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
             clear_ahead = 30.0 + v_start * 6.0
     elif scenario == "curve":
         clear_ahead = 200.0
+    elif scenario in LANE_CHANGE_EVENTS:
+        side_lanes, offset = _side_lanes(m, layout, lanes)
+        side = LanePath(m, side_lanes)
+        maker = _cut_out if scenario == "cut_out" else _cut_in
+        event, reach = maker(m, rng, tokens, path, side, side_lanes, offset, s_ego, v_start, style, warmup_s,
+                             duration_s)
+        actors.extend(event)
+        allow_lc = False  # the human brakes (it does not swerve around the event)
+        clear_ahead = reach
+        extra_clear.append((side, s_ego - 40.0, s_ego + reach))
+        notes["event"] = scenario
 
     if kind == "carpark":
         for x, y, h in layout.parking_slots:
@@ -328,7 +349,7 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
                 p = 0.5 * (poly[i] + poly[len(poly) - 1 - i])  # middle of the walkway
                 actors.append(static_object(tokens, "generic_object", p[0], p[1], float(rng.uniform(-3, 3))))
 
-    keep_clear = [(path, s_ego - 15.0, s_ego + clear_ahead)]
+    keep_clear = [(path, s_ego - 15.0, s_ego + clear_ahead)] + extra_clear
     density = traffic_density * (0.35 if scenario == "free_flow" else 1.0)
     actors.extend(populate(layout, rng, tokens, density, keep_clear, actors + [ego.as_actor()]))
     actors.extend(walkway_strollers(layout, rng, tokens, pedestrian_density))
@@ -381,3 +402,62 @@ def _dart_out(m: RoadMap, rng, tokens, path: LanePath, s_ego: float, v: float, w
     b = _point_on(path, s_cross, +lane.width * 2.0)
     start = t_event - 2.0 / speed
     return pedestrian(rng, tokens, np.array([a[:2], b[:2]]), start_s=start, speed=speed, vanish_at_end=True)
+
+
+# ---------------------------------------------------------------------------------------------- cut-in / cut-out
+def _side_lanes(m: RoadMap, layout: Layout, ego_lanes: list[str]) -> tuple[list[str], float]:
+    """The lane chain beside the ego's (the inner one when there is one) from the ego's roadblock, and its
+    lateral offset from the ego's lane centre (left positive)."""
+    lane = m.lane(ego_lanes[0])
+    blocks = layout.roads[0].fwd_blocks
+    b0 = blocks.index(lane.roadblock_id)
+    k = m.roadblock(lane.roadblock_id).lane_ids.index(lane.id)
+    j, sign = (k - 1, 1.0) if k > 0 else (k + 1, -1.0)
+    side = _chain(m, blocks[b0:], j)
+    return side, sign * 0.5 * (lane.width + m.lane(side[0]).width)
+
+
+def _cut_out(m: RoadMap, rng, tokens, path: LanePath, side: LanePath, side_lanes, offset: float, s_ego: float,
+             v: float, style: DriverStyle, warmup_s: float, duration_s: float) -> tuple[list[Actor], float]:
+    """A leader at the human's following distance and a stalled car further on in the ego's lane; the leader
+    starts its lane change when its front is `trigger` metres from the stalled car's rear (distance-based, so
+    the reveal happens whatever speed the leader has by then). Returns (actors, reach of the event ahead)."""
+    v0 = (path.speed_limit_at(s_ego) or 13.0) * style.speed_factor
+    gap = float(rng.uniform(0.9, 1.2)) * (style.s0 + style.headway_s * v)
+    s_lead = s_ego + 4.0 + gap + 2.5  # arc lengths along the ego's path (box centres)
+    lead = _follower_on(m, rng, tokens, path, s_lead, speed=v)
+    lead.params.v0_factor = style.speed_factor
+    t_reveal = float(rng.uniform(3.0, max(3.5, duration_s - warmup_s - 7.0)))  # [s] after the first frame
+    duration = float(rng.uniform(2.0, 2.6))
+    trigger = v0 * duration * float(rng.uniform(0.65, 0.85))  # the leader is > 2/3 across when it passes it
+    s_lc = s_lead + v0 * (warmup_s + t_reveal)
+    s_stall = s_lc + lead.length / 2 + trigger + 2.5
+    stall = _follower_on(m, rng, tokens, path, s_stall, speed=0.0, stalled=True)
+    lead_origin = path.spans[path.lane_index_at(s_lead)][0]  # where the leader's own path starts
+    lead.lane_change = LaneChange(target=_path_from(m, side, side_lanes, s_lc), offset=offset,
+                                  start_s=s_lc - lead_origin, duration_s=duration)
+    return [lead, stall], s_stall - s_ego + 15.0
+
+
+def _cut_in(m: RoadMap, rng, tokens, path: LanePath, side: LanePath, side_lanes, offset: float, s_ego: float,
+            v: float, style: DriverStyle, warmup_s: float, duration_s: float) -> tuple[list[Actor], float]:
+    """A car in the side lane, slower than the ego, placed so that it is `gap` ahead of the ego's front when
+    it starts to cut into the ego's lane at a random time of the log. Returns (actors, reach ahead)."""
+    limit = path.speed_limit_at(s_ego) or 13.0
+    v_car = v * float(rng.uniform(0.45, 0.65))
+    t_cut = warmup_s + float(rng.uniform(2.5, max(3.0, duration_s - warmup_s - 6.0)))
+    gap = v * float(rng.uniform(1.4, 2.0)) + 3.0  # ego front -> car rear when the cut-in starts
+    length_guess = 4.7
+    s_car = s_ego + 4.05 + gap + length_guess / 2 + (v - v_car) * t_cut  # box centre at t = 0 (ego-path arc)
+    k, s_in = _locate(m, side_lanes, s_car)
+    car = lane_vehicle(m, rng, tokens, side_lanes[k], s_in, speed=v_car, lanes=side_lanes[k:])
+    car.params.v0_factor = v_car / limit
+    ego_lanes = path.lane_ids
+    car.lane_change = LaneChange(target=_path_from(m, path, ego_lanes, s_car), offset=-offset,
+                                 start_time_s=t_cut, duration_s=float(rng.uniform(2.0, 3.0)))
+    return [car], s_car - s_ego + v_car * duration_s + 20.0
+
+
+def _path_from(m: RoadMap, path: LanePath, lanes: list[str], s: float) -> LanePath:
+    """The part of a lane chain from the lane at arc length s (a lane change's target, ending where it ends)."""
+    return LanePath(m, lanes[path.lane_index_at(s):])

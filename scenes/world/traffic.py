@@ -15,6 +15,7 @@ import numpy as np
 from scenes.dataclasses import wrap_angle
 from scenes.world.geometry import Polyline
 from scenes.world.lane_path import LanePath
+from scenes.world.layouts import STOP_LINE_SETBACK_M
 from scenes.world.road_map import RoadMap
 
 DT_S = 0.1  # [s] simulation step
@@ -205,16 +206,40 @@ def candidates_ahead(snap: Snapshot, me: int, radius: float) -> np.ndarray:
 
 
 def signal_gap(path: LanePath, s_front: float, v: float, lights: dict[str, str]) -> float:
-    """[m] to the stop line of the next red (or stoppable yellow) connector on the path; inf if none."""
-    for s_stop, cid in path.stops:
-        if s_stop < s_front - 0.2:
+    """[m] to the stop line of the next red (or stoppable yellow) connector on the path; inf if none.
+
+    The stop line stands `STOP_LINE_SETBACK_M` before the connector start (the junction edge)."""
+    for s_start, cid in path.stops:
+        s_line = s_start - STOP_LINE_SETBACK_M
+        if s_line < s_front - 0.2:
             continue
-        gap = s_stop - s_front - 0.5
+        gap = s_line - s_front - 0.5
         state = lights.get(cid, "green")
         if state == "red" or (state == "yellow" and gap > v * v / (2.0 * YELLOW_STOP_DECEL)):
             return max(gap, 0.0)
         return np.inf  # the first light ahead is green: go
     return np.inf
+
+
+def smoothstep5(u: float) -> float:
+    """0 -> 1 with zero slope and curvature at both ends (a lane change's lateral profile)."""
+    u = min(max(u, 0.0), 1.0)
+    return u**3 * (10 - 15 * u + 6 * u**2)
+
+
+@dataclass
+class LaneChange:
+    """A planned move of a traffic vehicle into the parallel lane chain `target` (`offset` metres to the left of
+    its current lane centre, negative = right). It starts at sim time `start_time_s` or when the vehicle's arc
+    length reaches `start_s`, whichever comes first, and takes `duration_s` at the speed it has then."""
+
+    target: LanePath
+    offset: float
+    start_time_s: float = np.inf
+    start_s: float = np.inf
+    duration_s: float = 2.5
+    s0: float | None = None  # arc length where it started (None: not yet)
+    length: float = 0.0  # [m] along the path
 
 
 @dataclass
@@ -231,12 +256,21 @@ class LaneFollower(Actor):
     brake_decel: float = 6.0  # [m/s^2]
     accel: float = 0.0
     fresh: bool = True  # has not decided yet
+    lane_change: LaneChange | None = None  # a planned lane change (cut-in / cut-out scenarios)
+
+    def _lc_lateral(self, s: float) -> float:
+        lc = self.lane_change
+        if lc is None or lc.s0 is None:
+            return 0.0
+        return lc.offset * smoothstep5((s - lc.s0) / lc.length)
 
     def place(self) -> None:
         x, y, h = self.path.line.interpolate(self.s)
-        self.x, self.y = x - np.sin(h) * self.lateral, y + np.cos(h) * self.lateral
-        self.heading = float(h)
-        self.vx, self.vy = self.v * np.cos(h), self.v * np.sin(h)
+        lat = self.lateral + self._lc_lateral(self.s)
+        slope = (self._lc_lateral(self.s + 0.1) - self._lc_lateral(self.s - 0.1)) / 0.2
+        self.x, self.y = x - np.sin(h) * lat, y + np.cos(h) * lat
+        self.heading = float(h + np.arctan(slope))
+        self.vx, self.vy = self.v * np.cos(self.heading), self.v * np.sin(self.heading)
 
     def decide(self, t: float, snap: Snapshot, me: int, lights: dict[str, str]) -> None:
         if self.stalled or not self.active:
@@ -245,13 +279,18 @@ class LaneFollower(Actor):
         if self.brake_at_s is not None and t >= self.brake_at_s:
             self.accel = -self.brake_decel if self.v > 0 else 0.0
             return
+        lc = self.lane_change
+        if lc is not None and lc.s0 is None and (t >= lc.start_time_s or self.s >= lc.start_s):
+            lc.s0, lc.length = self.s, max(self.v, 3.0) * lc.duration_s
         line = self.path.line
         limit = self.path.speed_limit_at(self.s) or self.params.fallback_speed
         v0 = limit * self.params.v0_factor
         s_front = self.s + self.length / 2.0
         lookahead = max(40.0, 4.0 * self.v + 20.0)
         near = candidates_ahead(snap, me, lookahead + 10.0)
-        gap, v_lead, _ = obstacle_ahead(line, s_front, self.lateral, self.width / 2.0, snap, near, lookahead)
+        # while changing lane it keeps clear of what is in the lane it moves into
+        lateral = self.lateral + (lc.offset if lc is not None and lc.s0 is not None else 0.0)
+        gap, v_lead, _ = obstacle_ahead(line, s_front, lateral, self.width / 2.0, snap, near, lookahead)
         g_sig = signal_gap(self.path, s_front, self.v, lights)
         if g_sig < gap:
             gap, v_lead = g_sig, 0.0
@@ -265,10 +304,21 @@ class LaneFollower(Actor):
         v_new = max(0.0, self.v + self.accel * dt)
         self.s += 0.5 * (self.v + v_new) * dt
         self.v = v_new
+        lc = self.lane_change
+        if lc is not None and lc.s0 is not None and self.s - lc.s0 >= lc.length:
+            self._finish_lane_change()
         if self.s >= self.path.length - 1.0:
             self.active = False  # drove off the end of the map
             return
         self.place()
+
+    def _finish_lane_change(self) -> None:
+        """Continue along the target lanes from the point reached (the lanes are parallel: no jump)."""
+        self.place()
+        target = self.lane_change.target
+        self.lane_change = None
+        s, lat = target.line.project(np.array([[self.x, self.y]]))
+        self.path, self.s, self.lateral = target, float(s[0]), float(lat[0])
 
 
 @dataclass

@@ -22,11 +22,6 @@ SPACING_M = 1.0  # [m] baseline sample spacing
 SHOULDER_M = 0.5  # [m] paved margin of roadblocks and intersections beyond the outer lane edge
 SEGMENT_M = 50.0  # [m] target roadblock length
 WALKWAY_M = 3.0  # [m] walkway width beyond the edge line
-# [m] stop lines stand this far before the junction edge (where the lane connectors start), as real stop lines are
-# recessed: a queue waiting at a red then stands clear of the sweep of cars turning into its road. With the stop
-# line at the edge, NAVSIM's LQR tracker (which starts from zero steering) replayed the human's right turn a metre
-# wide of its path, into the front car of the opposing queue (issue 16: NC/TTC failures of the human).
-STOP_LINE_SETBACK_M = 4.0
 SPEED_LIMITS_MPS = (11.18, 13.41, 15.65)  # 25, 30, 35 mph
 LAYOUT_KINDS = ("straight", "curve", "cross", "tee", "carpark")
 
@@ -234,8 +229,7 @@ class MapBuilder:
             along = np.array([np.cos(h0), np.sin(h0)])
             half_l, half_r = arm.n_bwd * arm.lane_width, arm.n_fwd * arm.lane_width
             if arm.bwd_blocks:
-                line0 = p0 + along * STOP_LINE_SETBACK_M
-                self.add_line("stop_line", np.stack([line0, line0 + normal * half_l]))
+                self.add_line("stop_line", np.stack([p0, p0 + normal * half_l]))
             # zebra crosswalk inside the intersection, just past the stop line
             cw = np.stack([p0 - along * 0.8 - normal * half_r, p0 - along * 0.8 + normal * half_l,
                            p0 - along * 3.8 + normal * half_l, p0 - along * 3.8 - normal * half_r])
@@ -243,7 +237,7 @@ class MapBuilder:
             if signalized and approach_conns[a]:
                 in_lanes = self.blocks[arm.bwd_blocks[-1]]["lanes"]
                 hid = self.new_id()
-                pole = p0 + normal * (half_l + 1.0) + along * (STOP_LINE_SETBACK_M + 0.5)
+                pole = p0 + normal * (half_l + 1.0) + along * 0.5
                 self.heads[hid] = dict(id=hid, x=float(pole[0]), y=float(pole[1]), heading=float(h0),
                                        lane_id=in_lanes[-1], connector_ids=list(approach_conns[a]))
                 phases.append(list(approach_conns[a]))

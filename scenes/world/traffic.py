@@ -15,13 +15,17 @@ import numpy as np
 from scenes.dataclasses import wrap_angle
 from scenes.world.geometry import Polyline
 from scenes.world.lane_path import LanePath
-from scenes.world.layouts import STOP_LINE_SETBACK_M
 from scenes.world.road_map import RoadMap
 
 DT_S = 0.1  # [s] simulation step
 PEDESTRIAN_LOOKAHEAD_S = 1.5  # [s] vehicles also keep clear of where pedestrians will be
 CORRIDOR_MARGIN_M = 0.3  # [m] extra lateral clearance when deciding what is "in my lane"
 CROSSING_LOOKAHEAD_S = (1.0, 2.0)  # [s] ... and of where crossing vehicles will be
+# [m] traffic waiting at a red stops this far before the stop line (the lane connector start), leaving the
+# junction mouth clear: NAVSIM's LQR tracker (which starts from zero steering) replays a human's right turn about
+# a metre wide of its path, and with the queue's front car at the stop line that replay hit it (issue 16: NC, TTC).
+# The human itself pulls up to the line, where PDM-Closed (EP's reference) stops too.
+QUEUE_SETBACK_M = 4.0
 YELLOW_STOP_DECEL = 3.0  # [m/s^2] stop at a yellow light when this deceleration suffices
 AGENT_KINDS = ("vehicle", "pedestrian", "bicycle")
 STATIC_KINDS = ("traffic_cone", "barrier", "czone_sign", "generic_object")
@@ -205,12 +209,11 @@ def candidates_ahead(snap: Snapshot, me: int, radius: float) -> np.ndarray:
     return np.flatnonzero(near)
 
 
-def signal_gap(path: LanePath, s_front: float, v: float, lights: dict[str, str]) -> float:
-    """[m] to the stop line of the next red (or stoppable yellow) connector on the path; inf if none.
-
-    The stop line stands `STOP_LINE_SETBACK_M` before the connector start (the junction edge)."""
+def signal_gap(path: LanePath, s_front: float, v: float, lights: dict[str, str], setback: float = 0.0) -> float:
+    """[m] to where to stop (`setback` metres before the stop line) for the next red (or stoppable yellow)
+    connector on the path; inf if none."""
     for s_start, cid in path.stops:
-        s_line = s_start - STOP_LINE_SETBACK_M
+        s_line = s_start - setback
         if s_line < s_front - 0.2:
             continue
         gap = s_line - s_front - 0.5
@@ -291,7 +294,7 @@ class LaneFollower(Actor):
         # while changing lane it keeps clear of what is in the lane it moves into
         lateral = self.lateral + (lc.offset if lc is not None and lc.s0 is not None else 0.0)
         gap, v_lead, _ = obstacle_ahead(line, s_front, lateral, self.width / 2.0, snap, near, lookahead)
-        g_sig = signal_gap(self.path, s_front, self.v, lights)
+        g_sig = signal_gap(self.path, s_front, self.v, lights, QUEUE_SETBACK_M)
         if g_sig < gap:
             gap, v_lead = g_sig, 0.0
         a = min(idm_accel(self.v, v0, gap, v_lead, self.params), curve_accel(line, self.s, self.v, self.params.a_lat))

@@ -1,5 +1,6 @@
 """The ego's human driver: follows its route's lane centerline with IDM, stops for red lights and leaders,
-changes lane around blocked lanes, with a per-log driving style so no two logs drive alike.
+changes lane around blocked lanes, yields early to cars moving into its lane, with a per-log driving style so
+no two logs drive alike.
 
 The pose is the rear axle: the route centerline point at arc length `s`, shifted left by the lateral offset
 (style offset + slow wander + lane change). Heading follows the shifted path. Speed changes are jerk-limited

@@ -1,5 +1,6 @@
 """Episode set-ups: which layout, where the ego starts, its route, the traffic and the one event that makes the
-log interesting for a verifier (a curve, a turn, a red light, a stopped car, a blocked lane, a hard brake).
+log interesting for a verifier (a curve, a turn, a red light, a stopped car, a blocked lane, a hard brake, a car
+cutting in or out of the ego's lane).
 
 Every set-up is drawn from the log's own random generator, so a (seed, log index) pair always gives the same
 episode. `SCENARIOS` lists the labels with their sampling weights.

@@ -324,7 +324,8 @@ def _finish(b: MapBuilder, rng, kind: str, roads, seed_info: dict, junction=None
     return Layout(map=m, kind=kind, roads=list(roads), junction_id=junction, parking_slots=gslots)
 
 
-def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = None, min_fwd_lanes: int = 1) -> Layout:
+def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = None,
+                  min_fwd_lanes: int = 1) -> Layout:
     n_fwd, n_bwd, w, v = _road_params(rng, min_fwd=min_fwd_lanes)
     length = float(rng.uniform(550.0, 700.0))
     b = MapBuilder(name)
@@ -332,7 +333,8 @@ def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = 
     return _finish(b, rng, "straight", [road], seed_info or {})
 
 
-def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None, min_fwd_lanes: int = 1) -> Layout:
+def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None,
+                min_fwd_lanes: int = 1) -> Layout:
     """Straight, one or two arcs (radius 50-150 m, up to 110 deg each), straight; 550 m or more."""
     n_fwd, n_bwd, w, v = _road_params(rng, min_fwd=min_fwd_lanes)
     pts = [np.array([0.0, 0.0])]

@@ -27,24 +27,25 @@ from scenes.world.route import dedupe
 from scenes.world.traffic import Actor, LaneChange, LaneFollower, SignalController
 
 LANE_CHANGE_EVENTS = ("cut_out", "cut_in")  # need a second lane in the ego's direction
-# label -> (sampling weight, layouts it may use). The weights are tuned so that NAVSIM's `challenging` filter (constant velocity PDMS < 0.8, human >= 0.8) keeps
-# >= 40% of a world's scenes with no scenario above 25% of the kept ones (issue 16): scenarios that constant
-# velocity mostly solves (queues, red lights, car parks) are drawn rarely, the camera-only events often.
+# label -> (sampling weight, layouts it may use). The weights are tuned so that NAVSIM's `challenging` filter
+# (constant velocity PDMS < 0.8, human >= 0.8) keeps >= 40% of a world's scenes with no scenario above 25% of the
+# kept ones (issue 16): scenarios that constant velocity mostly solves (queues, red lights, car parks, approaches
+# to a turn) are drawn rarely; weight ~ wanted share of the kept scenes / the scenario's keep rate.
 SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
-    "free_flow": (0.02, ("straight", "curve", "carpark")),
-    "following": (0.04, ("straight", "curve", "cross", "tee")),
-    "curve": (0.14, ("curve",)),
-    "turn_left": (0.10, ("cross", "tee")),
-    "turn_right": (0.05, ("cross", "tee")),
+    "free_flow": (0.03, ("straight", "curve", "carpark")),
+    "following": (0.03, ("straight", "curve", "cross", "tee")),
+    "curve": (0.12, ("curve",)),
+    "turn_left": (0.07, ("cross", "tee")),
+    "turn_right": (0.04, ("cross", "tee")),
     "straight_through": (0.03, ("cross",)),
-    "red_light_stop": (0.05, ("cross", "tee")),
-    "stopped_leader": (0.10, ("straight", "curve", "carpark")),
-    "parked_in_lane": (0.03, ("straight", "carpark")),
-    "construction": (0.02, ("straight", "curve")),
-    "hard_brake": (0.12, ("straight", "curve", "carpark")),
+    "red_light_stop": (0.03, ("cross", "tee")),
+    "stopped_leader": (0.12, ("straight", "curve", "carpark")),
+    "parked_in_lane": (0.04, ("straight", "carpark")),
+    "construction": (0.07, ("straight", "curve")),
+    "hard_brake": (0.13, ("straight", "curve", "carpark")),
     "carpark": (0.02, ("carpark",)),
-    "cut_out": (0.14, ("straight",)),
-    "cut_in": (0.14, ("straight",)),
+    "cut_out": (0.12, ("straight",)),
+    "cut_in": (0.15, ("straight",)),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
 DESCRIPTIONS: dict[str, str] = {

@@ -12,4 +12,5 @@ def test_human_right_turn_past_a_waiting_queue_passes(tmp_path):
     stats, human, _ = episode_scores(tmp_path, "navtest", 123, 1, scenario="turn_right")  # as the old mix drew it
     assert stats["scenario"] == "turn_right" and stats["notes"]["turn"] == "right"
     assert len(human) >= 20
-    assert (human >= 0.8).all(), f"human PDMS below 0.8 in scenes {[(i, round(s, 2)) for i, s in enumerate(human) if s < 0.8]}"
+    failing = [(i, round(float(s), 2)) for i, s in enumerate(human) if s < 0.8]
+    assert not failing, f"human PDMS below 0.8 in scenes {failing}"

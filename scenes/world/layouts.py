@@ -300,10 +300,10 @@ class MapBuilder:
 # ---------------------------------------------------------------------------------------------- layouts
 
 
-def _road_params(rng: np.random.Generator, max_lanes: int = 3) -> tuple[int, int, float, float]:
+def _road_params(rng: np.random.Generator, max_lanes: int = 3, min_fwd: int = 1) -> tuple[int, int, float, float]:
     lanes = [1, 2, 3][:max_lanes]
     p = np.array([0.35, 0.45, 0.2][:max_lanes])
-    n_fwd = int(rng.choice(lanes, p=p / p.sum()))
+    n_fwd = max(min_fwd, int(rng.choice(lanes, p=p / p.sum())))
     n_bwd = int(rng.choice(lanes, p=p / p.sum()))
     return n_fwd, n_bwd, float(rng.uniform(3.3, 3.8)), float(rng.choice(SPEED_LIMITS_MPS))
 
@@ -324,17 +324,19 @@ def _finish(b: MapBuilder, rng, kind: str, roads, seed_info: dict, junction=None
     return Layout(map=m, kind=kind, roads=list(roads), junction_id=junction, parking_slots=gslots)
 
 
-def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
-    n_fwd, n_bwd, w, v = _road_params(rng)
+def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = None,
+                  min_fwd_lanes: int = 1) -> Layout:
+    n_fwd, n_bwd, w, v = _road_params(rng, min_fwd=min_fwd_lanes)
     length = float(rng.uniform(550.0, 700.0))
     b = MapBuilder(name)
     road = b.add_road(np.array([[0.0, 0.0], [length, 0.0]]), n_fwd, n_bwd, w, v)
     return _finish(b, rng, "straight", [road], seed_info or {})
 
 
-def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
+def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None,
+                min_fwd_lanes: int = 1) -> Layout:
     """Straight, one or two arcs (radius 50-150 m, up to 110 deg each), straight; 550 m or more."""
-    n_fwd, n_bwd, w, v = _road_params(rng)
+    n_fwd, n_bwd, w, v = _road_params(rng, min_fwd=min_fwd_lanes)
     pts = [np.array([0.0, 0.0])]
     heading = 0.0
     pos = np.array([float(rng.uniform(60.0, 120.0)), 0.0])
@@ -431,7 +433,13 @@ BUILDERS = {
 }
 
 
-def build_layout(kind: str, name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
+def build_layout(kind: str, name: str, rng: np.random.Generator, seed_info: dict | None = None,
+                 min_fwd_lanes: int = 1) -> Layout:
+    """Layout `kind`; `min_fwd_lanes` > 1 (straight and curved roads only) asks for that many forward lanes."""
     if kind not in BUILDERS:
         raise ValueError(f"unknown layout {kind!r}, expected one of {LAYOUT_KINDS}")
-    return BUILDERS[kind](name, rng, seed_info)
+    if min_fwd_lanes == 1:
+        return BUILDERS[kind](name, rng, seed_info)
+    if kind not in ("straight", "curve") or not 1 <= min_fwd_lanes <= 3:
+        raise ValueError(f"min_fwd_lanes={min_fwd_lanes} needs a straight or curve layout and 1-3 lanes, got {kind!r}")
+    return BUILDERS[kind](name, rng, seed_info, min_fwd_lanes=min_fwd_lanes)

@@ -1,4 +1,5 @@
-"""A tiny rendered world (2 logs, 64x36 JPEGs, metric caches with PDM-Closed) and a tiny random-weight onnx_dir."""
+"""A tiny rendered world (4 logs, 6 scenes, 64x36 JPEGs, metric caches with PDM-Closed) and a tiny random-weight
+onnx_dir."""
 from __future__ import annotations
 
 import shutil
@@ -15,7 +16,7 @@ def world(tmp_path_factory) -> Path:
     from scoring.pdm_closed import add_pdm_closed_reference
 
     root = tmp_path_factory.mktemp("calib_world")
-    generate_split(root, "mini", num_logs=2, seed=0, image_size=(64, 36), config=WorldConfig.tiny(),
+    generate_split(root, "mini", num_logs=4, seed=0, image_size=(64, 36), config=WorldConfig.tiny(),
                    finalize_cache=add_pdm_closed_reference, progress=False)
     return root
 

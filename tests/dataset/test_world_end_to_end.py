@@ -16,7 +16,7 @@ def world(tmp_path_factory):
     from scoring.pdm_closed import add_pdm_closed_reference
 
     root = tmp_path_factory.mktemp("world")
-    generate_split(root, "navtrain", num_logs=2, seed=0, image_size=(64, 36), progress=False,
+    generate_split(root, "navtrain", num_logs=3, seed=0, image_size=(64, 36), progress=False,  # log 1 has no route
                    finalize_cache=add_pdm_closed_reference)
     return root
 

@@ -8,6 +8,6 @@ def tiny_world(tmp_path_factory):
     from scoring.pdm_closed import add_pdm_closed_reference
 
     root = tmp_path_factory.mktemp("tiny_world")
-    generate_split(root, "mini", num_logs=2, seed=0, image_size=(64, 36), progress=False,
+    generate_split(root, "mini", num_logs=4, seed=0, image_size=(64, 36), progress=False,  # 6 scenes
                    config=WorldConfig.tiny(), finalize_cache=add_pdm_closed_reference)
     return root

@@ -86,7 +86,7 @@ class DatasetConfig:
     def library_dict(self) -> dict:
         """The fields the primitive library depends on."""
         return {k: getattr(self, k) for k in ("state_clusters", "primitives_per_cluster", "kmeans_n_init", "seed",
-                                              "frame_interval", "scene_filter_file")}
+                                              "frame_interval")}
 
 
 @lru_cache(maxsize=4)

@@ -7,6 +7,7 @@ export asks for it.
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -68,9 +69,14 @@ def _log_features(args: tuple) -> tuple[str, dict]:
 
 def library_from_split(data_root, split: str, config: DatasetConfig, workers: int = 1,
                        progress: bool = True, parallel: Parallel | None = None) -> PrimitiveLibrary:
-    """Build the primitive library from the human futures of every scene of `split`."""
+    """Build the primitive library from the human futures of every scene of `split`.
+
+    Every scene, whatever the build's scene filter: the filter picks the scenes that are labelled, while the
+    library is the split's trajectory vocabulary (a challenging-only library would lose the easy manoeuvres the
+    candidates must also cover, and a small filtered split would leave too few primitives to retrieve)."""
     logs = split_logs(data_root, split)
-    feats = dict(map_logs(_log_features, [(str(data_root), split, lg, config.to_dict()) for lg in logs], logs,
+    every = replace(config, scene_filter_file="").to_dict()
+    feats = dict(map_logs(_log_features, [(str(data_root), split, lg, every) for lg in logs], logs,
                           parallel or Parallel(workers=workers), desc=f"library {split}", progress=progress))
     parts = [feats[lg] for lg in logs]
     tokens = np.concatenate([p["tokens"] for p in parts])

@@ -192,8 +192,9 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
             kept["navtrain"] < scale.min_train_scenes or kept["navtest"] < scale.min_test_scenes):
         notes.append(f"below the benchmark floor of {scale.min_train_scenes} / {scale.min_test_scenes} scenes "
                      f"(scene filter {scene_filter}: {kept['navtrain']} / {kept['navtest']})")
+    params = dict(scale.to_dict(), scene_filter=scene_filter)  # the filter this run used, not the scale's default
     report = {
-        "scale": scale.to_dict(), "scene_filter": scene_filter, "scenes": kept, "evaluation_info": eval_info, "calibration": calib_info,
+        "scale": params, "scene_filter": scene_filter, "scenes": kept, "evaluation_info": eval_info, "calibration": calib_info,
         "train_metrics": train_metrics,
         "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped} for r in records],
         "planners": {pe.name: _numbers(pe, opts) for pe in evals},
@@ -207,7 +208,7 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
                   command_line=command_line or ["drivever", "benchmark", "--out", str(P.root), "--scale", scale.name],
                   seeds={"navtrain world": scale.train_seed, "navtest world": scale.test_seed,
                          "dataset / training / bootstrap": scale.seed},
-                  scale=scale.to_dict(), records=records, sections=sections, figures=figs, wall_s=wall, notes=notes)
+                  scale=params, records=records, sections=sections, figures=figs, wall_s=wall, notes=notes)
     log(f"wrote {results}")
     scenes_text = "; ".join(counts) + (f" — evaluated on the {eval_info.get('scenes')} navtest scenes the "
                                        f"{scene_filter} filter keeps" if scene_filter != "all" else "")

@@ -12,6 +12,7 @@ from pathlib import Path
 from drivever.argtypes import positive_int
 from drivever.parallel import add_parallel_arguments
 from drivever.stage import Command
+from drivever.threads import add_threads_argument
 from models.config import PRESETS
 from models.const import REFINE_TARGETS
 from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions
@@ -62,6 +63,7 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR/last.pt")
     p.add_argument("--stop-after", type=positive_int, default=None, help="run at most this many epochs now")
     p.add_argument("--device", choices=DEVICES, default=d.device, help="default: cuda when available")
+    add_threads_argument(p, d.threads)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -77,6 +79,7 @@ def add_plan_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help=f"a scene every K frames (default {PlanOptions.frame_interval})")
     p.add_argument("--scene-filter", default=PlanOptions.scene_filter, help=SPEC_HELP)
     p.add_argument("--device", choices=DEVICES, default=PlanOptions.device)
+    add_threads_argument(p, PlanOptions.threads, training=False)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -88,6 +91,7 @@ def add_cache_tokens_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentP
                    help="a mini-drivor planner checkpoint (or an encoder file) whose frozen encoder makes the tokens")
     p.add_argument("--out", required=True, type=Path, help="the verification dataset folder (DS)")
     p.add_argument("--device", choices=DEVICES, default=CacheTokensOptions.device)
+    add_threads_argument(p, CacheTokensOptions.threads, training=False)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_parallel_arguments(p)
     return p
@@ -116,6 +120,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR/last.pt")
     p.add_argument("--stop-after", type=positive_int, default=None, help="run at most this many epochs now")
     p.add_argument("--device", choices=DEVICES, default=d.device, help="default: cuda when available")
+    add_threads_argument(p, d.threads)
     return p
 
 

@@ -55,13 +55,14 @@ def to_device(b: dict, device: torch.device) -> dict:
 
 def run_epochs(task: EpochTask, model: torch.nn.Module, params: list[torch.nn.Parameter], data, out_dir,
                options, *, resume: bool = False, stop_after: int | None = None, log=print,
-               ctx: DistContext | None = None, extra: dict | None = None) -> list[dict]:
+               ctx: DistContext | None = None, extra: dict | None = None, threads=None) -> list[dict]:
     """Train `params` of `model` on `data` (len() and batch(indices) -> dict of tensors) for options.epochs.
 
     options: a loop options dataclass (epochs, batch_size, lr, weight_decay, seed; stored in the checkpoint).
     resume: continue from out_dir/last.pt (same config and options required), the schedule at the next step.
     stop_after: at most this many epochs in this call. ctx: every rank passes the full data and takes its share
-    of each global batch; rank 0 alone writes files and logs. extra: more checkpoint entries.
+    of each global batch; rank 0 alone writes files and logs. extra: more checkpoint entries. threads: a
+    drivever.threads.ThreadGovernor, ticked every step (its count is logged per epoch as `threads`).
     Returns the metric rows of every epoch so far.
     """
     ctx = ctx or DistContext()
@@ -88,6 +89,8 @@ def run_epochs(task: EpochTask, model: torch.nn.Module, params: list[torch.nn.Pa
         order = epoch_indices(len(data), epoch, options.seed, ctx)  # one process: randperm(seed + epoch)
         sums, count = None, 0
         for i in range(steps_per_epoch):
+            if threads is not None:
+                threads.tick()
             lr = cosine_lr(epoch * steps_per_epoch + i, total, options.lr)
             for g in opt.param_groups:
                 g["lr"] = lr
@@ -109,6 +112,7 @@ def run_epochs(task: EpochTask, model: torch.nn.Module, params: list[torch.nn.Pa
             if task.evaluate is not None:
                 row.update({f"val_{k}": v for k, v in task.evaluate(model).items()})
             row["seconds"] = time.time() - t0
+            row["threads"] = torch.get_num_threads()
             rows.append(row)
             task.save(ckpt_path, model, optimizer=opt.state_dict(), epoch=epoch, metrics=rows,
                       options=asdict(options), rng=torch.get_rng_state(), world_size=ctx.world_size,

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from drivever.parallel import Parallel
+from drivever.threads import AUTO, check_threads
 from models.const import DEFAULT_LOSS_LAMBDA, REFINE_TARGETS
 from models.planners.config import TRAINABLE_KINDS, PlannerConfig
 from scenes.scene_filters import DEFAULT_SPEC
@@ -41,6 +42,7 @@ class _TrainingStage:
         if getattr(self, self.KIND) not in self.KINDS:
             raise ValueError(f"{self.KIND} {getattr(self, self.KIND)!r} is not one of {self.KINDS}")
         _check_fraction("val_fraction", self.val_fraction)
+        check_threads(self.threads)
         self.loop()
 
     def loop(self):
@@ -115,6 +117,7 @@ class TrainPlannerOptions(_TrainingStage):
     resume: bool = False
     stop_after: int | None = None  # run at most this many epochs now
     device: str | None = None  # default: cuda when available
+    threads: int = AUTO  # torch intra-op threads (0 = auto: follow the machine's load, drivever.threads)
     quiet: bool = False
 
 
@@ -130,7 +133,11 @@ class PlanOptions:
     frame_interval: int = 1
     scene_filter: str = DEFAULT_SPEC
     device: str = "cpu"
+    threads: int = 0  # torch intra-op threads (0 = one per core)
     quiet: bool = False
+
+    def __post_init__(self) -> None:
+        check_threads(self.threads)
 
 
 @dataclass(frozen=True)
@@ -142,8 +149,12 @@ class CacheTokensOptions:
     encoder: Path  # a mini-drivor planner checkpoint or an encoder file
     out: Path  # the verification dataset folder
     device: str = "cpu"
+    threads: int = 0  # torch intra-op threads of each local worker (0 = one per core, shared among the workers)
     quiet: bool = False
     parallel: Parallel = field(default_factory=Parallel)
+
+    def __post_init__(self) -> None:
+        check_threads(self.threads)
 
 
 @dataclass(frozen=True)
@@ -170,3 +181,4 @@ class TrainOptions(_TrainingStage):
     resume: bool = False
     stop_after: int | None = None
     device: str | None = None
+    threads: int = AUTO  # torch intra-op threads (0 = auto: follow the machine's load, drivever.threads)

@@ -17,6 +17,7 @@ import torch
 
 from models.config import PRESETS
 from models.ddp import init_distributed, shutdown
+from drivever.threads import ThreadGovernor, fixed_threads
 from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions
 from scenes.scene_filters import resolve_scene_filter
 
@@ -60,8 +61,9 @@ def train_planner(options: TrainPlannerOptions) -> list[dict]:
         torch.manual_seed(o.seed)
         model = build_planner(pc)
         loop = o.loop()
+        threads = ThreadGovernor(o.threads, log=log if ctx.is_main else None)
         rows = fit_planner(model, train_data, o.run_directory(), loop, val_data, resume=o.resume,
-                           stop_after=o.stop_after, log=log, ctx=ctx)
+                           stop_after=o.stop_after, log=log, ctx=ctx, threads=threads)
         if ctx.is_main and rows and rows[-1]["epoch"] == loop.epochs - 1:
             save_planner(o.out, model.cpu(), metrics=rows, options=asdict(loop), val_logs=val_logs,
                          data=str(o.data), split=o.split)
@@ -85,6 +87,7 @@ def plan(options: PlanOptions) -> Path:
 
     o = options
     t0 = time.time()
+    torch.set_num_threads(fixed_threads(o.threads))
     scenes = resolve_scene_filter(o.data, o.split, o.scene_filter)
     print(scenes.describe())
     tokens, traj = plan_split(o.planner, o.data, o.split, o.batch_size, o.frame_interval, o.device,
@@ -99,16 +102,19 @@ def plan(options: PlanOptions) -> Path:
 
 class TorchSceneEncoder:
     """The token cache's encoder callable: {camera: RGB uint8} -> (scene tokens, d) float32, via the runtime
-    preprocessing."""
+    preprocessing, on `threads` torch threads in whichever process it runs (None: that process's setting)."""
 
-    def __init__(self, encoder, device: str = "cpu"):
+    def __init__(self, encoder, device: str = "cpu", threads: int | None = None):
         from models.planners import preprocessing
 
         self.encoder = encoder.to(device).eval()
         self.device = device
+        self.threads = threads
         self.pre = preprocessing(encoder.cfg)
 
     def __call__(self, images: dict) -> np.ndarray:
+        if self.threads is not None and torch.get_num_threads() != self.threads:
+            torch.set_num_threads(self.threads)
         with torch.no_grad():
             x = torch.from_numpy(self.pre(images))[None].to(self.device)
             return self.encoder(x)[0].float().cpu().numpy()
@@ -124,7 +130,8 @@ def cache_tokens(options: CacheTokensOptions) -> dict:
     encoder, checksum = load_encoder(o.encoder)
     cfg = encoder.cfg
     t0 = time.time()
-    summary = build_token_cache(o.out, o.data, o.split, TorchSceneEncoder(encoder, o.device), checksum,
+    threads = fixed_threads(o.threads, o.parallel.workers if o.parallel.backend == "local" else 1)
+    summary = build_token_cache(o.out, o.data, o.split, TorchSceneEncoder(encoder, o.device, threads), checksum,
                                 cameras=tuple(cfg.camera_order), token_shape=token_shape(cfg),
                                 progress=not o.quiet, parallel=o.parallel)
     save_encoder(cache_dir(o.out, checksum) / ENCODER_FILE, encoder.cpu(), source=str(o.encoder))
@@ -229,8 +236,9 @@ def train_verifier(options: TrainOptions) -> list[dict]:
         model.encoder.load_state_dict(encoder.state_dict())
         loop = o.loop()
         info = {"encoder_checksum": checksum, "dataset": str(o.dataset), "val_logs": val_logs}
+        threads = ThreadGovernor(o.threads, log=log if ctx.is_main else None)
         rows = train(model, train_data, o.run_directory(), loop, val_data, resume=o.resume,
-                     stop_after=o.stop_after, log=log, ctx=ctx, extra=info)
+                     stop_after=o.stop_after, log=log, ctx=ctx, extra=info, threads=threads)
         if ctx.is_main and rows and rows[-1]["epoch"] == loop.epochs - 1:
             save_checkpoint(o.out, model.cpu(), metrics=rows, options=asdict(loop), **info)
             summary = {k: rows[-1].get(k, math.nan) for k in ("val_auroc", "val_acc75", "val_cos")}

@@ -127,13 +127,14 @@ def evaluate(model: DriveVer, data: TrainData, batch_size: int, lam: float,
 def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike,
           options: VerifierTrainOptions = VerifierTrainOptions(), val_data: TrainData | None = None,
           resume: bool = False, stop_after: int | None = None, log=print, ctx: DistContext | None = None,
-          extra: dict | None = None) -> list[dict]:
+          extra: dict | None = None, threads=None) -> list[dict]:
     """Train the non-frozen parameters (models.epoch_loop); write out_dir/last.pt every epoch and metrics.csv.
 
     With resume=True, continue from out_dir/last.pt (its model, optimiser, RNG and epoch replace `model`'s).
     stop_after: run at most this many epochs in this call (a time-limited job), then return; resume later.
     ctx: the data-parallel context (models.ddp); every rank passes the full data and takes its share of each
     global batch of `options.batch_size`; rank 0 alone writes files and logs. extra: more checkpoint entries.
+    threads: a drivever.threads.ThreadGovernor that re-picks torch's thread count during training.
     Returns the metric rows of every epoch so far.
     """
     def step(net, b, ctx):
@@ -145,7 +146,7 @@ def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike,
                      (lambda m: evaluate(m, val_data, options.batch_size, options.lam)))
     params = [p for p in model.parameters() if p.requires_grad]
     return run_epochs(task, model, params, data, out_dir, options, resume=resume, stop_after=stop_after, log=log,
-                      ctx=ctx, extra=extra)
+                      ctx=ctx, extra=extra, threads=threads)
 
 
 def main(argv: list[str] | None = None) -> None:

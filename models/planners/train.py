@@ -51,7 +51,7 @@ def evaluate_planner(model: torch.nn.Module, data: PlannerData, batch_size: int 
 
 def fit_planner(model: torch.nn.Module, data: PlannerData, out_dir, options: PlannerTrainOptions = PlannerTrainOptions(),
                 val_data: PlannerData | None = None, resume: bool = False, stop_after: int | None = None,
-                log=print, ctx: DistContext | None = None) -> list[dict]:
+                log=print, ctx: DistContext | None = None, threads=None) -> list[dict]:
     """Train every parameter; out_dir/last.pt (a planner checkpoint + optimiser, RNG, epoch) and metrics.csv after
     each epoch, written by rank 0. resume: continue from out_dir/last.pt (same config and options required), with
     the cosine schedule continuing at the next step. stop_after: at most this many epochs in this call."""
@@ -59,4 +59,4 @@ def fit_planner(model: torch.nn.Module, data: PlannerData, out_dir, options: Pla
                      save=save_planner, load=load_planner, config=model.pc,
                      evaluate=None if val_data is None else (lambda m: evaluate_planner(m, val_data)))
     return run_epochs(task, model, list(model.parameters()), data, out_dir, options, resume=resume,
-                      stop_after=stop_after, log=log, ctx=ctx)
+                      stop_after=stop_after, log=log, ctx=ctx, threads=threads)

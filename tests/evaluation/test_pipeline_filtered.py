@@ -1,0 +1,62 @@
+"""The small benchmark on NAVSIM-style challenging splits: every stage reads only the scenes the filter keeps."""
+import json
+
+import numpy as np
+import pytest
+
+from dataset.library import PrimitiveLibrary
+from scenes.scene_filters import read_scene_filter
+
+
+@pytest.fixture(scope="module")
+def filtered_run(tmp_path_factory):
+    from drivever.cli import main
+
+    root = tmp_path_factory.mktemp("bench_filtered")
+    rc = main(["benchmark", "--out", str(root / "run"), "--scale", "small", "--scene-filter", "challenging",
+               "--workers", "1", "--results", str(root / "out" / "results.md"), "--no-browser"])
+    assert rc == 0
+    return root
+
+
+def _filter(run, split):
+    return read_scene_filter(run / "data" / "scene_filters" / split / "challenging.json")
+
+
+def test_the_world_filters_follow_the_rule(filtered_run):
+    for split in ("navtrain", "navtest"):
+        f = _filter(filtered_run / "run", split)
+        assert f["rule"]["name"] == "challenging"
+        cv_max, human_min = f["rule"]["cv_max"], f["rule"]["human_min"]
+        for token, s in f["scenes"].items():
+            solved = s["cv_pdms"] is not None and s["cv_pdms"] >= cv_max
+            good = s["human_pdms"] is not None and s["human_pdms"] >= human_min
+            assert s["kept"] == (not solved and good), token
+        assert set(f["tokens"]) == {t for t, s in f["scenes"].items() if s["kept"]}
+        assert 0 < len(f["tokens"]) < len(f["scenes"])  # the small world has scenes of both kinds
+
+
+def test_every_stage_reads_only_the_kept_scenes(filtered_run):
+    run = filtered_run / "run"
+    kept = {split: set(_filter(run, split)["tokens"]) for split in ("navtrain", "navtest")}
+    report = json.loads((run / "report" / "report.json").read_text())
+    assert report["scene_filter"] == "challenging" and report["scale"]["scene_filter"] == "challenging"
+    assert report["scenes"] == {split: len(t) for split, t in kept.items()}
+    # the verification dataset labels kept navtrain scenes only, from a library of every navtrain scene
+    labelled = set()
+    for shard in (run / "dataset" / "shards").glob("*.npz"):
+        meta = json.loads(str(np.load(shard, allow_pickle=True)["meta_json"]))
+        labelled |= {s["token"] for s in meta["skipped"] + meta["failures"]}
+        labelled |= set(np.load(shard, allow_pickle=True)["tokens"].tolist())
+    assert labelled and labelled <= kept["navtrain"]
+    library = PrimitiveLibrary.load(run / "dataset" / "library.npz")
+    assert set(library.tokens.tolist()) == set(_filter(run, "navtrain")["scenes"])
+    # every planner is planned and evaluated on exactly the kept navtest scenes
+    for planner in ("constant-velocity", "ego-mlp", "mini-drivor", "mini-drivor-blank", "pdm-closed", "human"):
+        for folder in ("plans", "eval"):
+            tokens = np.load(run / folder / f"{planner}.npz", allow_pickle=True)["tokens"].tolist()
+            assert set(tokens) == kept["navtest"] and len(tokens) == len(kept["navtest"]), (folder, planner)
+        assert report["planners"][planner]["scenes"] == len(kept["navtest"])
+    doc = (filtered_run / "out" / "results.md").read_text()
+    assert f"{len(kept['navtest'])} kept by the challenging scene filter" in doc
+    assert '| scene_filter | `"challenging"` |' in doc

@@ -12,7 +12,7 @@ from typing import Callable
 
 from drivever.parallel import Parallel
 from evaluation.run_layout import (BLIND_PLANNERS, PLANNERS, SCALES, TEST_SPLIT, TRAIN_SPLIT, TRAINED_PLANNERS,
-                                   BenchmarkOptions, Paths)
+                                   UNFILTERED_PLANNERS, BenchmarkOptions, Paths)
 from evaluation.stage_cache import Output, Run, StageRecord
 
 
@@ -215,6 +215,31 @@ class _Pipeline:
                               [self.data_in, Output(P.plans), Output(self.calibrated), Output(P.onnx / "residual")],
                               [Output(P.eval)], lambda: evaluate(opts))
 
+    def unfiltered(self) -> None:
+        """A filtered run's comparison on every navtest scene: the plans, then original vs + DriveVer (FP32, INT8)
+        of UNFILTERED_PLANNERS (no sweeps, no test-time scaling)."""
+        from evaluation.evaluate import EvalOptions, EvaluateOptions, evaluate
+        from evaluation.planners import plan_all
+
+        if self.filter == "all":
+            return
+        P = self.P
+        self.run.stage("plan-all", {"planners": list(UNFILTERED_PLANNERS), "scene_filter": "all"},
+                       [self.data_in] + [Output(P.planner(n)) for n in TRAINED_PLANNERS], [Output(P.plans_all)],
+                       lambda: plan_all(P.data, TEST_SPLIT, {n: P.planner(n) for n in TRAINED_PLANNERS}, P.plans_all,
+                                        progress=self.options.progress, scene_filter="all"),
+                       ["drivever", "plan", "--planner", "P.pt|constant-velocity", "--data", str(P.data), "--split",
+                        TEST_SPLIT, "--scene-filter", "all", "--out", "PLANS.npz"])
+        ev = EvalOptions(thresholds=(), alphas=(), max_steps=1, best_of=1, threads=self.scale.evaluation.threads)
+        opts = EvaluateOptions(data=P.data, split=TEST_SPLIT, plans=P.plans_all, planners=UNFILTERED_PLANNERS,
+                               direction=self.calibrated, residual=P.onnx / "residual", out=P.eval_all,
+                               evaluation=ev, scene_filter="all", parallel=self.parallel,
+                               progress=self.options.progress)
+        self.run.stage("evaluate-all", {"evaluation": ev.to_dict(), "planners": list(UNFILTERED_PLANNERS),
+                                        "scene_filter": "all"},
+                       [self.data_in, Output(P.plans_all), Output(self.calibrated), Output(P.onnx / "residual")],
+                       [Output(P.eval_all)], lambda: evaluate(opts))
+
 
 def run_benchmark(options: BenchmarkOptions, log: Callable[[str], None] = print) -> dict:
     """Run (or resume) every stage; returns {"records", "report", "browser"} (the report's tables, paths, timings;
@@ -232,6 +257,7 @@ def run_benchmark(options: BenchmarkOptions, log: Callable[[str], None] = print)
     calib_rec = p.calibrate()
     p.plan()
     eval_rec = p.evaluate()
+    p.unfiltered()
 
     # the report and the browser always run: they carry this invocation's command line and wall time
     t_report = time.perf_counter()

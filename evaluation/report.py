@@ -165,6 +165,16 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
         ("Table 1: PDMS (NAVSIM v1.1) on navtest", t1 + "\n\nValues in %; Δ in points with the 95% paired "
          "bootstrap interval over scenes; `refined` = share of scenes where the gate opened."),
         ("Table 2: EPDMS (NAVSIM v2) on navtest", t2),
+    ]
+    unfiltered = _unfiltered(P, scale) if scene_filter != "all" else None
+    if unfiltered is not None:
+        n_all = next(iter(unfiltered[1].values()))["scenes"]
+        sections.append((
+            "Table 1 on the unfiltered navtest (every scene)", unfiltered[0] + f"\n\nThe same planners and "
+            f"verifier on all {n_all} navtest scenes, of which the {scene_filter} filter keeps {kept['navtest']} (the "
+            "tables above): how much easier the unfiltered split is. DriveVer at the manifest's threshold and alpha; "
+            "scenes that cannot be scored are excluded."))
+    sections += [
         ("Findings (computed)", _findings(evals)),
         ("Planners compared: does the planner see?", tables.planner_table(evals) + "\n\nEach planner's own plans "
          "(no verifier) on the same scenes; `mini-drivor, blank cameras` is the same checkpoint fed mean-grey "
@@ -198,6 +208,7 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
         "train_metrics": train_metrics,
         "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped} for r in records],
         "planners": {pe.name: _numbers(pe, opts) for pe in evals},
+        "unfiltered": None if unfiltered is None else unfiltered[1],
     }
     (P.report / "report.json").write_text(json.dumps(report, indent=1, sort_keys=True, default=str))
     summary = tables.summary_text(evals)
@@ -214,6 +225,19 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
                                        f"{scene_filter} filter keeps" if scene_filter != "all" else "")
     return {"summary_text": summary, "latency_text": lat_lines, "results": str(results), "numbers": report,
             "scenes_text": scenes_text}
+
+
+def _unfiltered(P, scale) -> tuple[str, dict] | None:
+    """(Table 1 on every navtest scene, its numbers) of a filtered run, or None when the run has no such evaluation."""
+    from evaluation.run_layout import UNFILTERED_PLANNERS
+
+    if not all((P.eval_all / f"{p}.npz").is_file() for p in UNFILTERED_PLANNERS):
+        return None
+    evals = load_evals(P.eval_all, UNFILTERED_PLANNERS, scale.bootstrap, scale.seed)
+    numbers = {pe.name: {"scenes": pe.n, "pdms": {"original": pe.mean("pdms", "original"), **{
+        v: {"mean": pe.mean("pdms", v), "delta": pe.delta("pdms", v).to_dict()}
+        for v in ("drivever-fp32", "drivever-int8") if pe.has(v)}}} for pe in evals}
+    return tables.main_table(evals, "pdms"), numbers
 
 
 def _numbers(pe: PlannerEval, opts) -> dict:

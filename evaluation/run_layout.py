@@ -14,6 +14,8 @@ from evaluation.evaluate import EvalOptions
 TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
 BLIND_PLANNERS = {"mini-drivor-blank": "mini-drivor"}  # the camera planner fed blank cameras: does it see?
 PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human", *BLIND_PLANNERS)
+# compared on the unfiltered navtest as well when a run uses a scene filter (how much harder the filtered split is)
+UNFILTERED_PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "human")
 TRAIN_SPLIT, TEST_SPLIT = "navtrain", "navtest"
 SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challenging scenes (scoring/scene_filter.py)
 BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages
@@ -92,6 +94,8 @@ class Paths:
         self.onnx = r / "onnx"
         self.plans = r / "plans"
         self.eval = r / "eval"
+        self.plans_all = r / "plans_all"  # a filtered run's plans and evaluation on every navtest scene
+        self.eval_all = r / "eval_all"
         self.report = r / "report"
 
     def planner(self, name: str) -> Path:

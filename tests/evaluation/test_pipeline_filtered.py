@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from dataset.library import PrimitiveLibrary
+from evaluation.run_layout import UNFILTERED_PLANNERS
 from scenes.scene_filters import read_scene_filter
 
 
@@ -57,6 +58,14 @@ def test_every_stage_reads_only_the_kept_scenes(filtered_run):
             tokens = np.load(run / folder / f"{planner}.npz", allow_pickle=True)["tokens"].tolist()
             assert set(tokens) == kept["navtest"] and len(tokens) == len(kept["navtest"]), (folder, planner)
         assert report["planners"][planner]["scenes"] == len(kept["navtest"])
+    # ... and, for comparison, on every navtest scene
+    every = set(_filter(run, "navtest")["scenes"])
+    for planner in UNFILTERED_PLANNERS:
+        tokens = np.load(run / "eval_all" / f"{planner}.npz", allow_pickle=True)["tokens"].tolist()
+        assert set(tokens) == every and len(tokens) == len(every), planner
+        assert 0 < report["unfiltered"][planner]["scenes"] <= len(every)
+    assert [s["name"] for s in report["stages"]][-2:] == ["plan-all", "evaluate-all"]
     doc = (filtered_run / "out" / "results.md").read_text()
+    assert "## Table 1 on the unfiltered navtest (every scene)" in doc
     assert f"{len(kept['navtest'])} kept by the challenging scene filter" in doc
     assert '| scene_filter | `"challenging"` |' in doc

@@ -1,0 +1,116 @@
+"""Tune a base planner's recipe on held-out navtrain logs (never on navtest): train each variant on the other logs,
+then plan and score the held-out logs' challenging scenes (PDMS v1.1), with the cameras and blank.
+
+    python -m models.planners.recipe_sweep --data RUN/data --out DIR [--held-out 0.25] [--variants md10,md30,...]
+
+Variants (name: planner, epochs, BEV weight, training scenes): see VARIANTS. Training scenes `challenging` are the
+challenging filter's kept scenes of the training logs, `all` every scene of the training logs (more data, but
+easy scenes too). Writes DIR/<variant>.pt, DIR/filters/*.json and DIR/sweep.json (rows added as variants finish).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SPLIT = "navtrain"
+
+
+@dataclass(frozen=True)
+class Variant:
+    planner: str
+    epochs: int
+    bev_weight: float = 0.5
+    scenes: str = "challenging"  # training scenes: challenging | all (of the training logs)
+    lr: float = 1e-3
+
+
+VARIANTS = {
+    "ego20": Variant("ego-mlp", 20),
+    "md10": Variant("mini-drivor", 10),
+    "md30": Variant("mini-drivor", 30),
+    "md10-all": Variant("mini-drivor", 10, scenes="all"),
+    "md10-nobev": Variant("mini-drivor", 10, bev_weight=0.0),
+    "ego-all": Variant("ego-mlp", 20, scenes="all"),
+}
+
+
+def _train_filter(base: dict, held: set[str], scenes: str, path: Path) -> Path:
+    """A filter file keeping the training logs' scenes (challenging ones, or all) and none of the held-out logs."""
+    from scenes.scene_filters import write_scene_filter
+
+    doc = json.loads(json.dumps(base))
+    for s in doc["scenes"].values():
+        s["kept"] = s["log"] not in held and (scenes == "all" or s["kept"])
+        s["reason"] = "kept" if s["kept"] else "recipe sweep: not a training scene"
+    doc["tokens"] = sorted(t for t, s in doc["scenes"].items() if s["kept"])
+    doc["rule"] = {"name": f"recipe-{scenes}", "base": base["rule"], "held_out_logs": sorted(held)}
+    return write_scene_filter(path, doc)
+
+
+def _pdms(data: Path, tokens, traj: np.ndarray, logs: dict) -> np.ndarray:
+    """PDMS v1.1 of each scene's one trajectory; `logs`: token -> log name."""
+    from dataset.scores import score_with_scorer
+    from scenes.metric_cache import cache_path, load_metric_cache
+
+    return np.array([score_with_scorer(load_metric_cache(cache_path(data, logs[t], t)), traj[i][None], "pdms-v1.1")[0][0]
+                     for i, t in enumerate(tokens)])
+
+
+def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -> list[dict]:
+    from models.options import TrainPlannerOptions
+    from models.planners import plan_split
+    from models.stages import train_planner
+    from scenes.scene_filters import filter_path, read_scene_filter
+
+    base = read_scene_filter(filter_path(data, SPLIT, "challenging"))
+    logs = sorted({s["log"] for s in base["scenes"].values()})
+    rng = np.random.default_rng(seed)
+    held = set(rng.choice(logs, size=max(1, int(round(held_out * len(logs)))), replace=False).tolist())
+    test = tuple(t for t in base["tokens"] if base["scenes"][t]["log"] in held)
+    logs_of = {t: s["log"] for t, s in base["scenes"].items()}
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in names:
+        v = VARIANTS[name]
+        f = _train_filter(base, held, v.scenes, out / "filters" / f"{v.scenes}.json")
+        t0 = time.time()
+        ckpt = out / f"{name}.pt"
+        metrics = train_planner(TrainPlannerOptions(data=data, split=SPLIT, planner=v.planner, out=ckpt,
+                                                    run_dir=out / f"{name}.run", epochs=v.epochs, lr=v.lr,
+                                                    bev_weight=v.bev_weight, scene_filter=str(f), seed=seed,
+                                                    device="cpu", quiet=True))
+        row = {"variant": name, **v.__dict__, "train_scenes": len(read_scene_filter(f)["tokens"]),
+               "held_out_logs": len(held), "held_out_scenes": len(test), "train_s": time.time() - t0,
+               "final_train_l1": metrics[-1]["train_l1"]}
+        for blank in (False, True) if v.planner == "mini-drivor" else (False,):
+            tok, traj = plan_split(ckpt, data, SPLIT, progress=False, scene_tokens=test, blank_cameras=blank)
+            row["pdms_blank" if blank else "pdms"] = float(100 * _pdms(data, tok, traj[:, 0], logs_of).mean())
+        rows.append(row)
+        print(json.dumps(row))
+        (out / "sweep.json").write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, required=True, help="a world's data root with navtrain and its filter")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {sorted(VARIANTS)}")
+    ap.add_argument("--held-out", type=float, default=0.25, help="fraction of navtrain logs held out (default 0.25)")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    names = a.variants.split(",")
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown or not 0 < a.held_out < 1:
+        raise ValueError(f"unknown variants {unknown} (known {sorted(VARIANTS)}) or --held-out not in (0, 1)")
+    sweep(a.data, a.out, names, a.held_out, a.seed)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

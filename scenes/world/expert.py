@@ -201,6 +201,9 @@ class HumanDriver:
         a_idm = idm_accel(self.v, v0, gap, v_lead, self.idm)
         if v_lead > CAH_MIN_LEAD_SPEED:  # a moving leader that is too close (a cut-in): brake as much as needed
             a_idm = cah_blend(a_idm, self.v, gap, v_lead, self.style.b_comf)
+        elif who >= 0 and snap.is_ped[who] and gap < g_sig:  # a pedestrian stepping out: stop short of where
+            # they will be, braking as much as that needs (IDM brakes at its limit for a sudden obstacle)
+            a_idm = cah_blend(a_idm, self.v, gap, 0.0, self.style.b_comf)
         a_cmd = min(a_idm, curve_accel(line, self.s, self.v, self.style.a_lat))
         a_cmd = float(np.clip(a_cmd, -8.0, self.style.a_max))
         if self.v < 0.05 and a_cmd < 0:

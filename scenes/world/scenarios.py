@@ -24,7 +24,7 @@ from scenes.world.lane_path import LanePath, random_lane_walk
 from scenes.world.layouts import Layout, build_layout
 from scenes.world.road_map import RoadMap
 from scenes.world.route import dedupe
-from scenes.world.traffic import Actor, LaneChange, LaneFollower, SignalController
+from scenes.world.traffic import QUEUE_SETBACK_M, Actor, LaneChange, LaneFollower, SignalController
 
 LANE_CHANGE_EVENTS = ("cut_out", "cut_in")  # need a second lane in the ego's direction
 # label -> (sampling weight, layouts it may use). The weights are tuned so that NAVSIM's `challenging` filter
@@ -46,12 +46,18 @@ SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     "carpark": (0.02, ("carpark",)),
     "cut_out": (0.12, ("straight",)),
     "cut_in": (0.15, ("straight",)),
+    "pedestrian_between_parked": (0.08, ("straight", "curve")),
+    "amber_red_cross": (0.08, ("cross",)),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
 DESCRIPTIONS: dict[str, str] = {
     "cut_out": "the ego follows a leader that swerves into the next lane at the last moment, revealing a car "
                "stopped in the ego's lane: the human brakes to a stop behind it",
     "cut_in": "a slower car in the next lane cuts in close ahead of the ego: the human brakes to follow it",
+    "pedestrian_between_parked": "a pedestrian steps into the ego's lane from a gap between cars parked along "
+                                 "its edge: the human brakes hard for them",
+    "amber_red_cross": "the light ahead turns amber, then red, while the ego cruises towards it; the cross "
+                       "street's queue then crosses the junction on its green: the human stops at the line",
 }
 
 
@@ -259,26 +265,33 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
     extra_clear: list[tuple[LanePath, float, float]] = []  # other stretches kept free of random traffic
 
     if kind in ("cross", "tee") and scenario in ("turn_left", "turn_right", "straight_through", "red_light_stop",
-                                                 "following"):
-        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight"}.get(scenario)
+                                                 "following", "amber_red_cross"):
+        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight",
+                "amber_red_cross": "straight"}.get(scenario)
         if turn is None:
             turn = str(rng.choice(["left", "straight", "right"], p=[0.3, 0.45, 0.25]))
         limit = next(iter(m.lanes.values())).speed_limit_mps  # junction layouts share one limit
         v_start = float(limit * style.speed_factor * rng.uniform(0.75, 1.0))
         # reach the stop line 3 s after the start at the earliest and 5 s before the end at the latest
         d_range = (max(15.0, 3.0 * v_start), max(20.0, min(150.0, v_start * (duration_s - 5.0))))
+        if scenario == "amber_red_cross":  # the amber shows after the first frame, AMBER_LEAD_S before arrival
+            lo = v_start * (warmup_s + 0.5 + AMBER_LEAD_S[0])
+            d_range = (lo, max(lo + 1.0, min(170.0, v_start * (duration_s - 1.0))))
         start = _junction_start(layout, rng, turn, d_range) or _junction_start(layout, rng, "straight", d_range)
         lanes, lane0, s_in, route, conn, d0 = start
         notes["turn"] = m.lane(conn).turn
         arrive = d0 / max(v_start, 3.0) + (1.0 if turn != "straight" else 0.0)  # sim time at the stop line
         if scenario == "red_light_stop":
             green_at = arrive + float(rng.uniform(2.0, 14.0))
+        elif scenario == "amber_red_cross":
+            green_at = arrive - _amber_lead(m, conn, rng, warmup_s, arrive)
         else:
             green_at = arrive - float(rng.uniform(2.0, 6.0))
         signal_offset = _signal_offset(m, conn, green_at)
         clear_ahead = d0 + 40.0
     else:
-        lane_index = -1 if scenario in ("parked_in_lane", "construction", "carpark") else None
+        lane_index = -1 if scenario in ("parked_in_lane", "construction", "carpark", "pedestrian_between_parked") \
+            else None
         lanes, lane0, s_in, route = _road_start(layout, rng, lane_index)
         limit = m.lane(lane0).speed_limit_mps
         v_start = float(limit * style.speed_factor * rng.uniform(0.8, 1.0))
@@ -327,6 +340,23 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
             actors.append(_dart_out(m, rng, tokens, path, s_ego, v_start, warmup_s, duration_s))
             notes["event"] = "pedestrian_dart_out"
             clear_ahead = 30.0 + v_start * 6.0
+    elif scenario == "pedestrian_between_parked":
+        walker, s_cross, to_curb = _dart_out(m, rng, tokens, path, s_ego, v_start, warmup_s, duration_s,
+                                             start_beyond_m=PARKED_ROW_GAP_M + 1.0, details=True)
+        # steps out when the ego is WALK_TRIGGER_S from the crossing: late enough that constant velocity hits them,
+        # early enough for a firm stop
+        walker.speed *= 0.8
+        walker.start_s = np.inf
+        walker.trigger = (*_point_on(path, s_cross)[:2], float(rng.uniform(*WALK_TRIGGER_S)))
+        row = _parked_row(rng, tokens, path, s_cross, to_curb)
+        actors.extend(row + [walker])
+        allow_lc = False
+        clear_ahead = s_cross - s_ego + 20.0
+        notes["event"] = "pedestrian_between_parked"
+    elif scenario == "amber_red_cross":
+        actors.extend(_cross_queue(m, rng, tokens, conn))
+        allow_lc = False
+        notes["event"] = "amber_red_cross"
     elif scenario == "curve":
         clear_ahead = 200.0
     elif scenario in LANE_CHANGE_EVENTS:
@@ -345,7 +375,8 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
         for x, y, h in layout.parking_slots:
             if rng.random() < 0.6:
                 actors.append(parked_box(rng, tokens, x, y, h))
-    if kind == "straight" and rng.random() < 0.4:  # odd things on the walkways
+    if kind == "straight" and rng.random() < 0.4 and scenario != "pedestrian_between_parked":  # odd things
+        # on the walkways (not where a row of cars is parked on it)
         for area in layout.map.areas_of("walkway")[: 4]:
             if rng.random() < 0.3:
                 poly = area.polygon
@@ -356,7 +387,10 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
     keep_clear = [(path, s_ego - 15.0, s_ego + clear_ahead)] + extra_clear
     density = traffic_density * (0.35 if scenario == "free_flow" else 1.0)
     actors.extend(populate(layout, rng, tokens, density, keep_clear, actors + [ego.as_actor()]))
-    actors.extend(walkway_strollers(layout, rng, tokens, pedestrian_density))
+    strollers = walkway_strollers(layout, rng, tokens, pedestrian_density)
+    if scenario == "pedestrian_between_parked":  # nobody strolls through the parked row
+        strollers = [p for p in strollers if not _near_any(p.route.points, actors, 3.0)]
+    actors.extend(strollers)
     actors.extend(crosswalk_walkers(layout, rng, tokens, pedestrian_density))
     ego.allow_lane_change = allow_lc
     notes["start_speed_mps"] = round(v_start, 3)
@@ -392,8 +426,9 @@ def _construction(path: LanePath, rng, tokens, s: float, lane_width: float) -> l
 
 
 def _dart_out(m: RoadMap, rng, tokens, path: LanePath, s_ego: float, v: float, warmup_s: float,
-              duration_s: float) -> Actor:
-    """A pedestrian who steps into the road from the right so that the ego must brake hard."""
+              duration_s: float, start_beyond_m: float = 2.0, details: bool = False):
+    """A pedestrian who steps into the road from the right, starting `start_beyond_m` past the curb, so that the
+    ego must brake hard. With `details`: (walker, arc length of the crossing, ego lane centre -> curb [m])."""
     t_event = warmup_s + float(rng.uniform(2.0, max(2.5, duration_s - 8.0)))  # when the walker reaches the curb
     react = float(rng.uniform(2.2, 3.2))  # [s] the ego is this far (in time) from the crossing point then
     s_cross = s_ego + 4.0 + v * (t_event + react)  # ego front reaches the crossing at t_event + react
@@ -402,10 +437,80 @@ def _dart_out(m: RoadMap, rng, tokens, path: LanePath, s_ego: float, v: float, w
     k = block.lane_ids.index(lane.id)
     to_curb = (len(block.lane_ids) - k - 0.5) * lane.width  # lateral distance from the ego lane centre to the curb
     speed = float(rng.uniform(1.5, 2.2))
-    a = _point_on(path, s_cross, -(to_curb + 2.0))
+    a = _point_on(path, s_cross, -(to_curb + start_beyond_m))
     b = _point_on(path, s_cross, +lane.width * 2.0)
-    start = t_event - 2.0 / speed
-    return pedestrian(rng, tokens, np.array([a[:2], b[:2]]), start_s=start, speed=speed, vanish_at_end=True)
+    start = t_event - start_beyond_m / speed
+    walker = pedestrian(rng, tokens, np.array([a[:2], b[:2]]), start_s=start, speed=speed, vanish_at_end=True)
+    return (walker, s_cross, to_curb) if details else walker
+
+
+WALK_TRIGGER_S = (2.0, 2.8)  # [s] time for the ego's front to reach the crossing when a walker steps out
+PARKED_ROW_GAP_M = 0.3  # [m] from the curb (the outer lane edge) to the parked cars' inner side
+
+
+def _parked_row(rng, tokens, path: LanePath, s_gap: float, to_curb: float) -> list[Actor]:
+    """Cars parked nose to tail just outside the lane edge (on the shoulder and walkway), with a gap of 1.2-1.8 m
+    centred on arc length `s_gap` where a pedestrian waits, hidden from the ego."""
+    out = []
+    half_gap = 0.5 * float(rng.uniform(1.2, 1.8))
+    for direction, reach in ((-1.0, float(rng.uniform(25.0, 45.0))), (1.0, float(rng.uniform(10.0, 25.0)))):
+        edge = s_gap + direction * half_gap  # the near end of the next car
+        while abs(edge - s_gap) < reach:
+            car = parked_box(rng, tokens, 0.0, 0.0, 0.0)
+            s_c = edge + direction * car.length / 2
+            car.x, car.y, car.heading = _point_on(path, s_c, -(to_curb + PARKED_ROW_GAP_M + car.width / 2))
+            out.append(car)
+            edge = s_c + direction * (car.length / 2 + float(rng.uniform(0.8, 2.5)))
+    return out
+
+
+def _near_any(points: np.ndarray, actors: list[Actor], radius: float) -> bool:
+    """Whether the polyline through `points` passes within `radius` of any parked actor's centre."""
+    centres = np.array([[a.x, a.y] for a in actors if a.parked])
+    if len(centres) == 0:
+        return False
+    for p, q in zip(points[:-1], points[1:]):
+        d = q - p
+        u = np.clip(((centres - p) @ d) / max(float(d @ d), 1e-9), 0.0, 1.0)
+        if np.min(np.linalg.norm(p + u[:, None] * d - centres, axis=1)) < radius:
+            return True
+    return False
+
+
+# ---------------------------------------------------------------------------------------------- amber -> red
+AMBER_LEAD_S = (6.5, 9.5)  # [s] the ego's light turns amber this long before constant velocity reaches the line
+
+
+def _amber_lead(m: RoadMap, connector: str, rng, warmup_s: float, arrive: float) -> float:
+    """[s] before the ego's arrival at the stop line (`arrive`, sim time) that its green ends: the amber shows in
+    the log, and constant velocity reaches the junction while the next phase's queue (`_cross_queue`) crosses."""
+    plan = next(p for p in m.signal_plans.values() if any(connector in ph for ph in p.phases))
+    lead = float(rng.uniform(*AMBER_LEAD_S))
+    lead = min(lead, arrive - warmup_s - 0.5)  # amber after the first frame
+    return lead + plan.green_s
+
+
+def _cross_queue(m: RoadMap, rng, tokens, connector: str) -> list[Actor]:
+    """Two or three cars waiting at the red on each lane of the approach whose green comes after the ego's, all
+    going straight (across the ego's path in a cross junction)."""
+    plan = next(p for p in m.signal_plans.values() if any(connector in ph for ph in p.phases))
+    k = next(i for i, ph in enumerate(plan.phases) if connector in ph)
+    out = []
+    for conn in plan.phases[(k + 1) % len(plan.phases)]:
+        if m.lane(conn).turn != "straight":
+            continue
+        lane = m.lane(m.lane(conn).predecessors[0])
+        front = lane.length - QUEUE_SETBACK_M - 0.5  # [m] the front car's nose
+        for _ in range(int(rng.integers(2, 4))):
+            car = lane_vehicle(m, rng, tokens, lane.id, max(front - 2.5, 1.0), speed=0.0,
+                               lanes=[lane.id] + _forced_walk(m, conn, "straight", rng))
+            car.s = front - car.length / 2
+            if car.s < car.length / 2:
+                break
+            car.place()
+            out.append(car)
+            front = car.s - car.length / 2 - float(rng.uniform(1.5, 3.0))
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- cut-in / cut-out

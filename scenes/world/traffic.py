@@ -334,11 +334,20 @@ class Walker(Actor):
     vanish_at_end: bool = False
     progress: float = 0.0
     blocked: bool = False  # a vehicle is right in front: wait
+    # (x, y, seconds): start walking (whatever `start_s` says) once the ego (the snapshot's last box) would reach
+    # the point x, y in that many seconds at its speed
+    trigger: tuple[float, float, float] | None = None
 
     def decide(self, snap: Snapshot, me: int) -> None:
         """Wait while a vehicle box is within ~1.5 m ahead on the walking line."""
         if not self.active or self.route is None:
             return
+        if self.trigger is not None and len(snap.xy) > me + 1:
+            x, y, seconds = self.trigger
+            ego = len(snap.xy) - 1
+            to_front = np.hypot(x - snap.xy[ego, 0], y - snap.xy[ego, 1]) - snap.length[ego] / 2
+            if to_front <= seconds * np.hypot(*snap.vel[ego]):
+                self.start_s, self.trigger = 0.0, None
         h = self.heading
         probes = np.array([[self.x, self.y]]) + np.outer([0.8, 1.6], [np.cos(h), np.sin(h)])  # (2, 2)
         others = np.flatnonzero(~snap.is_ped)

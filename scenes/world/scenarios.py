@@ -24,7 +24,7 @@ from scenes.world.lane_path import LanePath, random_lane_walk
 from scenes.world.layouts import Layout, build_layout
 from scenes.world.road_map import RoadMap
 from scenes.world.route import dedupe
-from scenes.world.traffic import QUEUE_SETBACK_M, Actor, LaneChange, LaneFollower, SignalController
+from scenes.world.traffic import Actor, LaneChange, LaneFollower, SignalController
 
 LANE_CHANGE_EVENTS = ("cut_out", "cut_in")  # need a second lane in the ego's direction
 # label -> (sampling weight, layouts it may use). The weights are tuned so that NAVSIM's `challenging` filter
@@ -32,22 +32,21 @@ LANE_CHANGE_EVENTS = ("cut_out", "cut_in")  # need a second lane in the ego's di
 # kept ones (issue 16): scenarios that constant velocity mostly solves (queues, red lights, car parks, approaches
 # to a turn) are drawn rarely; weight ~ wanted share of the kept scenes / the scenario's keep rate.
 SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
-    "free_flow": (0.03, ("straight", "curve", "carpark")),
-    "following": (0.03, ("straight", "curve", "cross", "tee")),
-    "curve": (0.12, ("curve",)),
-    "turn_left": (0.07, ("cross", "tee")),
-    "turn_right": (0.04, ("cross", "tee")),
-    "straight_through": (0.03, ("cross",)),
-    "red_light_stop": (0.03, ("cross", "tee")),
-    "stopped_leader": (0.12, ("straight", "curve", "carpark")),
+    "free_flow": (0.02, ("straight", "curve", "carpark")),
+    "following": (0.02, ("straight", "curve", "cross", "tee")),
+    "curve": (0.10, ("curve",)),
+    "turn_left": (0.04, ("cross", "tee")),
+    "turn_right": (0.03, ("cross", "tee")),
+    "straight_through": (0.02, ("cross",)),
+    "red_light_stop": (0.02, ("cross", "tee")),
+    "stopped_leader": (0.11, ("straight", "curve", "carpark")),
     "parked_in_lane": (0.04, ("straight", "carpark")),
-    "construction": (0.07, ("straight", "curve")),
-    "hard_brake": (0.13, ("straight", "curve", "carpark")),
-    "carpark": (0.02, ("carpark",)),
-    "cut_out": (0.12, ("straight",)),
-    "cut_in": (0.15, ("straight",)),
-    "pedestrian_between_parked": (0.08, ("straight", "curve")),
-    "amber_red_cross": (0.08, ("cross",)),
+    "construction": (0.08, ("straight", "curve")),
+    "hard_brake": (0.11, ("straight", "curve", "carpark")),
+    "carpark": (0.01, ("carpark",)),
+    "cut_out": (0.07, ("straight",)),
+    "cut_in": (0.12, ("straight",)),
+    "pedestrian_between_parked": (0.11, ("straight", "curve")),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
 DESCRIPTIONS: dict[str, str] = {
@@ -56,8 +55,6 @@ DESCRIPTIONS: dict[str, str] = {
     "cut_in": "a slower car in the next lane cuts in close ahead of the ego: the human brakes to follow it",
     "pedestrian_between_parked": "a pedestrian steps into the ego's lane from a gap between cars parked along "
                                  "its edge: the human brakes hard for them",
-    "amber_red_cross": "the light ahead turns amber, then red, while the ego cruises towards it; the cross "
-                       "street's queue then crosses the junction on its green: the human stops at the line",
 }
 
 
@@ -265,26 +262,20 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
     extra_clear: list[tuple[LanePath, float, float]] = []  # other stretches kept free of random traffic
 
     if kind in ("cross", "tee") and scenario in ("turn_left", "turn_right", "straight_through", "red_light_stop",
-                                                 "following", "amber_red_cross"):
-        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight",
-                "amber_red_cross": "straight"}.get(scenario)
+                                                 "following"):
+        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight"}.get(scenario)
         if turn is None:
             turn = str(rng.choice(["left", "straight", "right"], p=[0.3, 0.45, 0.25]))
         limit = next(iter(m.lanes.values())).speed_limit_mps  # junction layouts share one limit
         v_start = float(limit * style.speed_factor * rng.uniform(0.75, 1.0))
         # reach the stop line 3 s after the start at the earliest and 5 s before the end at the latest
         d_range = (max(15.0, 3.0 * v_start), max(20.0, min(150.0, v_start * (duration_s - 5.0))))
-        if scenario == "amber_red_cross":  # the amber shows after the first frame, AMBER_LEAD_S before arrival
-            lo = v_start * (warmup_s + 0.5 + AMBER_LEAD_S[0])
-            d_range = (lo, max(lo + 1.0, min(170.0, v_start * (duration_s - 1.0))))
         start = _junction_start(layout, rng, turn, d_range) or _junction_start(layout, rng, "straight", d_range)
         lanes, lane0, s_in, route, conn, d0 = start
         notes["turn"] = m.lane(conn).turn
         arrive = d0 / max(v_start, 3.0) + (1.0 if turn != "straight" else 0.0)  # sim time at the stop line
         if scenario == "red_light_stop":
             green_at = arrive + float(rng.uniform(2.0, 14.0))
-        elif scenario == "amber_red_cross":
-            green_at = arrive - _amber_lead(m, conn, rng, warmup_s, arrive)
         else:
             green_at = arrive - float(rng.uniform(2.0, 6.0))
         signal_offset = _signal_offset(m, conn, green_at)
@@ -353,10 +344,6 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
         allow_lc = False
         clear_ahead = s_cross - s_ego + 20.0
         notes["event"] = "pedestrian_between_parked"
-    elif scenario == "amber_red_cross":
-        actors.extend(_cross_queue(m, rng, tokens, conn))
-        allow_lc = False
-        notes["event"] = "amber_red_cross"
     elif scenario == "curve":
         clear_ahead = 200.0
     elif scenario in LANE_CHANGE_EVENTS:
@@ -475,42 +462,6 @@ def _near_any(points: np.ndarray, actors: list[Actor], radius: float) -> bool:
         if np.min(np.linalg.norm(p + u[:, None] * d - centres, axis=1)) < radius:
             return True
     return False
-
-
-# ---------------------------------------------------------------------------------------------- amber -> red
-AMBER_LEAD_S = (6.5, 9.5)  # [s] the ego's light turns amber this long before constant velocity reaches the line
-
-
-def _amber_lead(m: RoadMap, connector: str, rng, warmup_s: float, arrive: float) -> float:
-    """[s] before the ego's arrival at the stop line (`arrive`, sim time) that its green ends: the amber shows in
-    the log, and constant velocity reaches the junction while the next phase's queue (`_cross_queue`) crosses."""
-    plan = next(p for p in m.signal_plans.values() if any(connector in ph for ph in p.phases))
-    lead = float(rng.uniform(*AMBER_LEAD_S))
-    lead = min(lead, arrive - warmup_s - 0.5)  # amber after the first frame
-    return lead + plan.green_s
-
-
-def _cross_queue(m: RoadMap, rng, tokens, connector: str) -> list[Actor]:
-    """Two or three cars waiting at the red on each lane of the approach whose green comes after the ego's, all
-    going straight (across the ego's path in a cross junction)."""
-    plan = next(p for p in m.signal_plans.values() if any(connector in ph for ph in p.phases))
-    k = next(i for i, ph in enumerate(plan.phases) if connector in ph)
-    out = []
-    for conn in plan.phases[(k + 1) % len(plan.phases)]:
-        if m.lane(conn).turn != "straight":
-            continue
-        lane = m.lane(m.lane(conn).predecessors[0])
-        front = lane.length - QUEUE_SETBACK_M - 0.5  # [m] the front car's nose
-        for _ in range(int(rng.integers(2, 4))):
-            car = lane_vehicle(m, rng, tokens, lane.id, max(front - 2.5, 1.0), speed=0.0,
-                               lanes=[lane.id] + _forced_walk(m, conn, "straight", rng))
-            car.s = front - car.length / 2
-            if car.s < car.length / 2:
-                break
-            car.place()
-            out.append(car)
-            front = car.s - car.length / 2 - float(rng.uniform(1.5, 3.0))
-    return out
 
 
 # ---------------------------------------------------------------------------------------------- cut-in / cut-out

@@ -1,0 +1,40 @@
+"""Pedestrian stepping out from between parked cars, and a lane closed by cones (issue 16).
+
+Each scenario: constant velocity fails some of its scenes (PDMS < 0.8) and the human passes every scene."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scenes.world.lane_path import LanePath
+from scenes.world.scenarios import DESCRIPTIONS, PARKED_ROW_GAP_M, SCENARIOS, setup_episode
+from scenes.world.traffic import Walker
+
+from _episode_scores import episode_scores
+
+
+def test_parked_row_lies_outside_the_ego_lane_with_the_walker_in_a_gap():
+    setup = setup_episode("pedestrian_between_parked", None, np.random.default_rng(5), "pbp-test", ("k",), 15.0,
+                          2.0, 1.0, 1.0, {})
+    path: LanePath = setup.ego.path
+    walkers = [a for a in setup.actors if isinstance(a, Walker) and a.trigger is not None]
+    assert len(walkers) == 1 and np.isinf(walkers[0].start_s)  # waits until the ego comes close
+    row = [a for a in setup.actors if a.parked and a.kind == "vehicle"]
+    assert len(row) >= 4
+    half_lane = 0.5 * setup.layout.map.lane(path.lane_at(setup.ego.s)).width
+    s, lat = path.line.project(np.array([[a.x, a.y] for a in row]))
+    inner = -lat - np.array([a.width for a in row]) / 2  # inner side of each car, right of the lane centre
+    assert (inner >= half_lane + PARKED_ROW_GAP_M - 0.05).all(), inner - half_lane
+    sw, _ = path.line.project(np.array([[walkers[0].x, walkers[0].y]]))
+    lo = s[s < sw[0]].max() + 2.1 if (s < sw[0]).any() else -np.inf  # nearest car ends (<= 5.2 m long)
+    hi = s[s > sw[0]].min() - 2.1 if (s > sw[0]).any() else np.inf
+    assert lo < sw[0] < hi and (s < sw[0]).any() and (s > sw[0]).any()
+
+
+@pytest.mark.parametrize("scenario, index", [("pedestrian_between_parked", 0), ("pedestrian_between_parked", 2)])
+def test_constant_velocity_fails_and_the_human_passes(tmp_path, scenario, index):
+    assert scenario in SCENARIOS and DESCRIPTIONS[scenario]
+    stats, human, cv = episode_scores(tmp_path, "navtest", 123, index, scenario=scenario)
+    assert stats["scenario"] == scenario and stats["collisions"] == 0
+    assert (human >= 0.8).all(), f"human PDMS {np.round(human, 2)}"
+    assert (cv < 0.8).sum() >= 3, f"constant velocity PDMS {np.round(cv, 2)}"

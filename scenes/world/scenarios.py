@@ -47,6 +47,7 @@ SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     "cut_out": (0.07, ("straight",)),
     "cut_in": (0.12, ("straight",)),
     "pedestrian_between_parked": (0.11, ("straight", "curve")),
+    "amber_red_cross": (0.08, ("cross",)),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
 DESCRIPTIONS: dict[str, str] = {
@@ -55,6 +56,8 @@ DESCRIPTIONS: dict[str, str] = {
     "cut_in": "a slower car in the next lane cuts in close ahead of the ego: the human brakes to follow it",
     "pedestrian_between_parked": "a pedestrian steps into the ego's lane from a gap between cars parked along "
                                  "its edge: the human brakes hard for them",
+    "amber_red_cross": "the light ahead turns amber, then red, while the ego cruises towards it; cross traffic "
+                       "then enters the junction on its green: the human stops at the line",
 }
 
 
@@ -262,20 +265,28 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
     extra_clear: list[tuple[LanePath, float, float]] = []  # other stretches kept free of random traffic
 
     if kind in ("cross", "tee") and scenario in ("turn_left", "turn_right", "straight_through", "red_light_stop",
-                                                 "following"):
-        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight"}.get(scenario)
+                                                 "following", "amber_red_cross"):
+        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight",
+                "amber_red_cross": "straight"}.get(scenario)
         if turn is None:
             turn = str(rng.choice(["left", "straight", "right"], p=[0.3, 0.45, 0.25]))
         limit = next(iter(m.lanes.values())).speed_limit_mps  # junction layouts share one limit
         v_start = float(limit * style.speed_factor * rng.uniform(0.75, 1.0))
         # reach the stop line 3 s after the start at the earliest and 5 s before the end at the latest
         d_range = (max(15.0, 3.0 * v_start), max(20.0, min(150.0, v_start * (duration_s - 5.0))))
+        if scenario == "amber_red_cross":  # the amber shows after the first frame, AMBER_LEAD_S before arrival
+            lo = limit * style.speed_factor * (warmup_s + 0.5 + AMBER_LEAD_S[1])
+            d_range = (lo, max(lo + 1.0, limit * style.speed_factor * (duration_s - 3.0)))
         start = _junction_start(layout, rng, turn, d_range) or _junction_start(layout, rng, "straight", d_range)
         lanes, lane0, s_in, route, conn, d0 = start
         notes["turn"] = m.lane(conn).turn
         arrive = d0 / max(v_start, 3.0) + (1.0 if turn != "straight" else 0.0)  # sim time at the stop line
         if scenario == "red_light_stop":
             green_at = arrive + float(rng.uniform(2.0, 14.0))
+        elif scenario == "amber_red_cross":  # the human speeds up to its desired speed on the way
+            arrive = d0 / (limit * style.speed_factor)
+            lead = min(float(rng.uniform(*AMBER_LEAD_S)), arrive - warmup_s - 0.5)
+            green_at = arrive - lead - _plan_of(m, conn).green_s
         else:
             green_at = arrive - float(rng.uniform(2.0, 6.0))
         signal_offset = _signal_offset(m, conn, green_at)
@@ -344,6 +355,13 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
         allow_lc = False
         clear_ahead = s_cross - s_ego + 20.0
         notes["event"] = "pedestrian_between_parked"
+    elif scenario == "amber_red_cross":
+        plan = _plan_of(m, conn)
+        cross = _cross_platoon(m, rng, tokens, conn, arrive - lead + plan.yellow_s + plan.all_red_s)
+        actors.extend(cross)
+        extra_clear.extend((a.path, 0.0, a.path.length) for a in cross)
+        allow_lc = False
+        notes["event"] = "amber_red_cross"
     elif scenario == "curve":
         clear_ahead = 200.0
     elif scenario in LANE_CHANGE_EVENTS:
@@ -462,6 +480,49 @@ def _near_any(points: np.ndarray, actors: list[Actor], radius: float) -> bool:
         if np.min(np.linalg.norm(p + u[:, None] * d - centres, axis=1)) < radius:
             return True
     return False
+
+
+# ---------------------------------------------------------------------------------------------- amber -> red
+# [s] the ego's light turns amber this long before the ego would reach the line at its desired speed: the human
+# stops gently, constant velocity runs the red just as the cross traffic's green comes
+AMBER_LEAD_S = (4.5, 5.5)
+CROSS_HEADWAY_S = 1.3  # [s] between the cars of the cross platoon
+CROSS_TIMING_S = 5.0  # [s] before its green, cross traffic stops heeding its red (it has timed the light)
+
+
+def _plan_of(m: RoadMap, connector: str):
+    return next(p for p in m.signal_plans.values() if any(connector in ph for ph in p.phases))
+
+
+def _cross_platoon(m: RoadMap, rng, tokens, connector: str, t_green: float) -> list[Actor]:
+    """Four cars a lane, going straight on the approach whose green (from sim time `t_green`) follows the ego's,
+    across the ego's path in a cross junction: at their own speed, timed to reach their stop line just after
+    their light turns green (drivers who see the light change coming and roll on)."""
+    plan = _plan_of(m, connector)
+    k = next(i for i, ph in enumerate(plan.phases) if connector in ph)
+    out = []
+    for conn in plan.phases[(k + 1) % len(plan.phases)]:
+        if m.lane(conn).turn != "straight":
+            continue
+        lanes = [m.lane(conn).predecessors[0]]
+        while m.lane(lanes[0]).predecessors and sum(m.lane(l).length for l in lanes) < 400.0:
+            lanes.insert(0, m.lane(lanes[0]).predecessors[0])
+        lanes += _forced_walk(m, conn, "straight", rng)
+        path = LanePath(m, lanes)
+        s_line = path.spans[lanes.index(conn)][0]
+        t0 = t_green + float(rng.uniform(0.0, 0.6))
+        for j in range(4):
+            car = lane_vehicle(m, rng, tokens, lanes[0], 1.0, speed=0.0, lanes=lanes)
+            v = (path.speed_limit_at(s_line) or 13.0) * car.params.v0_factor
+            t_line = t0 + j * CROSS_HEADWAY_S
+            car.s = s_line - car.length / 2 - v * t_line
+            if car.s < car.length:
+                continue
+            car.v = v
+            car.lights_ignored_from_s = t_green - CROSS_TIMING_S
+            car.place()
+            out.append(car)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- cut-in / cut-out

@@ -260,6 +260,8 @@ class LaneFollower(Actor):
     accel: float = 0.0
     fresh: bool = True  # has not decided yet
     lane_change: LaneChange | None = None  # a planned lane change (cut-in / cut-out scenarios)
+    lights_ignored_from_s: float | None = None  # [s] sim time from which it drives on through red (it has timed
+    # the light to turn green as it arrives: amber-red scenarios)
 
     def _lc_lateral(self, s: float) -> float:
         lc = self.lane_change
@@ -295,6 +297,8 @@ class LaneFollower(Actor):
         lateral = self.lateral + (lc.offset if lc is not None and lc.s0 is not None else 0.0)
         gap, v_lead, _ = obstacle_ahead(line, s_front, lateral, self.width / 2.0, snap, near, lookahead)
         g_sig = signal_gap(self.path, s_front, self.v, lights, QUEUE_SETBACK_M)
+        if self.lights_ignored_from_s is not None and t >= self.lights_ignored_from_s:
+            g_sig = np.inf
         if g_sig < gap:
             gap, v_lead = g_sig, 0.0
         a = min(idm_accel(self.v, v0, gap, v_lead, self.params), curve_accel(line, self.s, self.v, self.params.a_lat))

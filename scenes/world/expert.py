@@ -34,6 +34,7 @@ EGO_PEDESTRIAN_LOOKAHEAD_S = 2.5  # [s] the human anticipates pedestrians headin
 MERGE_LOOKAHEAD_S = 1.5  # [s] ... and vehicles moving into its lane (where they will be then)
 CAH_MIN_LEAD_SPEED = 2.0  # [m/s] leaders at least this fast get the ACC heuristic (slower ones: plain IDM)
 MERGE_MIN_LATERAL_SPEED = 0.3  # [m/s] lateral speed towards the ego's lane that marks a lane change
+LANE_CHANGE_MARGIN_M = 0.4  # [m] lateral clearance the human wants to boxes in the lane it changes into
 
 
 @dataclass(frozen=True)
@@ -258,7 +259,9 @@ class HumanDriver:
         if len(near) == 0:
             return True
         s, lat = self.path.line.project(snap.xy[near], s_min=self.s - 40.0, s_max=self.s + 120.0)
-        in_lane = np.abs(lat - offset) < 0.5 * 3.5 + 0.5 * snap.width[near] + 0.2
+        # what the ego's body would sweep in the target lane (a half lane here counted the cones along the edge
+        # of a closed lane narrower than 3.5 m as in the free lane, and the human stopped behind them; issue 16)
+        in_lane = np.abs(lat - offset) < self.params.half_width + 0.5 * snap.width[near] + LANE_CHANGE_MARGIN_M
         speed = np.linalg.norm(snap.vel[near], axis=1)
         behind = (s < s_front + 5.0) & (s > self.s - 25.0 - 1.5 * speed)  # cars about to be beside or behind us
         ahead = (s >= s_front + 5.0) & (s < s_front + block_gap + 25.0)

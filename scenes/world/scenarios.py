@@ -56,6 +56,9 @@ DESCRIPTIONS: dict[str, str] = {
     "cut_in": "a slower car in the next lane cuts in close ahead of the ego: the human brakes to follow it",
     "pedestrian_between_parked": "a pedestrian steps into the ego's lane from a gap between cars parked along "
                                  "its edge: the human brakes hard for them",
+    "construction": "a lane closed by cones ahead (cones_lane_closed): a taper of cones from the right edge to the "
+                    "left edge of the ego's lane, then cones and barriers along it; the human changes into the free "
+                    "lane beside (on a one-lane road a car parked half in the lane instead)",
     "amber_red_cross": "the light ahead turns amber, then red, while the ego cruises towards it; cross traffic "
                        "then enters the junction on its green: the human stops at the line",
 }

@@ -38,3 +38,21 @@ def test_constant_velocity_fails_and_the_human_passes(tmp_path, scenario, index)
     assert stats["scenario"] == scenario and stats["collisions"] == 0
     assert (human >= 0.8).all(), f"human PDMS {np.round(human, 2)}"
     assert (cv < 0.8).sum() >= 3, f"constant velocity PDMS {np.round(cv, 2)}"
+
+
+def test_construction_is_the_cone_closed_lane_and_the_human_changes_lane(tmp_path):
+    """`construction` is the "lane closed by cones ahead" scenario (no separate cones_lane_closed label)."""
+    assert "cones" in DESCRIPTIONS["construction"]
+    stats, human, cv = episode_scores(tmp_path, "navtest", 123, 1, scenario="construction")
+    assert stats["notes"]["blocker"] == "construction" and stats["lane_changes"] == 1 and stats["collisions"] == 0
+    assert (human >= 0.8).all(), f"human PDMS {np.round(human, 2)}"
+    assert (cv < 0.8).sum() >= 3, f"constant velocity PDMS {np.round(cv, 2)}"
+
+
+def test_amber_then_red_with_cross_traffic(tmp_path):
+    """The light turns amber then red in the log; running it (constant velocity) meets the cross platoon."""
+    assert "amber_red_cross" in SCENARIOS and DESCRIPTIONS["amber_red_cross"]
+    stats, human, cv = episode_scores(tmp_path, "navtest", 123, 3, scenario="amber_red_cross")
+    assert stats["notes"]["event"] == "amber_red_cross" and stats["collisions"] == 0
+    assert (human >= 0.8).all(), f"human PDMS {np.round(human, 2)}"
+    assert (cv < 0.8).sum() >= 3, f"constant velocity PDMS {np.round(cv, 2)}"

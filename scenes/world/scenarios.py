@@ -41,13 +41,13 @@ SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     "red_light_stop": (0.02, ("cross", "tee")),
     "stopped_leader": (0.11, ("straight", "curve", "carpark")),
     "parked_in_lane": (0.04, ("straight", "carpark")),
-    "construction": (0.08, ("straight", "curve")),
+    "construction": (0.07, ("straight", "curve")),
     "hard_brake": (0.11, ("straight", "curve", "carpark")),
     "carpark": (0.01, ("carpark",)),
     "cut_out": (0.07, ("straight",)),
     "cut_in": (0.12, ("straight",)),
     "pedestrian_between_parked": (0.11, ("straight", "curve")),
-    "amber_red_cross": (0.08, ("cross",)),
+    "amber_red_cross": (0.04, ("cross",)),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
 DESCRIPTIONS: dict[str, str] = {

@@ -1,6 +1,7 @@
 """Episode set-ups: which layout, where the ego starts, its route, the traffic and the one event that makes the
 log interesting for a verifier (a curve, a turn, a red light, a stopped car, a blocked lane, a hard brake, a car
-cutting in or out of the ego's lane).
+cutting in or out of the ego's lane, a pedestrian stepping out between parked cars, a light turning amber and red
+with cross traffic behind it).
 
 Every set-up is drawn from the log's own random generator, so a (seed, log index) pair always gives the same
 episode. `SCENARIOS` lists the labels with their sampling weights.
@@ -46,7 +47,7 @@ SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     "carpark": (0.01, ("carpark",)),
     "cut_out": (0.07, ("straight",)),
     "cut_in": (0.12, ("straight",)),
-    "pedestrian_between_parked": (0.11, ("straight", "curve")),
+    "pedestrian_between_parked": (0.11, ("straight",)),
     "amber_red_cross": (0.04, ("cross",)),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
@@ -350,7 +351,7 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
                                              start_beyond_m=PARKED_ROW_GAP_M + 1.0, details=True)
         # steps out when the ego is WALK_TRIGGER_S from the crossing: late enough that constant velocity hits them,
         # early enough for a firm stop
-        walker.speed *= 0.8
+        walker.speed *= 0.65  # a step out, not a dash (1.0-1.4 m/s)
         walker.start_s = np.inf
         walker.trigger = (*_point_on(path, s_cross)[:2], float(rng.uniform(*WALK_TRIGGER_S)))
         row = _parked_row(rng, tokens, path, s_cross, to_curb)
@@ -452,7 +453,7 @@ def _dart_out(m: RoadMap, rng, tokens, path: LanePath, s_ego: float, v: float, w
     return (walker, s_cross, to_curb) if details else walker
 
 
-WALK_TRIGGER_S = (2.0, 2.8)  # [s] time for the ego's front to reach the crossing when a walker steps out
+WALK_TRIGGER_S = (2.6, 3.2)  # [s] time for the ego's front to reach the crossing when a walker steps out
 PARKED_ROW_GAP_M = 0.3  # [m] from the curb (the outer lane edge) to the parked cars' inner side
 
 

@@ -31,7 +31,7 @@ def test_parked_row_lies_outside_the_ego_lane_with_the_walker_in_a_gap():
     assert lo < sw[0] < hi and (s < sw[0]).any() and (s > sw[0]).any()
 
 
-@pytest.mark.parametrize("scenario, index", [("pedestrian_between_parked", 0), ("pedestrian_between_parked", 2)])
+@pytest.mark.parametrize("scenario, index", [("pedestrian_between_parked", 2), ("pedestrian_between_parked", 3)])
 def test_constant_velocity_fails_and_the_human_passes(tmp_path, scenario, index):
     assert scenario in SCENARIOS and DESCRIPTIONS[scenario]
     stats, human, cv = episode_scores(tmp_path, "navtest", 123, index, scenario=scenario)

@@ -260,6 +260,8 @@ class LaneFollower(Actor):
     accel: float = 0.0
     fresh: bool = True  # has not decided yet
     lane_change: LaneChange | None = None  # a planned lane change (cut-in / cut-out scenarios)
+    lights_ignored_from_s: float | None = None  # [s] sim time from which it drives on through red (it has timed
+    # the light to turn green as it arrives: amber-red scenarios)
 
     def _lc_lateral(self, s: float) -> float:
         lc = self.lane_change
@@ -295,6 +297,8 @@ class LaneFollower(Actor):
         lateral = self.lateral + (lc.offset if lc is not None and lc.s0 is not None else 0.0)
         gap, v_lead, _ = obstacle_ahead(line, s_front, lateral, self.width / 2.0, snap, near, lookahead)
         g_sig = signal_gap(self.path, s_front, self.v, lights, QUEUE_SETBACK_M)
+        if self.lights_ignored_from_s is not None and t >= self.lights_ignored_from_s:
+            g_sig = np.inf
         if g_sig < gap:
             gap, v_lead = g_sig, 0.0
         a = min(idm_accel(self.v, v0, gap, v_lead, self.params), curve_accel(line, self.s, self.v, self.params.a_lat))
@@ -334,11 +338,20 @@ class Walker(Actor):
     vanish_at_end: bool = False
     progress: float = 0.0
     blocked: bool = False  # a vehicle is right in front: wait
+    # (x, y, seconds): start walking (whatever `start_s` says) once the ego (the snapshot's last box) would reach
+    # the point x, y in that many seconds at its speed
+    trigger: tuple[float, float, float] | None = None
 
     def decide(self, snap: Snapshot, me: int) -> None:
         """Wait while a vehicle box is within ~1.5 m ahead on the walking line."""
         if not self.active or self.route is None:
             return
+        if self.trigger is not None and len(snap.xy) > me + 1:
+            x, y, seconds = self.trigger
+            ego = len(snap.xy) - 1
+            to_front = np.hypot(x - snap.xy[ego, 0], y - snap.xy[ego, 1]) - snap.length[ego] / 2
+            if to_front <= seconds * np.hypot(*snap.vel[ego]):
+                self.start_s, self.trigger = 0.0, None
         h = self.heading
         probes = np.array([[self.x, self.y]]) + np.outer([0.8, 1.6], [np.cos(h), np.sin(h)])  # (2, 2)
         others = np.flatnonzero(~snap.is_ped)

@@ -68,11 +68,11 @@ SCALES = {
     # a fresh machine, 2 CPU cores, <= 15 minutes (5-9 min measured on an idle 2-core VM)
     "quickstart": Scale("quickstart", train_logs=32, test_logs=10, image_size=(320, 180), tiny_world=False,
                         n_candidates=32, n_half=4, state_clusters=4,
-                        planner_epochs=(("ego-mlp", 20), ("mini-drivor", 10)), verifier_epochs=12,
+                        planner_epochs=(("ego-mlp", 20), ("mini-drivor", 30)), verifier_epochs=12,
                         verifier_batch=16, calib_samples=16, calib_eval_samples=16, scene_filter="challenging"),
-    # the benchmark: >= 2,000 navtrain and >= 500 navtest scenes (about 14 navtrain / 17 navtest scenes per log;
-    # 320x180 cameras, since the tiny encoder reads 196x112)
-    "full": Scale("full", train_logs=150, test_logs=34, image_size=(320, 180), tiny_world=False,
+    # the benchmark: >= 2,000 navtrain and >= 500 navtest scenes after the challenging filter (about 15 scenes per
+    # log, 44% kept on a 50-log world: 6.6 per log; 320x180 cameras, since the tiny encoder reads 196x112)
+    "full": Scale("full", train_logs=330, test_logs=85, image_size=(320, 180), tiny_world=False,
                   n_candidates=64, n_half=8, state_clusters=8,
                   planner_epochs=(("ego-mlp", 30), ("mini-drivor", 12)), verifier_epochs=15, verifier_batch=32,
                   calib_samples=32, calib_eval_samples=64, min_train_scenes=2000, min_test_scenes=500,

@@ -14,10 +14,17 @@ reduction whose output still covers the model's (H, W), and then resizes as abov
 126x224 model input is decoded at 240x135, so the pixels the encoder never sees are never made. "full" decodes
 every pixel first (the behaviour of onnx_dirs exported before the key existed). Arrays and non-JPEG files are
 always taken at full size.
+
+Speed (`threads`): the four cameras are decoded, resized and normalised at once on a small shared thread pool
+(OpenCV releases the GIL while it decodes and resizes), each camera writing straight into its slot of the one
+preallocated (n_cameras, 3, H, W) output; the normalisation is the same two float32 operations in the same order
+as one camera at a time, so the result does not depend on `threads` (bit for bit).
 """
 from __future__ import annotations
 
 import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Union
@@ -38,6 +45,16 @@ _SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 assert set(_CV2_FLAGS) == set(INTERPOLATIONS)
 
 ImageLike = Union[np.ndarray, str, os.PathLike]
+_POOLS: dict[int, ThreadPoolExecutor] = {}  # one pool per thread count, shared by every Preprocessing
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """The process-wide pool of `threads` workers (made on first use; its threads idle between calls)."""
+    with _POOLS_LOCK:
+        if threads not in _POOLS:
+            _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix=f"drivever-preprocess-{threads}")
+        return _POOLS[threads]
 
 
 def jpeg_size(data: np.ndarray | bytes) -> tuple[int, int] | None:
@@ -121,8 +138,11 @@ class Preprocessing:
     interpolation: str = DEFAULT_INTERPOLATION  # a cv2.resize flag name, one of INTERPOLATIONS
     source_hw: tuple[int, int] | None = None  # (H, W) [px] every camera image must have; None: any size
     jpeg_decode: str = DEFAULT_JPEG_DECODE  # one of JPEG_DECODES: "reduced" (DCT-domain downscale) or "full"
+    threads: int = 1  # cameras prepared at once (a shared thread pool); 1: in turn. Never changes the result
 
     def __post_init__(self) -> None:
+        if not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {self.threads!r}")
         if self.interpolation not in _CV2_FLAGS:
             raise ValueError(f"interpolation {self.interpolation!r} is not one of {INTERPOLATIONS}")
         if self.jpeg_decode not in JPEG_DECODES:
@@ -142,8 +162,8 @@ class Preprocessing:
         object.__setattr__(self, "_add", (-np.asarray(self.mean, dtype=np.float32) / std).astype(np.float32))
 
     @classmethod
-    def from_manifest(cls, m, source_hw: tuple[int, int] | None = None) -> "Preprocessing":
-        return cls(m.image_size, m.camera_order, m.mean, m.std, m.interpolation, source_hw, m.jpeg_decode)
+    def from_manifest(cls, m, source_hw: tuple[int, int] | None = None, threads: int = 1) -> "Preprocessing":
+        return cls(m.image_size, m.camera_order, m.mean, m.std, m.interpolation, source_hw, m.jpeg_decode, threads)
 
     def load(self, image: ImageLike, camera: str) -> tuple[np.ndarray, tuple[int, int]]:
         """A path or an array -> (checked (h, w, 3) uint8 RGB, (H, W) of the camera image before any reduction)."""
@@ -168,11 +188,24 @@ class Preprocessing:
 
     def image(self, rgb: np.ndarray) -> np.ndarray:
         """(h, w, 3) uint8 RGB -> (3, H, W) float32 normalised."""
+        out = np.empty((3, *self.image_hw), np.float32)
+        self._into(rgb, out)
+        return out
+
+    def _into(self, rgb: np.ndarray, out: np.ndarray) -> None:
+        """Resize (h, w, 3) uint8 RGB to the model's (H, W) and write it normalised, CHW, into `out` (3, H, W)."""
         hh, ww = self.image_hw
         if rgb.shape[:2] != (hh, ww):
             rgb = cv2.resize(rgb, (ww, hh), interpolation=_CV2_FLAGS[self.interpolation])  # uint8 in, uint8 out
-        x = rgb.astype(np.float32) * self._mul + self._add  # (H, W, 3)
-        return np.ascontiguousarray(x.transpose(2, 0, 1))  # (3, H, W)
+        # x * mul + add as two float32 ufuncs (no temporaries), the uint8 -> float32 cast inside the multiply
+        np.multiply(rgb.transpose(2, 0, 1), self._mul[:, None, None], out=out)
+        np.add(out, self._add[:, None, None], out=out)
+
+    def _camera(self, image: ImageLike, camera: str, out: np.ndarray) -> tuple[int, int]:
+        """One camera: load, check, resize and normalise into `out`; -> (H, W) before any reduction."""
+        rgb, hw = self.load(image, camera)
+        self._into(rgb, out)
+        return hw
 
     def __call__(self, images: Mapping[str, ImageLike]) -> np.ndarray:
         """{camera: RGB uint8 array or path} -> (n_cameras, 3, H, W) float32, in camera_order."""
@@ -184,8 +217,13 @@ class Preprocessing:
         if unknown or missing:
             raise ValueError(f"images: unknown cameras {unknown}, missing cameras {missing}; "
                              f"expected exactly {list(self.camera_order)}")
-        loaded = [self.load(images[c], c) for c in self.camera_order]
-        sizes = {c: hw for c, (_, hw) in zip(self.camera_order, loaded)}
+        out = np.empty((len(self.camera_order), 3, *self.image_hw), np.float32)
+        jobs = [(images[c], c, out[i]) for i, c in enumerate(self.camera_order)]
+        if self.threads > 1 and len(jobs) > 1:  # map re-raises the first camera's error, in camera order
+            hws = list(_pool(self.threads).map(lambda job: self._camera(*job), jobs))
+        else:
+            hws = [self._camera(*job) for job in jobs]
+        sizes = dict(zip(self.camera_order, hws))
         if len(set(sizes.values())) != 1:
             raise ValueError(f"images: cameras differ in size (H, W) {sizes}; expected one size for the rig")
-        return np.stack([self.image(img) for img, _ in loaded])  # (4, 3, H, W)
+        return out  # (n_cameras, 3, H, W)

@@ -122,7 +122,8 @@ class Verifier:
 
         Args:
             precision: a precision listed in the manifest ("fp32"; "int8" once calibration added it).
-            threads: intra-op threads per session (None: onnxruntime's default, one per physical core).
+            threads: intra-op threads per session (None: onnxruntime's default, one per physical core), and the
+                cameras preprocessed at once (None: one per CPU, at most one per camera).
             threshold, alpha: override the manifest's p_th and step.
             providers: None (CPU), "auto" (TensorRT / CUDA when available, then CPU) or a list of provider names.
             source_hw: (H, W) [px] every decoded camera image must have (1080, 1920 for NAVSIM); None accepts any
@@ -145,7 +146,8 @@ class Verifier:
         self.alpha = m.alpha if alpha is None else check_alpha(alpha)
         self.refine_target = m.refine_target
         self.camera_order = m.camera_order
-        self.preprocessing = Preprocessing.from_manifest(m, source_hw)
+        pre_threads = threads or max(1, min(len(m.camera_order), os.cpu_count() or 1))
+        self.preprocessing = Preprocessing.from_manifest(m, source_hw, pre_threads)
         self.providers = resolve_providers(providers)
         verify_files(m, precision)
         so = ort.SessionOptions()

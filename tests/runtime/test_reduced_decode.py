@@ -123,3 +123,43 @@ def test_manifest_records_the_decode_and_old_manifests_mean_full(tiny_dir, tmp_p
     (old / "manifest.json").write_text(json.dumps(raw))
     with pytest.raises(ValueError, match="preprocessing.jpeg_decode 'half' is not one of"):
         read_manifest(old)
+
+
+@pytest.mark.parametrize("decode", ["reduced", "full"])
+def test_threads_do_not_change_the_result(big_jpegs, decode):
+    """Cameras prepared on the thread pool == one at a time, bit for bit (same float32 ops per pixel)."""
+    one = Preprocessing((126, 224), tuple(big_jpegs), MEAN, STD, jpeg_decode=decode)
+    ref = np.stack([one.image(one.load(big_jpegs[c], c)[0]) for c in one.camera_order])  # camera by camera
+    for threads in (1, 2, 4):
+        got = Preprocessing((126, 224), tuple(big_jpegs), MEAN, STD, jpeg_decode=decode, threads=threads)(big_jpegs)
+        assert got.dtype == np.float32 and got.flags["C_CONTIGUOUS"]
+        np.testing.assert_array_equal(got, ref)
+    # the formula of the module docstring, in float32 (two roundings: multiply, then add)
+    rgb = cv2.resize(one.load(big_jpegs["CAM_F0"], "CAM_F0")[0], (224, 126), interpolation=cv2.INTER_AREA)
+    mul = (np.float32(1 / 255) / np.asarray(STD, np.float32)).astype(np.float32)
+    add = (-np.asarray(MEAN, np.float32) / np.asarray(STD, np.float32)).astype(np.float32)
+    np.testing.assert_array_equal(ref[0], (rgb.astype(np.float32) * mul + add).transpose(2, 0, 1))
+
+
+def test_threaded_errors_name_the_first_bad_camera(big_jpegs, tmp_path):
+    bad = tmp_path / "bad.jpg"
+    bad.write_bytes(b"not a jpeg")
+    cams = tuple(big_jpegs)
+    pre = Preprocessing((126, 224), cams, MEAN, STD, threads=2)
+    with pytest.raises(ValueError, match=rf"images\['{cams[1]}'\]: cannot decode .*bad.jpg"):
+        pre({**big_jpegs, cams[1]: bad, cams[3]: tmp_path / "missing.jpg"})
+    with pytest.raises(FileNotFoundError, match=rf"images\['{cams[3]}'\]: image file not found"):
+        pre({**big_jpegs, cams[3]: tmp_path / "missing.jpg"})
+    small = tmp_path / "small.jpg"
+    cv2.imwrite(str(small), np.zeros((540, 960, 3), np.uint8))
+    with pytest.raises(ValueError, match="cameras differ in size"):
+        pre({**big_jpegs, cams[2]: small})
+    for bad_threads in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+            Preprocessing((126, 224), cams, MEAN, STD, threads=bad_threads)
+
+
+def test_verifier_preprocesses_on_its_threads(tiny_dir):
+    assert Verifier(tiny_dir, threads=2).preprocessing.threads == 2
+    assert Verifier(tiny_dir, threads=1).preprocessing.threads == 1
+    assert 1 <= Verifier(tiny_dir).preprocessing.threads <= len(read_manifest(tiny_dir).camera_order)

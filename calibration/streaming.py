@@ -45,6 +45,8 @@ def calibrated_tensors(model: onnx.ModelProto, op_types, exclude) -> list[str]:
 def _session(model: onnx.ModelProto, tensors: list[str], threads: int | None):
     import onnxruntime as ort
 
+    from calibration.accuracy import memory_options
+
     m = onnx.ModelProto()
     m.CopyFrom(model)
     have = {o.name for o in m.graph.output}
@@ -53,6 +55,7 @@ def _session(model: onnx.ModelProto, tensors: list[str], threads: int | None):
             m.graph.output.append(onnx.helper.make_empty_tensor_value_info(t))
     so = ort.SessionOptions()
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL  # the tensors keep their names
+    memory_options(so)  # one sample's activations at a time, freed after each run
     if threads:
         so.intra_op_num_threads = threads
     with tempfile.TemporaryDirectory() as tmp:  # a file, so models above 2 GB of protobuf still load

@@ -117,7 +117,7 @@ class Verifier:
     def __init__(self, onnx_dir: str | os.PathLike, precision: str = "fp32", threads: int | None = None,
                  threshold: float | None = None, alpha: float | None = None,
                  providers: str | Sequence[str] | None = None, source_hw: tuple[int, int] | None = None,
-                 spinning: bool = False):
+                 spinning: bool = False, memory_arena: bool = True):
         """Load and check an onnx_dir.
 
         Args:
@@ -131,6 +131,10 @@ class Verifier:
             spinning: let ORT's worker threads busy-wait between calls. Off by default: on 2 cores shared with
                 the planner (or anything else) spinning workers steal the CPU from the next stage; measured on the
                 shared 2-core VM, gate-open end to end went from ~460 to ~150 ms with spinning off.
+            memory_arena: keep each session's activation memory in ORT's arena between calls (the default: no
+                allocation per call). False frees it when a call ends, for tools that hold several large-image
+                Verifiers at once (calibration's accuracy report at the paper size: each arena would otherwise
+                keep its encoder's multi-GB peak).
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
@@ -157,6 +161,9 @@ class Verifier:
         so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         if threads is not None:
             so.intra_op_num_threads = threads
+        if not memory_arena:
+            so.enable_cpu_mem_arena = False
+            so.enable_mem_pattern = False  # the pattern's one block per call would be the whole peak again
         self.shared_scene_kv = m.scene_kv_shape is not None
         self._sessions: dict[str, ort.InferenceSession] = {}
         for g in m.graph_names:

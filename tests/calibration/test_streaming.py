@@ -101,3 +101,32 @@ def test_quantize_graph_uses_the_streamed_ranges(encoder, tmp_path):
     assert scales["a"].keys() == scales["b"].keys() and scales["a"]
     for name in scales["a"]:  # ORT's own calibration gives the same scales
         np.testing.assert_allclose(scales["a"][name], scales["b"][name], rtol=1e-5)
+
+
+def test_calibration_sessions_free_their_activations(encoder, monkeypatch, tiny_fp32):
+    """The large-graph sessions calibration keeps open (encoding, streaming, the accuracy report's two Verifiers)
+    run without ORT's arena and memory pattern, so each call's activations are freed when it ends instead of every
+    session keeping its own peak (~7.5 GB for the paper encoder)."""
+    import runtime
+    from calibration import accuracy
+    from calibration.streaming import _session
+
+    root, pre_path, reader = encoder
+    for sess in (accuracy.session(pre_path, 1, arena=False), _session(onnx.load(str(pre_path)), [], 1)):
+        so = sess.get_session_options()
+        assert so.enable_cpu_mem_arena is False and so.enable_mem_pattern is False
+    assert accuracy.session(pre_path, 1).get_session_options().enable_cpu_mem_arena is True  # timing sessions
+    made = []
+
+    class Spy(runtime.Verifier):
+        def __init__(self, *a, **kw):
+            made.append(kw.get("memory_arena", True))
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(runtime, "Verifier", Spy)
+    samples = [SceneSample("s0", "synthetic", reader(1).samples[0].images, np.zeros(4, np.float32), 1,
+                           candidates(2), None)]
+    accuracy.compare_precisions(tiny_fp32, samples, precision="fp32", n_candidates=2, score=False)
+    assert made == [False, False]
+    v = runtime.Verifier(tiny_fp32, threads=1, memory_arena=False)
+    assert all(s.get_session_options().enable_cpu_mem_arena is False for s in v._sessions.values())

@@ -50,15 +50,17 @@ def old_module(rev: str, work: Path):
 
 
 def interleaved(fns: dict, rounds: int, warmup: int = 3) -> dict:
-    """{name: fn} -> {name: {p50, p90 [ms], rounds}}, each round calling every fn once in turn."""
+    """{name: fn} -> {name: {p50, p90 [ms], rounds}}, each round calling every fn once, the order rotated by
+    one each round (so no fn always runs first, after the others' cache and scheduler effects)."""
     for f in fns.values():
         for _ in range(warmup):
             f()
     times = {k: [] for k in fns}
-    for _ in range(rounds):
-        for k, f in fns.items():
+    names = list(fns)
+    for r in range(rounds):
+        for k in names[r % len(names):] + names[:r % len(names)]:
             t0 = time.perf_counter()
-            f()
+            fns[k]()
             times[k].append(time.perf_counter() - t0)
     return {k: {"p50": 1e3 * float(np.median(v)), "p90": 1e3 * float(np.percentile(v, 90)), "rounds": len(v)}
             for k, v in times.items()}

@@ -19,9 +19,11 @@ MIN_DIRECTION_COSINE = 0.99
 def session(path, threads: int | None, arena: bool = True):
     """A CPU ONNX Runtime session of one graph file, threads and spinning as the Verifier's.
 
-    `arena` False: activations are freed when a call ends (`memory_options`), for the large graphs calibration
-    runs and then keeps while it opens the next session."""
+    `arena` False: activations are freed when a call ends (`runtime.verifier.memory_options`), for the large
+    graphs calibration runs and then keeps while it opens the next session."""
     import onnxruntime as ort
+
+    from runtime.verifier import memory_options
 
     so = ort.SessionOptions()
     so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # as the Verifier (runtime/verifier.py)
@@ -30,13 +32,6 @@ def session(path, threads: int | None, arena: bool = True):
     if not arena:
         memory_options(so)
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-
-
-def memory_options(so) -> None:
-    """No CPU arena and no memory pattern: each run's activations go back to the OS when the run ends (as
-    `Verifier(memory_arena=False)`). An arena keeps its largest run: ~7.5 GB for the paper encoder, one per session."""
-    so.enable_cpu_mem_arena = False
-    so.enable_mem_pattern = False
 
 
 def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "int8", reference: str = "fp32",

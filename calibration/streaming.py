@@ -45,7 +45,7 @@ def calibrated_tensors(model: onnx.ModelProto, op_types, exclude) -> list[str]:
 def _session(model: onnx.ModelProto, tensors: list[str], threads: int | None):
     import onnxruntime as ort
 
-    from calibration.accuracy import memory_options
+    from runtime.verifier import memory_options
 
     m = onnx.ModelProto()
     m.CopyFrom(model)

@@ -103,6 +103,14 @@ def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
     return providers
 
 
+def memory_options(so: ort.SessionOptions) -> None:
+    """No CPU arena and no memory pattern (whose one block per call would hold the whole peak again): each run's
+    activations go back to the OS when the run ends. An arena keeps its largest run, one per session (~7.5 GB for
+    the paper encoder)."""
+    so.enable_cpu_mem_arena = False
+    so.enable_mem_pattern = False
+
+
 class Verifier:
     """DriveVer's ONNX graphs, run by ONNX Runtime; thread-safe (sessions are created once and shared).
 
@@ -162,8 +170,7 @@ class Verifier:
         if threads is not None:
             so.intra_op_num_threads = threads
         if not memory_arena:
-            so.enable_cpu_mem_arena = False
-            so.enable_mem_pattern = False  # the pattern's one block per call would be the whole peak again
+            memory_options(so)
         self.shared_scene_kv = m.scene_kv_shape is not None
         self._sessions: dict[str, ort.InferenceSession] = {}
         for g in m.graph_names:

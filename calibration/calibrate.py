@@ -30,6 +30,10 @@ from scenes.atomic import atomic_write_bytes
 INT8_FILES = {g: f"{g}.int8.onnx" for g in GRAPH_NAMES}
 HEADS = HEAD_GRAPHS
 DEBUG_WORST_FRACTION = 0.25  # share of quantized MatMul/Gemm inputs (lowest SQNR) the debugger rung keeps in float
+DEBUG_SAMPLES = 2  # scenes the QDQ layer debugger runs
+# ORT's QDQ debugger holds every float tensor of both graphs for every sample at once: above this it is skipped
+# (the paper encoder would hold tens of GB: four 1.5 GB attention tensors per layer per sample), the ladder goes on
+DEBUG_MAX_BYTES = 2 * 1024 ** 3
 
 
 @dataclass(frozen=True)
@@ -155,8 +159,16 @@ class Quantizer:
         return Path(self.build(graph, cfg)["path"])
 
     def debug(self, cfg: QuantConfig) -> dict[str, Any]:
-        """The QDQ layer debugger on the encoder quantized with `cfg`."""
-        return debug_layers_report(self.prepped["encoder"], self.path("encoder", cfg), self.enc_reader)
+        """The QDQ layer debugger on the encoder quantized with `cfg`, or a "skipped" record (and no suggested
+        exclusions) when it would hold more than DEBUG_MAX_BYTES of activations."""
+        need = debug_activation_bytes(self.prepped["encoder"], min(DEBUG_SAMPLES, len(self.enc_reader)))
+        if need > DEBUG_MAX_BYTES:
+            self.log(f"  layer debugger skipped: it would hold ~{need / 2 ** 30:.1f} GiB of activations "
+                     f"(limit {DEBUG_MAX_BYTES / 2 ** 30:.1f} GiB)")
+            return {"graph": "encoder", "skipped": "activation memory", "estimated_bytes": need,
+                    "limit_bytes": DEBUG_MAX_BYTES, "exclude_suggestion": []}
+        return debug_layers_report(self.prepped["encoder"], self.path("encoder", cfg), self.enc_reader,
+                                   DEBUG_SAMPLES)
 
 
 def heads_pay(m, q: Quantizer, base: QuantConfig, threads, log: Callable[[str], None]) -> dict[str, dict]:
@@ -303,7 +315,21 @@ def _link_or_copy(src: Path, dst: Path, copy: bool = False) -> None:
     shutil.copyfile(src, dst)
 
 
-def debug_layers_report(fp32_pre: Path, qdq: Path, reader: EncoderReader, max_samples: int = 2,
+def debug_activation_bytes(fp32_pre: Path, samples: int) -> int:
+    """Bytes ORT's QDQ debugger holds for `samples` samples: every float tensor the pre-processed graph's shape
+    inference sized (value_info + outputs; a symbolic dimension counts 1), twice (FP32 and QDQ graph)."""
+    import onnx
+
+    g = onnx.load(str(fp32_pre), load_external_data=False).graph
+    total = 0
+    for vi in list(g.value_info) + list(g.output):
+        t = vi.type.tensor_type
+        if t.elem_type == onnx.TensorProto.FLOAT:
+            total += 4 * int(np.prod([d.dim_value if d.dim_value > 0 else 1 for d in t.shape.dim]))
+    return 2 * samples * total
+
+
+def debug_layers_report(fp32_pre: Path, qdq: Path, reader: EncoderReader, max_samples: int = DEBUG_SAMPLES,
                         top: int = 10) -> dict[str, Any]:
     """Which layers hurt: per-activation SQNR (INT8 model vs FP32) and per-weight SQNR, worst first.
 
@@ -390,7 +416,10 @@ def report_markdown(r: dict[str, Any]) -> str:
                      f"{x['scene_token_cosine_mean']:.5f} | {x['confidence_mae']:.4f} | {x['refined_l2_mean_m']:.4f} | "
                      f"{x['accepted']} |")
     d = r.get("layer_debug")
-    if d:
+    if d and d.get("skipped"):
+        lines += ["", f"Layer debugger skipped ({d['skipped']}): it would hold ~{d['estimated_bytes'] / 2 ** 30:.1f} "
+                  f"GiB of activations, above the {d['limit_bytes'] / 2 ** 30:.1f} GiB limit."]
+    elif d:
         lines += ["", f"## Layers that hurt (encoder, QDQ debugger on {d['samples']} scenes)", "",
                   "| activation | SQNR vs FP32 [dB] | quantization SQNR [dB] | consumers |", "|---|---|---|---|"]
         for a in d["worst_activations"]:

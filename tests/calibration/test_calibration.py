@@ -136,6 +136,35 @@ def test_failing_config_reports_layers_and_falls_back(onnx_dir, world, monkeypat
     assert man["graphs"]["int8"]["confidence"]["file"] == "confidence.onnx"
 
 
+def test_layer_debugger_is_skipped_above_its_memory_limit(onnx_dir, world, monkeypatch):
+    """The QDQ debugger holds every activation of both graphs; above DEBUG_MAX_BYTES it is skipped (reported, no
+    suggested exclusions) and the ladder goes on to the next rung."""
+    import calibration.calibrate as cal
+
+    pre = cal.preprocess(onnx_dir / "encoder.onnx", onnx_dir.parent / "encoder.pre.onnx")
+    need = cal.debug_activation_bytes(pre, 2)
+    assert need == 2 * cal.debug_activation_bytes(pre, 1) > 4 * 4 * 96 * 2  # at least the scene tokens, 2 graphs
+    assert need < cal.DEBUG_MAX_BYTES  # the tiny encoder is debugged (previous test)
+    real = cal.compare_precisions
+    calls = []
+
+    def two_fail(*a, **k):
+        calls.append(1)
+        r = real(*a, **k)
+        return dict(r, direction_cosine_mean=0.5, accepted=False) if len(calls) <= 2 else r
+
+    monkeypatch.setattr(cal, "compare_precisions", two_fail)
+    monkeypatch.setattr(cal, "DEBUG_MAX_BYTES", 0)
+    report = cal.calibrate(onnx_dir, world, "mini", samples=2, eval_samples=2, n_candidates=4, heads="fp32",
+                           log=lambda s: None)
+    dbg = report["layer_debug"]
+    assert dbg["skipped"] == "activation memory" and dbg["estimated_bytes"] == need and not dbg["exclude_suggestion"]
+    labels = [t["label"] for t in report["tried"]]
+    assert len(labels) == 3 and labels[2].startswith("dynamic")  # static, per-channel, (no debugger rung), dynamic
+    assert report["accepted"]["configuration"] == labels[2]
+    assert "Layer debugger skipped (activation memory)" in (onnx_dir / "calibration_report.md").read_text()
+
+
 def test_profile_command_writes_report(calibrated, tmp_path):
     import argparse
 

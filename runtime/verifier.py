@@ -103,6 +103,14 @@ def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
     return providers
 
 
+def memory_options(so: ort.SessionOptions) -> None:
+    """No CPU arena and no memory pattern (whose one block per call would hold the whole peak again): each run's
+    activations go back to the OS when the run ends. An arena keeps its largest run, one per session (~7.5 GB for
+    the paper encoder)."""
+    so.enable_cpu_mem_arena = False
+    so.enable_mem_pattern = False
+
+
 class Verifier:
     """DriveVer's ONNX graphs, run by ONNX Runtime; thread-safe (sessions are created once and shared).
 
@@ -117,12 +125,13 @@ class Verifier:
     def __init__(self, onnx_dir: str | os.PathLike, precision: str = "fp32", threads: int | None = None,
                  threshold: float | None = None, alpha: float | None = None,
                  providers: str | Sequence[str] | None = None, source_hw: tuple[int, int] | None = None,
-                 spinning: bool = False):
+                 spinning: bool = False, memory_arena: bool = True):
         """Load and check an onnx_dir.
 
         Args:
             precision: a precision listed in the manifest ("fp32"; "int8" once calibration added it).
-            threads: intra-op threads per session (None: onnxruntime's default, one per physical core).
+            threads: intra-op threads per session (None: onnxruntime's default, one per physical core), and the
+                cameras preprocessed at once (None: one per CPU, at most one per camera).
             threshold, alpha: override the manifest's p_th and step.
             providers: None (CPU), "auto" (TensorRT / CUDA when available, then CPU) or a list of provider names.
             source_hw: (H, W) [px] every decoded camera image must have (1080, 1920 for NAVSIM); None accepts any
@@ -130,6 +139,10 @@ class Verifier:
             spinning: let ORT's worker threads busy-wait between calls. Off by default: on 2 cores shared with
                 the planner (or anything else) spinning workers steal the CPU from the next stage; measured on the
                 shared 2-core VM, gate-open end to end went from ~460 to ~150 ms with spinning off.
+            memory_arena: keep each session's activation memory in ORT's arena between calls (the default: no
+                allocation per call). False frees it when a call ends, for tools that hold several large-image
+                Verifiers at once (calibration's accuracy report at the paper size: each arena would otherwise
+                keep its encoder's multi-GB peak).
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
@@ -145,7 +158,8 @@ class Verifier:
         self.alpha = m.alpha if alpha is None else check_alpha(alpha)
         self.refine_target = m.refine_target
         self.camera_order = m.camera_order
-        self.preprocessing = Preprocessing.from_manifest(m, source_hw)
+        pre_threads = threads or max(1, min(len(m.camera_order), os.cpu_count() or 1))
+        self.preprocessing = Preprocessing.from_manifest(m, source_hw, pre_threads)
         self.providers = resolve_providers(providers)
         verify_files(m, precision)
         so = ort.SessionOptions()
@@ -155,6 +169,8 @@ class Verifier:
         so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         if threads is not None:
             so.intra_op_num_threads = threads
+        if not memory_arena:
+            memory_options(so)
         self.shared_scene_kv = m.scene_kv_shape is not None
         self._sessions: dict[str, ort.InferenceSession] = {}
         for g in m.graph_names:

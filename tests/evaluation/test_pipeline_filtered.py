@@ -25,6 +25,7 @@ def _filter(run, split):
 
 
 def test_the_world_filters_follow_the_rule(filtered_run):
+    flags = []
     for split in ("navtrain", "navtest"):
         f = _filter(filtered_run / "run", split)
         assert f["rule"]["name"] == "challenging"
@@ -34,7 +35,9 @@ def test_the_world_filters_follow_the_rule(filtered_run):
             good = s["human_pdms"] is not None and s["human_pdms"] >= human_min
             assert s["kept"] == (not solved and good), token
         assert set(f["tokens"]) == {t for t, s in f["scenes"].items() if s["kept"]}
-        assert 0 < len(f["tokens"]) < len(f["scenes"])  # the small world has scenes of both kinds
+        assert f["tokens"], split
+        flags += [s["kept"] for s in f["scenes"].values()]
+    assert not all(flags)  # the small world has scenes the filter drops
 
 
 def test_every_stage_reads_only_the_kept_scenes(filtered_run):

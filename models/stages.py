@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drivever.threads import ThreadGovernor, fixed_threads
 from models.config import PRESETS
 from models.ddp import init_distributed, shutdown
-from drivever.threads import ThreadGovernor, fixed_threads
 from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions
 from scenes.scene_filters import resolve_scene_filter
 

@@ -14,11 +14,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -78,18 +79,14 @@ def time_steps(data_root: Path, split: str, threads: list[int], hogs: list[int],
     cores = os.cpu_count() or 1
     rows = []
     for h in hogs:
-        ref = statistics.median(times[f"threads={min(cores, max(threads))} hogs={h}"])
+        ref = float(np.median(times[f"threads={min(cores, max(threads))} hogs={h}"]))
         for t in threads:
             ts = times[f"threads={t} hogs={h}"]
-            rows.append({"threads": t, "hogs": h, "median_s": statistics.median(ts), "p90_s": _p90(ts),
-                         "steps": len(ts), "vs_default": statistics.median(ts) / ref})
+            med, p90 = (float(v) for v in np.percentile(ts, [50, 90]))
+            rows.append({"threads": t, "hogs": h, "median_s": med, "p90_s": p90, "steps": len(ts),
+                         "vs_default": med / ref})
     return {"data": str(data_root), "split": split, "batch_size": batch_size, "cores": cores,
             "loadavg_end": os.getloadavg(), "rows": rows}
-
-
-def _p90(xs: list[float]) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(round(0.9 * (len(xs) - 1))))]
 
 
 def main(argv=None) -> int:

@@ -39,6 +39,8 @@ class EvalOptions:
     max_steps: int = 3  # iterative refinement: K
     best_of: int = 8  # best-of-N: N candidates (the planner's own + N - 1 variants)
     threads: int = 1  # ONNX Runtime intra-op threads per graph (latency is per scene on this many threads)
+    ablations: bool = True  # False: only the original and + DriveVer FP32 / INT8, from scene tokens encoded once
+    # per scene and precision and shared by every planner (the same numbers, no latency: a comparison table's cost)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -47,6 +49,8 @@ class EvalOptions:
 def variant_names(options: EvalOptions, int8: bool) -> list[str]:
     """Column order of a planner's variant arrays."""
     names = ["original", "drivever-fp32"] + (["drivever-int8"] if int8 else [])
+    if not options.ablations:
+        return names
     names += ["no-confidence", "residual-l1", "no-images"]
     names += [f"thr-{t:g}" for t in options.thresholds] + [f"alpha-{a:g}" for a in options.alphas]
     names += [f"iter-{k}" for k in range(2, options.max_steps + 1)]
@@ -78,15 +82,20 @@ class VerifierSet:
                                         self.main.manifest.graphs["fp32"]["encoder"].sha256)
 
 
-def encode_scenes(vs: VerifierSet, loader, tokens, progress: bool = False) -> dict:
-    """Per scene: FP32 scene tokens (direction and residual encoders) and the blank-camera tokens (once)."""
+def encode_scenes(vs: VerifierSet, loader, tokens, progress: bool = False, ablations: bool = True) -> dict:
+    """Per scene: FP32 scene tokens (direction and residual encoders) and the blank-camera tokens (once); without
+    ablations the direction encoder's FP32 and INT8 tokens only."""
     from tqdm import tqdm
 
-    out = {"direction": [], "residual": []}
+    out = {"direction": [], "residual": [], "int8": []}
     for t in tqdm(tokens, desc="encode", unit="scene", disable=not progress):
         images, _, _ = scene_inputs(loader, t)
         tok = vs.main.encode(images)
         out["direction"].append(tok)
+        if not ablations:
+            if vs.int8 is not None:
+                out["int8"].append(vs.int8.encode(images))
+            continue
         if vs.residual is not None:
             out["residual"].append(tok if vs.residual_shares_encoder else vs.residual.encode(images))
     out["blank"] = vs.main.encode(blank_images())
@@ -113,6 +122,16 @@ def run_variants(vs: VerifierSet, loader, tokens, plans: np.ndarray, options: Ev
         images, ego, cmd = scene_inputs(loader, t)
         tau = plans[i]  # (8, 3)
         traj[i, col["original"]] = tau
+        if not options.ablations:  # the product path's numbers from the shared scene tokens
+            r = vs.main.refine(None, ego, cmd, tau, scene_tokens=encoded["direction"][i])
+            traj[i, col["drivever-fp32"]] = r.trajectory
+            extras["p_fp32"][i], flags["gated_fp32"][i], flags["failed_fp32"][i] = r.confidence, r.refined, r.failed
+            if vs.int8 is not None:
+                r8 = vs.int8.refine(None, ego, cmd, tau, scene_tokens=encoded["int8"][i])
+                traj[i, col["drivever-int8"]] = r8.trajectory
+                extras["p_int8"][i], flags["gated_int8"][i], flags["failed_int8"][i] = (r8.confidence, r8.refined,
+                                                                                        r8.failed)
+            continue
         # the product path: images in, gate, refine
         r = vs.main.refine(images, ego, cmd, tau)
         traj[i, col["drivever-fp32"]] = r.trajectory
@@ -372,10 +391,10 @@ def evaluate(options: EvaluateOptions) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     kept = resolve_scene_filter(options.data, options.split, options.scene_filter).tokens
     loader = SceneLoader(options.data, options.split, SceneFilter(frame_interval=1, tokens=kept))
-    vs = VerifierSet(options.direction, options.residual, opts)
+    vs = VerifierSet(options.direction, options.residual if opts.ablations else None, opts)
     t0 = time.perf_counter()
     tokens = list(loader.tokens)
-    encoded = encode_scenes(vs, loader, tokens, progress)
+    encoded = encode_scenes(vs, loader, tokens, progress, opts.ablations)
     info = {"scenes": len(tokens), "scene_filter": options.scene_filter, "int8": vs.int8 is not None, "seconds": {"encode": time.perf_counter() - t0},
             "threshold": vs.threshold, "alpha": vs.alpha, "threads": opts.threads,
             "residual_shares_encoder": vs.residual_shares_encoder}

@@ -227,10 +227,12 @@ class _Pipeline:
         self.run.stage("plan-all", {"planners": list(UNFILTERED_PLANNERS), "scene_filter": "all"},
                        [self.data_in] + [Output(P.planner(n)) for n in TRAINED_PLANNERS], [Output(P.plans_all)],
                        lambda: plan_all(P.data, TEST_SPLIT, {n: P.planner(n) for n in TRAINED_PLANNERS}, P.plans_all,
-                                        progress=self.options.progress, scene_filter="all"),
+                                        progress=self.options.progress, scene_filter="all",
+                                        agents=tuple(a for a in ("pdm-closed", "human") if a in UNFILTERED_PLANNERS)),
                        ["drivever", "plan", "--planner", "P.pt|constant-velocity", "--data", str(P.data), "--split",
                         TEST_SPLIT, "--scene-filter", "all", "--out", "PLANS.npz"])
-        ev = EvalOptions(thresholds=(), alphas=(), max_steps=1, best_of=1, threads=self.scale.evaluation.threads)
+        ev = EvalOptions(thresholds=(), alphas=(), max_steps=1, best_of=1, threads=self.scale.evaluation.threads,
+                         ablations=False)
         opts = EvaluateOptions(data=P.data, split=TEST_SPLIT, plans=P.plans_all, planners=UNFILTERED_PLANNERS,
                                direction=self.calibrated, residual=P.onnx / "residual", out=P.eval_all,
                                evaluation=ev, scene_filter="all", parallel=self.parallel,

@@ -15,10 +15,12 @@ from scenes.plans import read_plans, write_plans
 
 
 def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool = False,
-             scene_filter: str = "all", blind: dict | None = None) -> dict:
+             scene_filter: str = "all", blind: dict | None = None,
+             agents: tuple[str, ...] = ("pdm-closed", "human")) -> dict:
     """Write out_dir/<planner>.npz for every planner on the split's (filtered) scenes; {planner: {"scenes", "seconds"}}.
 
-    blind: {name: planner in `checkpoints`}: that planner again, fed blank cameras, written as `name`."""
+    blind: {name: planner in `checkpoints`}: that planner again, fed blank cameras, written as `name`.
+    agents: the metric cache's reference agents written beside them."""
     from models.planners import plan_split
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
@@ -43,7 +45,7 @@ def plan_all(data_root, split: str, checkpoints: dict, out_dir, progress: bool =
             raise ValueError(f"{name}: planned tokens differ from the split's scenes")
         write_plans(out_dir / f"{name}.npz", toks, traj)
         info[name] = {"scenes": len(toks), "seconds": time.perf_counter() - t0}
-    for agent in ("pdm-closed", "human"):
+    for agent in agents:
         t0 = time.perf_counter()
         traj = np.zeros((len(tokens), 1, 8, 3), np.float32)
         for i, t in enumerate(tokens):

@@ -72,3 +72,24 @@ def test_every_stage_reads_only_the_kept_scenes(filtered_run):
     assert "## Table 1 on the unfiltered navtest (every scene)" in doc
     assert f"{len(kept['navtest'])} kept by the challenging scene filter" in doc
     assert '| scene_filter | `"challenging"` |' in doc
+
+
+def test_the_unfiltered_comparison_scores_what_the_product_path_scores(filtered_run):
+    """eval_all refines from scene tokens encoded once per scene; on the kept scenes its + DriveVer trajectories are the
+    product path's (images in) of the filtered evaluation, for the planner whose plans do not depend on batching."""
+    from evaluation.evaluate import load_planner_eval
+
+    run = filtered_run / "run"
+    assert not (run / "plans_all" / "pdm-closed.npz").exists()  # not in the comparison, so not planned
+    full = load_planner_eval(run / "eval" / "constant-velocity.npz")
+    part = load_planner_eval(run / "eval_all" / "constant-velocity.npz")
+    assert part["names"] == [n for n in ("original", "drivever-fp32", "drivever-int8") if n in full["names"]]
+    assert "drivever-int8" in part["names"]
+    row = {t: i for i, t in enumerate(part["tokens"])}
+    idx = [row[t] for t in full["tokens"]]
+    for v in part["names"]:
+        a = full["trajectories"][:, full["names"].index(v)]
+        b = part["trajectories"][idx, part["names"].index(v)]
+        np.testing.assert_allclose(b, a, atol=1e-5, err_msg=v)  # same graphs and inputs; ORT thread sums may differ
+    for k in ("gated_fp32", "gated_int8"):
+        np.testing.assert_array_equal(part[k][idx], full[k])

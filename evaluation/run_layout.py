@@ -72,10 +72,12 @@ SCALES = {
                         verifier_batch=16, calib_samples=16, calib_eval_samples=16, scene_filter="challenging"),
     # the benchmark: >= 2,000 navtrain and >= 500 navtest scenes after the challenging filter (about 15 scenes per
     # log; the quickstart's seed-0 navtrain keeps 33.5%, 5.1 per log, its seed-1 navtest 46.8%: sized for the lower
-    # rate on both; 320x180 cameras, since the tiny encoder reads 196x112)
+    # rate on both; 320x180 cameras, since the tiny encoder reads 196x112). Epochs: the seed-0 navtrain keeps 2,828
+    # scenes (44.0%), so 10 mini-drivor / 12 DriveVer epochs pass as many scenes as the 12 / 15 epochs of the
+    # earlier 2,167-scene full scale
     "full": Scale("full", train_logs=420, test_logs=100, image_size=(320, 180), tiny_world=False,
                   n_candidates=64, n_half=8, state_clusters=8,
-                  planner_epochs=(("ego-mlp", 30), ("mini-drivor", 12)), verifier_epochs=15, verifier_batch=32,
+                  planner_epochs=(("ego-mlp", 30), ("mini-drivor", 10)), verifier_epochs=12, verifier_batch=32,
                   calib_samples=32, calib_eval_samples=64, min_train_scenes=2000, min_test_scenes=500,
                   scene_filter="challenging"),
 }

@@ -166,6 +166,13 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
          "bootstrap interval over scenes; `refined` = share of scenes where the gate opened."),
         ("Table 2: EPDMS (NAVSIM v2) on navtest", t2),
     ]
+    if scene_filter != "all":
+        filters = _filter_files(P, scene_filter)
+        if filters:
+            sections.append(("Scenes the filter keeps, per scenario", tables.scene_filter_table(filters) + (
+                f"\n\nFrom `DATA/scene_filters/SPLIT/{scene_filter}.json` (written by the world stage): a scene is "
+                "kept when constant velocity's PDMS is below the rule's cv_max and the human's is at least its "
+                "human_min; the PDMS columns are the means over the kept scenes.")))
     unfiltered = _unfiltered(P, scale) if scene_filter != "all" else None
     if unfiltered is not None:
         n_all = next(iter(unfiltered[1].values()))["scenes"]
@@ -225,6 +232,18 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
                                        f"{scene_filter} filter keeps" if scene_filter != "all" else "")
     return {"summary_text": summary, "latency_text": lat_lines, "results": str(results), "numbers": report,
             "scenes_text": scenes_text}
+
+
+def _filter_files(P, scene_filter: str) -> dict[str, dict]:
+    """{split: its scene-filter file} for the splits that have one."""
+    from scenes.scene_filters import read_scene_filter
+
+    out = {}
+    for split in ("navtrain", "navtest"):
+        path = P.data / "scene_filters" / split / f"{scene_filter}.json"
+        if path.is_file():
+            out[split] = read_scene_filter(path)
+    return out
 
 
 def _unfiltered(P, scale) -> tuple[str, dict] | None:

@@ -93,6 +93,7 @@ def stage_table(records) -> str:
         now = f"reused ({r.seconds_now:.1f} s check)" if r.skipped else "ran"
         lines.append(f"| {r.name} | {_fmt_s(r.seconds)} | {now} | `{cmd}` |" if cmd else
                      f"| {r.name} | {_fmt_s(r.seconds)} | {now} | |")
+    lines.append(f"| **all stages** | **{_fmt_s(sum(r.seconds for r in records))}** | | |")
     return "\n".join(lines)
 
 

@@ -223,6 +223,27 @@ def latency_table(evals: list[PlannerEval]) -> str:
     return _md(["precision", *[f"{s} ms" for s in stages]], rows)
 
 
+def scene_filter_table(filters: dict[str, dict]) -> str:
+    """Per split and scenario: scenes, kept, keep rate, share of the kept scenes, and constant velocity's and the
+    human's mean PDMS on the kept scenes, from the split's scene-filter file (`scenes.scene_filters`)."""
+    header = ["split", "scenario", "scenes", "kept", "keep rate", "share of kept", "CV PDMS (kept)",
+              "human PDMS (kept)"]
+    rows = []
+    for split, f in filters.items():
+        by: dict[str, list[dict]] = {}
+        for s in f["scenes"].values():
+            by.setdefault(s["scenario"], []).append(s)
+        total_kept = sum(s["kept"] for s in f["scenes"].values())
+        for name, scenes in [*sorted(by.items()), ("**all**", list(f["scenes"].values()))]:
+            kept = [s for s in scenes if s["kept"]]
+            cv = [s["cv_pdms"] for s in kept]
+            human = [s["human_pdms"] for s in kept]
+            rows.append([split, name, str(len(scenes)), str(len(kept)), f"{100 * len(kept) / len(scenes):.1f}%",
+                         f"{100 * len(kept) / total_kept:.1f}%" if total_kept else "—",
+                         pct(float(np.mean(cv))) if cv else "—", pct(float(np.mean(human))) if human else "—"])
+    return _md(header, rows, ["---", "---"] + ["---:"] * (len(header) - 2))
+
+
 def summary_text(evals: list[PlannerEval]) -> str:
     """The PDMS table as plain text for the terminal (quickstart)."""
     lines = [f"{'planner':<26}{'original':>10}{'+DriveVer':>11}{'  ΔPDMS [95% CI]':<30}{'refined':>8}"]

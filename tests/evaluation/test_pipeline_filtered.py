@@ -70,6 +70,9 @@ def test_every_stage_reads_only_the_kept_scenes(filtered_run):
     assert [s["name"] for s in report["stages"]][-2:] == ["plan-all", "evaluate-all"]
     doc = (filtered_run / "out" / "results.md").read_text()
     assert "## Table 1 on the unfiltered navtest (every scene)" in doc
+    n_test = len(_filter(run, "navtest")["scenes"])
+    share = f"{100 * len(kept['navtest']) / n_test:.1f}%"
+    assert f"| navtest | **all** | {n_test} | {len(kept['navtest'])} | {share} | 100.0% |" in doc
     assert f"{len(kept['navtest'])} kept by the challenging scene filter" in doc
     assert '| scene_filter | `"challenging"` |' in doc
 

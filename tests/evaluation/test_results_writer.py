@@ -81,6 +81,7 @@ def test_results_document(tmp_path):
     assert "world 0, bootstrap 3" in text and "5.2 min" in text
     assert "| world | 12.5 s | ran | `drivever world --out X` |" in text
     assert "| dataset | 5.0 min | reused (0.2 s check) | |" in text
+    assert "| **all stages** | **5.2 min** | | |" in text  # 12.5 s + 300 s, as made (a resumed run's full cost)
     assert "![g](results_figures/gain.png)" in text and (tmp_path / "docs" / "results_figures" / "gain.png").is_file()
     assert "> a note" in text and "## Table 1" in text
     assert "machine:" in text and "numpy" in text
@@ -131,3 +132,17 @@ def test_planner_table_is_the_paired_difference_of_the_originals():
     other["tokens"] = other["tokens"][::-1]
     with pytest.raises(ValueError, match="different scenes"):
         planner_table([evals[0], PlannerEval("ego-mlp", other, n_boot=200, seed=0)])
+
+
+def test_scene_filter_table_counts_and_means_per_scenario():
+    def scene(scenario, cv, human, kept):
+        return {"scenario": scenario, "cv_pdms": cv, "human_pdms": human, "kept": kept, "log": "L", "reason": ""}
+
+    f = {"scenes": {"a": scene("cut_in", 0.2, 1.0, True), "b": scene("cut_in", 0.9, 1.0, False),
+                    "c": scene("curve", 0.4, 0.9, True), "d": scene("curve", 0.0, 0.8, True),
+                    "e": scene("following", 1.0, 1.0, False)}}
+    t = tables.scene_filter_table({"navtest": f})
+    assert "| navtest | cut_in | 2 | 1 | 50.0% | 33.3% | 20.00 | 100.00 |" in t
+    assert "| navtest | curve | 2 | 2 | 100.0% | 66.7% | 20.00 | 85.00 |" in t
+    assert "| navtest | following | 1 | 0 | 0.0% | 0.0% | — | — |" in t
+    assert "| navtest | **all** | 5 | 3 | 60.0% | 100.0% | 20.00 | 90.00 |" in t

@@ -49,6 +49,7 @@ def decode_accuracy(onnx_dir, data, split, scenes: int = 32, candidates: int = 1
         p_red.append(p["reduced"])
     gate_eq, p_full, p_red = np.concatenate(gate_eq), np.concatenate(p_full), np.concatenate(p_red)
     med = float(np.median(p_full))
+    dp = float(np.abs(p_full - p_red).max())
     first = samples[0].images[v.camera_order[0]]
     src = jpeg_size(np.fromfile(first, np.uint8))
     return {"onnx_dir": str(onnx_dir), "trained": v.trained, "precision": precision, "data": str(data),
@@ -60,7 +61,11 @@ def decode_accuracy(onnx_dir, data, split, scenes: int = 32, candidates: int = 1
             "token_cosine_min": float(np.min(cos)), "token_cosine_mean": float(np.mean(cos)),
             "gate_agreement": float(gate_eq.mean()), "gated_in_rate_full": float((p_full > th).mean()),
             "gated_in_rate_reduced": float((p_red > th).mean()),
-            "confidence_max_abs_diff": float(np.abs(p_full - p_red).max()),
+            "confidence_max_abs_diff": dp,
+            # the decisions a confidence change of that size can flip: p within dp of the threshold (a flip
+            # needs p_full and p_reduced on either side of it, so every disagreement is among them)
+            "near_threshold_share": float((np.abs(p_full - th) <= dp).mean()),
+            "confidence_std_full": float(np.std(p_full)),
             "gate_agreement_at_median_p": {"threshold": med,
                                            "agreement": float(((p_full > med) == (p_red > med)).mean())}}
 

@@ -122,28 +122,22 @@ def run_variants(vs: VerifierSet, loader, tokens, plans: np.ndarray, options: Ev
         images, ego, cmd = scene_inputs(loader, t)
         tau = plans[i]  # (8, 3)
         traj[i, col["original"]] = tau
-        if not options.ablations:  # the product path's numbers from the shared scene tokens
-            r = vs.main.refine(None, ego, cmd, tau, scene_tokens=encoded["direction"][i])
-            traj[i, col["drivever-fp32"]] = r.trajectory
-            extras["p_fp32"][i], flags["gated_fp32"][i], flags["failed_fp32"][i] = r.confidence, r.refined, r.failed
-            if vs.int8 is not None:
-                r8 = vs.int8.refine(None, ego, cmd, tau, scene_tokens=encoded["int8"][i])
-                traj[i, col["drivever-int8"]] = r8.trajectory
-                extras["p_int8"][i], flags["gated_int8"][i], flags["failed_int8"][i] = (r8.confidence, r8.refined,
-                                                                                        r8.failed)
+        # the product path: images in, gate, refine (without ablations from the shared scene tokens, no latency)
+        for prec, verifier in (("fp32", vs.main), ("int8", vs.int8)):
+            if verifier is None:
+                continue
+            if options.ablations:
+                res = verifier.refine(images, ego, cmd, tau)
+                for k in LATENCY_STAGES:
+                    lat[f"{prec}/{k}"][i] = res.timings[k]
+            else:
+                res = verifier.refine(None, ego, cmd, tau, scene_tokens=encoded["direction" if prec == "fp32" else
+                                                                                "int8"][i])
+            traj[i, col[f"drivever-{prec}"]] = res.trajectory
+            extras[f"p_{prec}"][i], flags[f"gated_{prec}"][i], flags[f"failed_{prec}"][i] = (res.confidence,
+                                                                                          res.refined, res.failed)
+        if not options.ablations:
             continue
-        # the product path: images in, gate, refine
-        r = vs.main.refine(images, ego, cmd, tau)
-        traj[i, col["drivever-fp32"]] = r.trajectory
-        extras["p_fp32"][i], flags["gated_fp32"][i], flags["failed_fp32"][i] = r.confidence, r.refined, r.failed
-        for k in LATENCY_STAGES:
-            lat[f"fp32/{k}"][i] = r.timings[k]
-        if vs.int8 is not None:
-            r8 = vs.int8.refine(images, ego, cmd, tau)
-            traj[i, col["drivever-int8"]] = r8.trajectory
-            extras["p_int8"][i], flags["gated_int8"][i], flags["failed_int8"][i] = r8.confidence, r8.refined, r8.failed
-            for k in LATENCY_STAGES:
-                lat[f"int8/{k}"][i] = r8.timings[k]
         tok = encoded["direction"][i]
         # p and the unit direction u of the candidate (threshold 0, alpha 1): every gate / step variant from them
         ra = vs.main.refine(None, ego, cmd, tau, scene_tokens=tok, threshold=0.0, alpha=1.0)
@@ -187,7 +181,7 @@ def run_variants(vs: VerifierSet, loader, tokens, plans: np.ndarray, options: Ev
         traj[i, col["cand-0"]:col["cand-0"] + options.best_of] = cands
         extras["bestofn_index"][i], flags["gated_bestofn"][i] = bo["index"], bo["gated"]
         lat["bestofn/heads"][i] = bo["ms"]
-        lat["fp32/heads"][i] = r.timings["confidence"] + r.timings["refinement"]
+        lat["fp32/heads"][i] = lat["fp32/confidence"][i] + lat["fp32/refinement"][i]
     return {"names": names, "tokens": np.asarray(tokens), "trajectories": traj, **extras, **flags,
             "latency": dict(lat)}
 

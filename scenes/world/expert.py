@@ -116,6 +116,7 @@ class HumanDriver:
         self.lane_changes = 0
         self.t = 0.0
         self.odometer = 0.0  # [m] distance driven
+        self._feeders: dict = {}  # lane id -> polyline of the lanes that feed a merge (see _merge_leader)
 
     def _plan(self, lane_id: str) -> LanePath:
         return LanePath(self.road_map, centerline_lanes(self.road_map, self.route, lane_id, max_blocks=10_000))
@@ -192,6 +193,9 @@ class HumanDriver:
             g3, v3, w3 = obstacle_ahead(line, s_front, lane_off, self.params.half_width, ahead, merging, lookahead)
             if g3 < gap:
                 gap, v_lead, who = g3, v3, w3
+        g4, v4, w4 = self._merge_leader(snap, near, s_front, lookahead)
+        if g4 < gap:  # a car on the lane that ours runs into (a lane drop): merge in behind it
+            gap, v_lead, who = g4, v4, w4
         if self.lc is None and self.allow_lane_change:
             self._maybe_change_lane(t, snap, near, gap, who, s_front)
         g_sig = signal_gap(self.path, s_front, self.v, lights)
@@ -224,6 +228,41 @@ class HumanDriver:
         side = lat - lane_off
         toward = (np.abs(v_lat) > MERGE_MIN_LATERAL_SPEED) & (np.sign(v_lat) == -np.sign(side))
         return cand[toward & (np.abs(side) > 0.5) & (np.abs(side) < 6.0) & (np.abs(off) < 0.6)]
+
+    def _merge_leader(self, snap: Snapshot, near: np.ndarray, s_front: float, lookahead: float):
+        """(gap, speed, index) of the nearest vehicle beside or ahead of the ego on the other lane that runs into
+        the same lane as the ego's (a lane drop), placed on the ego's path as far before the merge point as it is
+        on its own lane: the human lets it in first. (inf, 0, -1) when no lane-to-lane merge is ahead."""
+        m, path = self.road_map, self.path
+        cand = near[~snap.is_ped[near] & ~snap.permanent[near]]
+        best = (np.inf, 0.0, -1)
+        for (a, b), lid, nxt in zip(path.spans, path.lane_ids, path.lane_ids[1:]):
+            if b < self.s or a > s_front + lookahead:
+                continue
+            preds = m.lane(nxt).predecessors
+            if len(preds) < 2 or any(m.lane(q).kind != "lane" for q in preds) or len(cand) == 0:
+                continue  # junction exits are shared by connectors, not merges
+            for other in (q for q in preds if q != lid):
+                line = self._feeder(other)
+                s_o, lat = line.project(snap.xy[cand])
+                gap = b - (line.length - s_o) - snap.length[cand] / 2 - s_front  # its rear on our path
+                ok = ((np.abs(lat) < 0.5 * m.lane(other).width) & (s_o > 0.0) & (s_o < line.length)
+                      & (gap > -self.params.length - 1.0))  # beside or ahead of us
+                if ok.any():
+                    j = int(np.argmin(np.where(ok, gap, np.inf)))
+                    if gap[j] < best[0]:
+                        best = (max(float(gap[j]), 0.1), float(np.hypot(*snap.vel[cand[j]])), int(cand[j]))
+        return best
+
+    def _feeder(self, lane_id: str):
+        """Polyline of `lane_id` and the lanes before it (up to ~150 m back): where merging traffic comes from."""
+        if lane_id not in self._feeders:
+            lanes = [lane_id]
+            while self.road_map.lane(lanes[0]).predecessors and sum(self.road_map.lane(l).length
+                                                                     for l in lanes) < 150.0:
+                lanes.insert(0, self.road_map.lane(lanes[0]).predecessors[0])
+            self._feeders[lane_id] = LanePath(self.road_map, lanes).line
+        return self._feeders[lane_id]
 
     def _maybe_change_lane(self, t, snap: Snapshot, near, gap, who, s_front) -> None:
         if who < 0 or not snap.permanent[who] or self.v < 3.0 or gap > 20.0 + 3.5 * self.v or gap < 8.0:

@@ -33,6 +33,13 @@ def offset_polyline(points: np.ndarray, headings: np.ndarray, lateral: float) ->
     return points[:, :2] + lateral * normal
 
 
+def smoothstep5(u):
+    """0 -> 1 with zero slope and curvature at both ends (the lateral profile of a lane change or a lane drop's
+    taper); u is clipped to [0, 1], scalar or array."""
+    u = min(max(u, 0.0), 1.0) if np.isscalar(u) else np.clip(u, 0.0, 1.0)
+    return u**3 * (10 - 15 * u + 6 * u**2)
+
+
 def hermite_curve(p0, h0: float, p1, h1: float, spacing: float) -> np.ndarray:
     """A cubic Hermite curve from pose (p0, h0) to pose (p1, h1), resampled at `spacing` [m]."""
     p0, p1 = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64)

@@ -1,4 +1,5 @@
-"""Seeded road layouts: straight and curved two-way roads, 4-way and T intersections, a road with a car park.
+"""Seeded road layouts: straight and curved two-way roads, 4-way and T intersections, a road with a car park, a
+straight road whose outer forward lane ends (a lane drop).
 
 Right-hand traffic. A road is built along a reference polyline (its centre line): forward lanes lie to the
 right of it and drive along it, backward lanes lie to the left and drive against it; lane 0 of a roadblock is
@@ -23,7 +24,7 @@ SHOULDER_M = 0.5  # [m] paved margin of roadblocks and intersections beyond the 
 SEGMENT_M = 50.0  # [m] target roadblock length
 WALKWAY_M = 3.0  # [m] walkway width beyond the edge line
 SPEED_LIMITS_MPS = (11.18, 13.41, 15.65)  # 25, 30, 35 mph
-LAYOUT_KINDS = ("straight", "curve", "cross", "tee", "carpark")
+LAYOUT_KINDS = ("straight", "curve", "cross", "tee", "carpark", "lane_drop")
 
 
 @dataclass
@@ -68,11 +69,17 @@ class MapBuilder:
 
     # ------------------------------------------------------------------------------------------ roads
     def add_road(self, ref: np.ndarray, n_fwd: int, n_bwd: int, lane_width: float, speed_limit: float,
-                 edge_lines: bool = True, walkways=(True, True)) -> RoadHandle:
-        """Two-way (or one-way when a count is 0) road along `ref`; returns its roadblocks."""
+                 edge_lines: bool = True, walkways=(True, True), drop_at: int | None = None) -> RoadHandle:
+        """Two-way (or one-way when a count is 0) road along `ref`; returns its roadblocks.
+
+        drop_at: index of the forward roadblock over which the outer forward lane tapers into the lane beside it
+        (a lane drop); the forward roadblocks after it have one lane fewer."""
         ref = geo.resample(np.asarray(ref, dtype=np.float64), SPACING_M)
         hd = np.unwrap(geo.headings_of(ref))
         n_seg = max(1, int(round(geo.cumulative_length(ref)[-1] / SEGMENT_M)))
+        if drop_at is not None and not (n_fwd >= 2 and 0 < drop_at < n_seg - 1):
+            raise ValueError(f"a lane drop needs >= 2 forward lanes and an inner roadblock (1..{n_seg - 2}), got "
+                             f"drop_at={drop_at} with {n_fwd} forward lanes")
         cuts = np.linspace(0, len(ref) - 1, n_seg + 1).round().astype(int)
         road = RoadHandle(ref=ref, lane_width=lane_width, n_fwd=n_fwd, n_bwd=n_bwd)
         for direction, n in (("fwd", n_fwd), ("bwd", n_bwd)):
@@ -83,12 +90,22 @@ class MapBuilder:
                 p, h = ref[sl], hd[sl]
                 bid = self.new_id()
                 lane_ids = []
-                for i in range(n):
+                dropped = direction == "fwd" and drop_at is not None and k > drop_at
+                n_k = n - 1 if dropped else n
+                # [m] of the outer lane's shift towards the inner side: 0 -> one lane width over the taper block
+                taper = direction == "fwd" and k == drop_at
+                shift = 0.0
+                if taper:
+                    d = geo.cumulative_length(p)
+                    shift = lane_width * geo.smoothstep5(d / d[-1])[:, None]
+                for i in range(n_k):
                     if direction == "fwd":
-                        c = -(i + 0.5) * lane_width
+                        c = -(i + 0.5) * lane_width + (shift if i == n - 1 else 0.0)
                         left = geo.offset_polyline(p, h, c + lane_width / 2)
                         right = geo.offset_polyline(p, h, c - lane_width / 2)
-                        base = np.column_stack([geo.offset_polyline(p, h, c), h])
+                        centre = geo.offset_polyline(p, h, c)
+                        tapered = taper and i == n - 1
+                        base = np.column_stack([centre, np.unwrap(geo.headings_of(centre)) if tapered else h])
                     else:
                         c = (i + 0.5) * lane_width
                         left = geo.offset_polyline(p, h, c - lane_width / 2)[::-1]
@@ -103,7 +120,10 @@ class MapBuilder:
                     outer = self.lanes[lane_ids[-1]]["right"]
                     inner = self.lanes[lane_ids[0]]["left"]
                     # the drivable roadblock reaches SHOULDER_M past the outer lane edge, as paved roads do
-                    edge = -(n * lane_width + SHOULDER_M) if direction == "fwd" else n * lane_width + SHOULDER_M
+                    if direction == "fwd":
+                        edge = -(n_k * lane_width - shift + SHOULDER_M)
+                    else:
+                        edge = n * lane_width + SHOULDER_M
                     shoulder = geo.offset_polyline(p, h, edge)
                     shoulder = shoulder if direction == "fwd" else shoulder[::-1]
                     self.blocks[bid] = dict(id=bid, kind="roadblock", polygon=geo.ring(inner, shoulder),
@@ -113,9 +133,14 @@ class MapBuilder:
                         self.link_blocks(pb, bid)
                         for a, b in zip(prev_lanes, lane_ids):
                             self.link_lanes(a, b)
+                        if len(prev_lanes) > len(lane_ids):  # the tapered lane runs on into the lane beside it
+                            self.link_lanes(prev_lanes[-1], lane_ids[-1])
                     getattr(road, f"{direction}_blocks").append(bid)
-                    for i in range(n - 1):  # dashed dividers between same-direction lanes
-                        self.add_line("dashed_white", self.lanes[lane_ids[i]]["right"])
+                    for i in range(n_k - 1):  # dashed dividers between same-direction lanes
+                        line = self.lanes[lane_ids[i]]["right"]
+                        if taper and i == n - 2:  # ends where the taper closes in
+                            line = line[: max(2, int(np.searchsorted(shift[:, 0], 0.5 * lane_width)))]
+                        self.add_line("dashed_white", line)
                     if edge_lines:
                         self.add_line("solid_white", outer)
                     if walkways[0 if direction == "fwd" else 1]:
@@ -333,6 +358,17 @@ def straight_road(name: str, rng: np.random.Generator, seed_info: dict | None = 
     return _finish(b, rng, "straight", [road], seed_info or {})
 
 
+def lane_drop_road(name: str, rng: np.random.Generator, seed_info: dict | None = None) -> Layout:
+    """A straight two-way road whose outer forward lane ends 300-400 m in: over one roadblock (~50 m) it tapers
+    into the lane beside it (2 -> 1 or 3 -> 2 forward lanes), the edge line and the shoulder closing in with it."""
+    n_fwd, n_bwd, w, v = _road_params(rng, min_fwd=2)
+    length = float(rng.uniform(650.0, 750.0))
+    b = MapBuilder(name)
+    drop_at = int(rng.integers(6, 8))
+    road = b.add_road(np.array([[0.0, 0.0], [length, 0.0]]), n_fwd, n_bwd, w, v, drop_at=drop_at)
+    return _finish(b, rng, "lane_drop", [road], seed_info or {})
+
+
 def curved_road(name: str, rng: np.random.Generator, seed_info: dict | None = None,
                 min_fwd_lanes: int = 1) -> Layout:
     """Straight, one or two arcs (radius 50-150 m, up to 110 deg each), straight; 550 m or more."""
@@ -430,6 +466,7 @@ BUILDERS = {
     "cross": cross_intersection,
     "tee": t_intersection,
     "carpark": carpark_road,
+    "lane_drop": lane_drop_road,
 }
 
 

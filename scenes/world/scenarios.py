@@ -1,7 +1,7 @@
 """Episode set-ups: which layout, where the ego starts, its route, the traffic and the one event that makes the
 log interesting for a verifier (a curve, a turn, a red light, a stopped car, a blocked lane, a hard brake, a car
 cutting in or out of the ego's lane, a pedestrian stepping out between parked cars, a light turning amber and red
-with cross traffic behind it).
+with cross traffic behind it, the ego's lane ending so that it must merge).
 
 Every set-up is drawn from the log's own random generator, so a (seed, log index) pair always gives the same
 episode. `SCENARIOS` lists the labels with their sampling weights.
@@ -49,6 +49,7 @@ SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     "cut_in": (0.12, ("straight",)),
     "pedestrian_between_parked": (0.11, ("straight",)),
     "amber_red_cross": (0.04, ("cross",)),
+    "merge": (0.08, ("lane_drop",)),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
 DESCRIPTIONS: dict[str, str] = {
@@ -62,6 +63,8 @@ DESCRIPTIONS: dict[str, str] = {
                     "lane beside (on a one-lane road a car parked half in the lane instead)",
     "amber_red_cross": "the light ahead turns amber, then red, while the ego cruises towards it; cross traffic "
                        "then enters the junction on its green: the human stops at the line",
+    "merge": "the ego's lane ends (a lane drop: it tapers into the lane beside over ~50 m) with a slower car in "
+             "that lane just ahead: the human merges in behind it; driving on straight leaves the road",
 }
 
 
@@ -267,6 +270,7 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
     clear_ahead = 150.0
     limit = None
     extra_clear: list[tuple[LanePath, float, float]] = []  # other stretches kept free of random traffic
+    blocked_entries: set[str] = set()  # entry lanes where no traffic flows in
 
     if kind in ("cross", "tee") and scenario in ("turn_left", "turn_right", "straight_through", "red_light_stop",
                                                  "following", "amber_red_cross"):
@@ -296,11 +300,13 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
         signal_offset = _signal_offset(m, conn, green_at)
         clear_ahead = d0 + 40.0
     else:
-        lane_index = -1 if scenario in ("parked_in_lane", "construction", "carpark", "pedestrian_between_parked") \
-            else None
+        lane_index = -1 if scenario in ("parked_in_lane", "construction", "carpark", "pedestrian_between_parked",
+                                        "merge") else None
         lanes, lane0, s_in, route = _road_start(layout, rng, lane_index)
         limit = m.lane(lane0).speed_limit_mps
         v_start = float(limit * style.speed_factor * rng.uniform(0.8, 1.0))
+        if scenario == "merge":  # start in the lane that ends, reaching its taper at a random time of the log
+            lanes, lane0, s_in, route, t_taper = _drop_start(layout, rng, v_start, warmup_s, duration_s)
 
     ego = HumanDriver(m, route, lane0, s_in, v_start, style, allow_lane_change=True)
     path = ego.path
@@ -366,6 +372,19 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
         extra_clear.extend((a.path, 0.0, a.path.length) for a in cross)
         allow_lc = False
         notes["event"] = "amber_red_cross"
+    elif scenario == "merge":
+        car, s_taper = _merge_partner(m, rng, tokens, layout, path, s_ego, v_start, t_taper)
+        actors.append(car)
+        allow_lc = False  # the taper is the lane change
+        clear_ahead = s_taper - s_ego + 110.0
+        # the lane merged into stays free behind the ego too, and no traffic flows into it: a car coming up from
+        # behind at the taper would need the human to check its mirror, which it does not model
+        blocks = layout.roads[0].fwd_blocks
+        whole = _chain(m, blocks, len(m.roadblock(blocks[0]).lane_ids) - 2)
+        k = _taper_block(m, blocks)
+        extra_clear.append((LanePath(m, whole), 0.0, sum(m.lane(l).length for l in whole[: k + 1]) + 60.0))
+        blocked_entries.add(whole[0])
+        notes["event"] = "merge"
     elif scenario == "curve":
         clear_ahead = 200.0
     elif scenario in LANE_CHANGE_EVENTS:
@@ -404,7 +423,8 @@ def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generat
     ego.allow_lane_change = allow_lc
     notes["start_speed_mps"] = round(v_start, 3)
     return EpisodeSetup(scenario=scenario, layout=layout, route=route, ego=ego, actors=actors,
-                        signals=SignalController(m, signal_offset), entry_lanes=entry_lanes(m), notes=notes)
+                        signals=SignalController(m, signal_offset),
+                        entry_lanes=[l for l in entry_lanes(m) if l not in blocked_entries], notes=notes)
 
 
 def _follower_on(m: RoadMap, rng, tokens, path: LanePath, s: float, speed: float, stalled: bool = False):
@@ -586,3 +606,48 @@ def _cut_in(m: RoadMap, rng, tokens, path: LanePath, side: LanePath, side_lanes,
 def _path_from(m: RoadMap, path: LanePath, lanes: list[str], s: float) -> LanePath:
     """The part of a lane chain from the lane at arc length s (a lane change's target, ending where it ends)."""
     return LanePath(m, lanes[path.lane_index_at(s):])
+
+
+# ---------------------------------------------------------------------------------------------- merge
+MERGE_GAP_S = (0.8, 1.6)  # [s] ego front -> partner's rear when the ego reaches the taper, at the ego's speed
+
+
+def _taper_block(m: RoadMap, blocks: list[str]) -> int:
+    """Index of the roadblock over which the outer forward lane tapers (the next one has a lane fewer)."""
+    counts = [len(m.roadblock(b).lane_ids) for b in blocks]
+    return next(i for i in range(len(counts) - 1) if counts[i + 1] < counts[i])
+
+
+def _drop_start(layout: Layout, rng, v: float, warmup_s: float, duration_s: float):
+    """Ego in the lane that ends, its front reaching the taper 2.5 s after the first frame at the earliest and 6 s
+    before the log ends at the latest: (lanes, start lane, s in lane, route, sim time at the taper)."""
+    m = layout.map
+    blocks = layout.roads[0].fwd_blocks
+    k = _taper_block(m, blocks)
+    chain = _chain(m, blocks, len(m.roadblock(blocks[0]).lane_ids) - 1)
+    s_taper = sum(m.lane(l).length for l in chain[:k])
+    t_taper = warmup_s + float(rng.uniform(2.5, max(3.0, duration_s - warmup_s - 6.0)))
+    i, s_in = _locate(m, chain, max(5.0, s_taper - 4.0 - v * t_taper))
+    return chain[i:], chain[i], s_in, _route_of(m, chain[i:]), t_taper
+
+
+def _merge_partner(m: RoadMap, rng, tokens, layout: Layout, path: LanePath, s_ego: float, v: float,
+                   t_taper: float) -> tuple[Actor, float]:
+    """A car in the lane the ego merges into, slower than the ego and MERGE_GAP_S ahead of it when the ego reaches
+    the taper (so the human has to merge in behind it). Returns (car, taper start on the ego's path)."""
+    blocks = layout.roads[0].fwd_blocks
+    k = _taper_block(m, blocks)
+    taper_lane = m.roadblock(blocks[k]).lane_ids[-1]
+    s_taper = path.spans[path.lane_ids.index(taper_lane)][0]
+    b0 = blocks.index(m.lane(path.lane_ids[0]).roadblock_id)
+    side_lanes = _chain(m, blocks[b0:], len(m.roadblock(blocks[0]).lane_ids) - 2)
+    # the side lanes start where the ego's path does, so (a straight road) their arc lengths agree
+    limit = path.speed_limit_at(s_ego) or 13.0
+    v_car = v * float(rng.uniform(0.75, 0.92))
+    length_guess = 4.7
+    s_at_taper = s_taper + 4.05 + v * float(rng.uniform(*MERGE_GAP_S)) + length_guess / 2
+    s_car = s_at_taper - v_car * t_taper
+    i, s_in = _locate(m, side_lanes, max(s_car, 2.0))
+    car = lane_vehicle(m, rng, tokens, side_lanes[i], s_in, speed=v_car, lanes=side_lanes[i:])
+    car.params.v0_factor = v_car / limit
+    return car, s_taper

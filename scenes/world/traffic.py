@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenes.dataclasses import wrap_angle
-from scenes.world.geometry import Polyline
+from scenes.world.geometry import Polyline, smoothstep5
 from scenes.world.lane_path import LanePath
 from scenes.world.road_map import RoadMap
 
@@ -222,12 +222,6 @@ def signal_gap(path: LanePath, s_front: float, v: float, lights: dict[str, str],
             return max(gap, 0.0)
         return np.inf  # the first light ahead is green: go
     return np.inf
-
-
-def smoothstep5(u: float) -> float:
-    """0 -> 1 with zero slope and curvature at both ends (a lane change's lateral profile)."""
-    u = min(max(u, 0.0), 1.0)
-    return u**3 * (10 - 15 * u + 6 * u**2)
 
 
 @dataclass

@@ -1,0 +1,89 @@
+"""Score the human and constant velocity in every scene of logs forced to one scenario (a scenario's tuning check).
+
+    python perf/scenario_scan.py --scenario merge [--split navtest --seed 123 --logs 0:40] [--out scan.json]
+
+For each log (no images, PDM-Closed reference as the world command writes it): its scenes, how many the
+`challenging` rule keeps (constant velocity PDMS < 0.8, human >= 0.8), the scenes where the human fails and the
+ego collisions the simulator counted. Logs without a route have no scenes and are listed as such. Not a test.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _logs(text: str) -> range:
+    a, sep, b = text.partition(":")
+    if not sep or not a.isdigit() or not b.isdigit() or int(b) <= int(a):
+        raise argparse.ArgumentTypeError(f"--logs wants START:STOP with STOP > START (log indices), got {text!r}")
+    return range(int(a), int(b))
+
+
+def scan_log(scenario: str, split: str, seed: int, index: int) -> dict:
+    """One log forced to `scenario`: per-scene human and constant-velocity PDMS v1.1 and the log's statistics."""
+    import numpy as np
+
+    from scenes.world.generate import WorldConfig, generate_log
+    from scoring.pdm_closed import add_pdm_closed_reference
+    from scoring.split_scoring import score_split
+
+    cfg = replace(WorldConfig(), render=False, scenario_weights=((scenario, 1.0),))
+    with tempfile.TemporaryDirectory() as d:
+        stats = generate_log(d, split, seed, index, (64, 36), cfg, add_pdm_closed_reference)
+        scores = {}
+        for agent in ("human", "constant-velocity"):
+            rows = score_split(d, split, agent, "pdms", 1, False)
+            errors = [r["error"] for r in rows if r["error"]]
+            if errors:
+                raise RuntimeError(f"log {index}: {agent} could not be scored: {errors[0]}")
+            scores[agent] = np.array([r["score"] for r in rows])
+    human, cv = scores["human"], scores["constant-velocity"]
+    return {"index": index, "log_name": stats["log_name"], "route": stats["route"], "scenes": int(len(human)),
+            "kept": int(((cv < 0.8) & (human >= 0.8)).sum()), "cv_fails": int((cv < 0.8).sum()),
+            "human_fails": [(i, round(float(h), 3)) for i, h in enumerate(human) if h < 0.8],
+            "collisions": int(stats["collisions"]), "lane_changes": int(stats["lane_changes"])}
+
+
+def main(argv=None) -> int:
+    from scenes.world.scenarios import SCENARIOS
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", required=True, help=f"one of {', '.join(SCENARIOS)}")
+    p.add_argument("--split", default="navtest")
+    p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--logs", type=_logs, default=range(0, 20), help="log indices START:STOP (default 0:20)")
+    p.add_argument("--out", type=Path, default=None, help="also write the per-log rows and the totals as JSON")
+    args = p.parse_args(argv)
+    if args.scenario not in SCENARIOS:
+        p.error(f"unknown scenario {args.scenario!r}, expected one of {', '.join(SCENARIOS)}")
+
+    rows = []
+    for i in args.logs:
+        r = scan_log(args.scenario, args.split, args.seed, i)
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+    scored = [r for r in rows if r["scenes"]]
+    scenes = sum(r["scenes"] for r in scored)
+    total = {"scenario": args.scenario, "split": args.split, "seed": args.seed, "logs": len(rows),
+             "logs_with_scenes": len(scored), "scenes": scenes, "kept": sum(r["kept"] for r in scored),
+             "keep_rate": sum(r["kept"] for r in scored) / max(scenes, 1),
+             "cv_fails": sum(r["cv_fails"] for r in scored),
+             "human_fail_scenes": sum(len(r["human_fails"]) for r in scored),
+             "logs_with_human_fails": sum(bool(r["human_fails"]) for r in scored),
+             "logs_with_collisions": sum(r["collisions"] > 0 for r in scored)}
+    print(json.dumps(total))
+    if args.out:
+        from scenes.atomic import write_json
+
+        write_json(args.out, {"total": total, "logs": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -35,6 +35,8 @@ VARIANTS = {
     "md30": Variant("mini-drivor", 30),
     "md10-all": Variant("mini-drivor", 10, scenes="all"),
     "md10-nobev": Variant("mini-drivor", 10, bev_weight=0.0),
+    "md30-nobev": Variant("mini-drivor", 30, bev_weight=0.0),
+    "md30-bev2": Variant("mini-drivor", 30, bev_weight=2.0),
     "ego-all": Variant("ego-mlp", 20, scenes="all"),
 }
 

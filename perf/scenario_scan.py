@@ -12,7 +12,6 @@ import argparse
 import json
 import sys
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -27,23 +26,10 @@ def _logs(text: str) -> range:
 
 def scan_log(scenario: str, split: str, seed: int, index: int) -> dict:
     """One log forced to `scenario`: per-scene human and constant-velocity PDMS v1.1 and the log's statistics."""
-    import numpy as np
+    from scoring.episode_scores import episode_scores
 
-    from scenes.world.generate import WorldConfig, generate_log
-    from scoring.pdm_closed import add_pdm_closed_reference
-    from scoring.split_scoring import score_split
-
-    cfg = replace(WorldConfig(), render=False, scenario_weights=((scenario, 1.0),))
     with tempfile.TemporaryDirectory() as d:
-        stats = generate_log(d, split, seed, index, (64, 36), cfg, add_pdm_closed_reference)
-        scores = {}
-        for agent in ("human", "constant-velocity"):
-            rows = score_split(d, split, agent, "pdms", 1, False)
-            errors = [r["error"] for r in rows if r["error"]]
-            if errors:
-                raise RuntimeError(f"log {index}: {agent} could not be scored: {errors[0]}")
-            scores[agent] = np.array([r["score"] for r in rows])
-    human, cv = scores["human"], scores["constant-velocity"]
+        stats, human, cv = episode_scores(d, split, seed, index, scenario=scenario)
     return {"index": index, "log_name": stats["log_name"], "route": stats["route"], "scenes": int(len(human)),
             "kept": int(((cv < 0.8) & (human >= 0.8)).sum()), "cv_fails": int((cv < 0.8).sum()),
             "human_fails": [(i, round(float(h), 3)) for i, h in enumerate(human) if h < 0.8],

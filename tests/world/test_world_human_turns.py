@@ -5,7 +5,7 @@ road scored PDMS < 0.8 in 8 of 27 scenes (replayed a metre wide of its path: at-
 car of the opposing queue waiting at the stop line, TTC, and leaving the drivable area at the exit)."""
 from __future__ import annotations
 
-from _episode_scores import episode_scores
+from scoring.episode_scores import episode_scores
 
 
 def test_human_right_turn_past_a_waiting_queue_passes(tmp_path):

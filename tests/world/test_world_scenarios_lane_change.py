@@ -11,7 +11,7 @@ from scenes.world.lane_path import LanePath
 from scenes.world.scenarios import DESCRIPTIONS, SCENARIOS, _chain
 from scenes.world.traffic import DT_S, LaneChange, LaneFollower, make_snapshot
 
-from _episode_scores import episode_scores
+from scoring.episode_scores import episode_scores
 
 
 def test_traffic_lane_change_is_smooth_and_ends_in_the_target_lane():

@@ -12,7 +12,7 @@ from scenes.world.layouts import build_layout
 from scenes.world.scenarios import DESCRIPTIONS, SCENARIOS, setup_episode
 from scenes.world.traffic import LaneFollower, make_snapshot
 
-from _episode_scores import episode_scores
+from scoring.episode_scores import episode_scores
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -10,7 +10,7 @@ from scenes.world.lane_path import LanePath
 from scenes.world.scenarios import DESCRIPTIONS, PARKED_ROW_GAP_M, SCENARIOS, setup_episode
 from scenes.world.traffic import Walker
 
-from _episode_scores import episode_scores
+from scoring.episode_scores import episode_scores
 
 
 def test_parked_row_lies_outside_the_ego_lane_with_the_walker_in_a_gap():

@@ -60,7 +60,9 @@ class Path:
 
     def interpolate(self, s: np.ndarray) -> np.ndarray:
         s = np.clip(np.asarray(s, dtype=np.float64), 1e-5, self.length)
-        out = np.stack([np.interp(s, self.s, self.points[:, i]) for i in range(3)], axis=-1)
+        out = np.empty(s.shape + (3,))
+        for i in range(3):
+            out[..., i] = np.interp(s, self.s, self.points[:, i])
         out[..., 2] = wrap_heading(out[..., 2])
         return out
 
@@ -97,9 +99,13 @@ def _box_polygons(x, y, heading, length, width) -> np.ndarray:
 
 
 def _ego_polygon(pose: np.ndarray):
-    cx = pose[0] + PACIFICA.rear_axle_to_center * np.cos(pose[2])
-    cy = pose[1] + PACIFICA.rear_axle_to_center * np.sin(pose[2])
-    return _box_polygons(cx, cy, pose[2], PACIFICA.length, PACIFICA.width)
+    """The ego's box at a rear-axle pose; the same corners as `_box_polygons`, without its array overhead."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    x = pose[0] + PACIFICA.rear_axle_to_center * c
+    y = pose[1] + PACIFICA.rear_axle_to_center * s
+    hl, hw = PACIFICA.length / 2.0, PACIFICA.width / 2.0
+    return shapely.Polygon([(x + c * hl - s * hw, y + s * hl + c * hw), (x - c * hl - s * hw, y - s * hl + c * hw),
+                            (x - c * hl + s * hw, y - s * hl - c * hw), (x + c * hl + s * hw, y + s * hl - c * hw)])
 
 
 def forecast_observation(cache: MetricCache, num_steps: int) -> Observation:
@@ -139,21 +145,22 @@ def _leader(path: Path, progress: float, ego_pose: np.ndarray, step: int, object
     end = min(progress + corridor_length, path.length)
     if end - progress < 1e-3:
         return path.length, 0.0, PACIFICA.half_length
-    corridor = shapely.buffer(path.substring(progress, end), PACIFICA.half_width, cap_style="square")
     polys, speeds = objects[step]
     cand = list(zip(polys, speeds)) + [(p, 0.0) for p in red_polys]
     if not cand:
         return path.length, 0.0, PACIFICA.half_length
+    corridor = shapely.buffer(path.substring(progress, end), PACIFICA.half_width, cap_style="square")
     geoms = np.array([c[0] for c in cand], dtype=object)
     hit = shapely.intersects(corridor, geoms)
     if not hit.any():
         return path.length, 0.0, PACIFICA.half_length
-    ego = _ego_polygon(ego_pose)
+    ego = None
     best = None
     for g, v in ((c[0], c[1]) for c, h in zip(cand, hit) if h):
         centroid = shapely.centroid(g)
         if path.project(np.array([[centroid.x, centroid.y]]))[0] <= progress:
             continue
+        ego = _ego_polygon(ego_pose) if ego is None else ego
         d = float(shapely.distance(ego, g))
         if best is None or d < best[0]:
             best = (d, v)
@@ -167,11 +174,12 @@ def unroll_proposal(path: Path, ego_state: np.ndarray, target_speed: float, obje
     """Path-following poses (num_steps + 1, 3) from IDM along `path` (navsim-reference.md 4 step 7)."""
     progress = float(path.project(ego_state[None, :2])[0])
     v = float(ego_state[StateIndex.VELOCITY_X])
-    poses = [path.interpolate(progress)]  # step 0 is snapped onto the path too
+    stations = [progress]  # step 0 is snapped onto the path too
     lead = (path.length, 0.0, PACIFICA.half_length)
     for k in range(num_steps):
         if k % cfg.leader_update_interval == 0:
-            lead = _leader(path, progress, poses[-1], min(k, len(objects) - 1), objects, red_polys, corridor_length)
+            pose = path.interpolate(progress)
+            lead = _leader(path, progress, pose, min(k, len(objects) - 1), objects, red_polys, corridor_length)
         x_lead, v_lead, l_rear = lead
         s_star = cfg.min_gap + v * cfg.headway + v * (v - v_lead) / (2.0 * np.sqrt(cfg.accel_max * cfg.decel_max))
         gap = max(x_lead - progress - l_rear, cfg.min_gap)
@@ -179,8 +187,21 @@ def unroll_proposal(path: Path, ego_state: np.ndarray, target_speed: float, obje
         acc = float(np.clip(acc, -cfg.decel_max, cfg.accel_max))
         progress += v * DT_S
         v = max(v + acc * DT_S, 0.0)
-        poses.append(path.interpolate(progress))
-    return np.stack(poses)
+        stations.append(progress)
+    return path.interpolate(np.array(stations))
+
+
+def _near_path(path: Path, objects, red_polys):
+    """The object table and red lights cut to what can touch `path`'s corridor (the rest can never lead).
+
+    A corridor is a piece of the path buffered by half the ego width with square caps, so every point of it is
+    within half_width * sqrt(2) of the path; anything farther (plus a margin) is dropped, keeping the order."""
+    reach = PACIFICA.half_width * np.sqrt(2.0) + 0.5
+    shapely.prepare(path.line)
+    near = [(polys[m], speeds[m]) for polys, speeds in objects
+            for m in [shapely.dwithin(path.line, polys, reach)]]
+    reds = [r for r in red_polys if shapely.dwithin(path.line, r, reach)]
+    return near, reds
 
 
 def _object_table(obs: Observation, ego_heading: float, num_steps: int):
@@ -208,8 +229,9 @@ def pdm_closed_trajectory(cache: MetricCache, cfg: PDMClosedConfig = PDMClosedCo
     corridor = max(targets) * cfg.corridor_horizon_s
     proposals = np.stack(
         [
-            unroll_proposal(p, cache.ego_state, v, objects, red_polys, NUM_OUTPUT_STEPS, cfg, corridor)
+            unroll_proposal(p, cache.ego_state, v, *near, NUM_OUTPUT_STEPS, cfg, corridor)
             for p in paths
+            for near in [_near_path(p, objects, red_polys)]
             for v in targets
         ]
     )  # (15, 51, 3), path-major

@@ -4,7 +4,15 @@ import pytest
 
 from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MapPolygon, MetricCache, Observation
-from scoring.pdm_closed import PDMClosedConfig, Path, add_pdm_closed_reference, forecast_observation
+from scoring.pdm_closed import (
+    Path,
+    PDMClosedConfig,
+    _near_path,
+    _object_table,
+    add_pdm_closed_reference,
+    forecast_observation,
+    unroll_proposal,
+)
 from scoring.pdm_score import score_candidates
 
 
@@ -87,3 +95,20 @@ def test_path_lookup_and_offsets():
     np.testing.assert_allclose(p.interpolate(np.array([-5.0, 5.0, 50.0]))[:, 0], [1e-5, 5.0, 20.0])
     np.testing.assert_allclose(p.offset(1.0).points[:, 1], 1.0)  # positive offset = left
     assert PDMClosedConfig().speed_limit_fractions == (0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+def test_objects_out_of_the_corridors_reach_are_dropped_without_changing_the_unroll():
+    """`_near_path` keeps what can touch a corridor (half the ego width, square caps) and drops only the rest."""
+    objects = [{"type": "vehicle", "x": 30.0, "y": 0.0, "vx": 2.0},  # the leader
+               {"type": "vehicle", "x": 20.0, "y": 3.0, "vx": 8.0},  # within reach (box edge at y = 2.05), never hit
+               {"type": "vehicle", "x": 40.0, "y": 12.0}]  # far off the road
+    cache = _road_cache(objects)
+    table = _object_table(forecast_observation(cache, 51), 0.0, 51)
+    path = Path(cache.centerline)
+    near, reds = _near_path(path, table, [])
+    assert [len(p) for p, _ in near] == [2] * 51 and reds == []
+    assert all(np.array_equal(v, full[1][:2]) for (_, v), full in zip(near, table))
+    for target in (3.0, 15.0):
+        a = unroll_proposal(path, cache.ego_state, target, table, [], 50, PDMClosedConfig(), 75.0)
+        b = unroll_proposal(path, cache.ego_state, target, near, reds, 50, PDMClosedConfig(), 75.0)
+        assert np.array_equal(a, b)  # the same floating-point operations on the same leader

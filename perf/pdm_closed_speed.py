@@ -29,12 +29,13 @@ from scenes.metric_cache import load_metric_cache
 def _baseline(rev: str):
     src = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:scoring/pdm_closed.py"], check=True,
                          capture_output=True, text=True).stdout
-    path = Path(tempfile.mkdtemp()) / "pdm_closed_baseline.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("pdm_closed_baseline", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while the class is built
-    spec.loader.exec_module(module)
+    with tempfile.TemporaryDirectory() as d:  # the module is compiled while the file exists
+        path = Path(d) / "pdm_closed_baseline.py"
+        path.write_text(src)
+        spec = importlib.util.spec_from_file_location("pdm_closed_baseline", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # dataclasses look their module up while the class is built
+        spec.loader.exec_module(module)
     return module
 
 

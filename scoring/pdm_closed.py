@@ -57,6 +57,7 @@ class Path:
         self.s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1])))])
         self.length = float(self.s[-1])
         self.line = shapely.LineString(self.points[:, :2])
+        shapely.prepare(self.line)  # the corridor search asks many distance predicates of it
 
     def interpolate(self, s: np.ndarray) -> np.ndarray:
         s = np.clip(np.asarray(s, dtype=np.float64), 1e-5, self.length)
@@ -83,29 +84,24 @@ class Path:
         return Path(shifted)
 
 
+def _box_corners(x, y, c, s, hl, hw) -> tuple:
+    """Front-left, rear-left, rear-right, front-right (x, y) corners of boxes centred at x, y with heading
+    cosine c and sine s and half sizes hl, hw (scalars or arrays alike)."""
+    return ((x + c * hl - s * hw, y + s * hl + c * hw), (x - c * hl - s * hw, y - s * hl + c * hw),
+            (x - c * hl + s * hw, y - s * hl - c * hw), (x + c * hl + s * hw, y + s * hl - c * hw))
+
+
 def _box_polygons(x, y, heading, length, width) -> np.ndarray:
-    c, s = np.cos(heading), np.sin(heading)
-    hl, hw = length / 2.0, width / 2.0
-    corners = np.stack(
-        [
-            np.stack([x + c * hl - s * hw, y + s * hl + c * hw], -1),
-            np.stack([x - c * hl - s * hw, y - s * hl + c * hw], -1),
-            np.stack([x - c * hl + s * hw, y - s * hl - c * hw], -1),
-            np.stack([x + c * hl + s * hw, y + s * hl - c * hw], -1),
-        ],
-        axis=-2,
-    )
-    return shapely.polygons(corners)
+    corners = _box_corners(x, y, np.cos(heading), np.sin(heading), length / 2.0, width / 2.0)
+    return shapely.polygons(np.stack([np.stack(p, -1) for p in corners], axis=-2))
 
 
 def _ego_polygon(pose: np.ndarray):
-    """The ego's box at a rear-axle pose; the same corners as `_box_polygons`, without its array overhead."""
+    """The ego's box at a rear-axle pose (scalar arithmetic: this runs once per simulated step)."""
     c, s = np.cos(pose[2]), np.sin(pose[2])
     x = pose[0] + PACIFICA.rear_axle_to_center * c
     y = pose[1] + PACIFICA.rear_axle_to_center * s
-    hl, hw = PACIFICA.length / 2.0, PACIFICA.width / 2.0
-    return shapely.Polygon([(x + c * hl - s * hw, y + s * hl + c * hw), (x - c * hl - s * hw, y - s * hl + c * hw),
-                            (x - c * hl + s * hw, y - s * hl - c * hw), (x + c * hl + s * hw, y + s * hl - c * hw)])
+    return shapely.Polygon(_box_corners(x, y, c, s, PACIFICA.length / 2.0, PACIFICA.width / 2.0))
 
 
 def forecast_observation(cache: MetricCache, num_steps: int) -> Observation:
@@ -197,7 +193,6 @@ def _near_path(path: Path, objects, red_polys):
     A corridor is a piece of the path buffered by half the ego width with square caps, so every point of it is
     within half_width * sqrt(2) of the path; anything farther (plus a margin) is dropped, keeping the order."""
     reach = PACIFICA.half_width * np.sqrt(2.0) + 0.5
-    shapely.prepare(path.line)
     near = [(polys[m], speeds[m]) for polys, speeds in objects
             for m in [shapely.dwithin(path.line, polys, reach)]]
     reds = [r for r in red_polys if shapely.dwithin(path.line, r, reach)]

@@ -435,16 +435,23 @@ def _follower_on(m: RoadMap, rng, tokens, path: LanePath, s: float, speed: float
     return lane_vehicle(m, rng, tokens, lanes[0], s - a, speed=speed, lanes=lanes, stalled=stalled)
 
 
+CONE_LINE_INSET_M = 0.9  # [m] closed lane's cone line -> its left edge (0.4 let curves cost the human its TTC)
+
+
 def _construction(path: LanePath, rng, tokens, s: float, lane_width: float) -> list[Actor]:
-    """Cones tapering across the lane, barriers along it and a sign on the shoulder before."""
+    """Cones tapering across the lane, barriers along it and a sign on the shoulder before.
+
+    The cones along the lane stand CONE_LINE_INSET_M inside its left edge: the human passing them in the next lane
+    keeps its time to collision even where NAVSIM's straight-ahead projection of the ego cuts a curve."""
     out = []
     taper, length = 15.0, float(rng.uniform(25.0, 40.0))
-    for k, ds in enumerate(np.arange(0.0, taper, 3.0)):  # from the right edge to the left edge of the lane
-        lat = -0.5 * lane_width + 0.3 + (lane_width - 0.6) * ds / taper
+    left = 0.5 * lane_width - CONE_LINE_INSET_M
+    for k, ds in enumerate(np.arange(0.0, taper, 3.0)):  # from the right edge across to the cone line
+        lat = -0.5 * lane_width + 0.3 + (left + 0.5 * lane_width - 0.3) * ds / taper
         x, y, h = _point_on(path, s + ds, lat)
         out.append(static_object(tokens, "traffic_cone", x, y, h))
     for ds in np.arange(taper, taper + length, 4.0):
-        x, y, h = _point_on(path, s + ds, 0.5 * lane_width - 0.4)
+        x, y, h = _point_on(path, s + ds, left)
         out.append(static_object(tokens, "traffic_cone", x, y, h))
         if rng.random() < 0.4:
             x, y, h = _point_on(path, s + ds + 2.0, 0.0)
@@ -587,7 +594,9 @@ def _cut_out(m: RoadMap, rng, tokens, path: LanePath, side: LanePath, side_lanes
 def _cut_in(m: RoadMap, rng, tokens, path: LanePath, side: LanePath, side_lanes, offset: float, s_ego: float,
             v: float, style: DriverStyle, warmup_s: float, duration_s: float) -> tuple[list[Actor], float]:
     """A car in the side lane, slower than the ego, placed so that it is `gap` ahead of the ego's front when
-    it starts to cut into the ego's lane at a random time of the log. Returns (actors, reach ahead)."""
+    it starts to cut into the ego's lane at a random time of the log. It starts then, or earlier if the ego has
+    come that close already (an ego faster than its start speed would otherwise meet it far closer than `gap`,
+    and the human could not keep its time to collision). Returns (actors, reach ahead)."""
     limit = path.speed_limit_at(s_ego) or 13.0
     v_car = v * float(rng.uniform(0.45, 0.65))
     t_cut = warmup_s + float(rng.uniform(2.5, max(3.0, duration_s - warmup_s - 6.0)))
@@ -599,7 +608,7 @@ def _cut_in(m: RoadMap, rng, tokens, path: LanePath, side: LanePath, side_lanes,
     car.params.v0_factor = v_car / limit
     ego_lanes = path.lane_ids
     car.lane_change = LaneChange(target=_path_from(m, path, ego_lanes, s_car), offset=-offset,
-                                 start_time_s=t_cut, duration_s=float(rng.uniform(2.0, 3.0)))
+                                 start_time_s=t_cut, start_gap_m=gap, duration_s=float(rng.uniform(2.0, 3.0)))
     return [car], s_car - s_ego + v_car * duration_s + 20.0
 
 

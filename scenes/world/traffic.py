@@ -227,13 +227,17 @@ def signal_gap(path: LanePath, s_front: float, v: float, lights: dict[str, str],
 @dataclass
 class LaneChange:
     """A planned move of a traffic vehicle into the parallel lane chain `target` (`offset` metres to the left of
-    its current lane centre, negative = right). It starts at sim time `start_time_s` or when the vehicle's arc
-    length reaches `start_s`, whichever comes first, and takes `duration_s` at the speed it has then."""
+    its current lane centre, negative = right). It starts at sim time `start_time_s`, when the vehicle's arc
+    length reaches `start_s` or when the ego (the snapshot's last box) has come to within `start_gap_m` behind
+    it (its front to this vehicle's rear, along this vehicle's path), whichever comes first, and takes
+    `duration_s` at the speed it has then. The gap trigger keeps a cut-in as close as planned whatever speed the
+    ego has driven at until then."""
 
     target: LanePath
     offset: float
     start_time_s: float = np.inf
     start_s: float = np.inf
+    start_gap_m: float = -np.inf
     duration_s: float = 2.5
     s0: float | None = None  # arc length where it started (None: not yet)
     length: float = 0.0  # [m] along the path
@@ -279,7 +283,8 @@ class LaneFollower(Actor):
             self.accel = -self.brake_decel if self.v > 0 else 0.0
             return
         lc = self.lane_change
-        if lc is not None and lc.s0 is None and (t >= lc.start_time_s or self.s >= lc.start_s):
+        if lc is not None and lc.s0 is None and (t >= lc.start_time_s or self.s >= lc.start_s
+                                                 or self._ego_gap(snap, me) <= lc.start_gap_m):
             lc.s0, lc.length = self.s, max(self.v, 3.0) * lc.duration_s
         line = self.path.line
         limit = self.path.speed_limit_at(self.s) or self.params.fallback_speed
@@ -297,6 +302,16 @@ class LaneFollower(Actor):
             gap, v_lead = g_sig, 0.0
         a = min(idm_accel(self.v, v0, gap, v_lead, self.params), curve_accel(line, self.s, self.v, self.params.a_lat))
         self.accel = float(np.clip(a, -8.0, self.params.a_max))
+
+    def _ego_gap(self, snap: Snapshot, me: int) -> float:
+        """[m] from the ego's front to this vehicle's rear along this vehicle's path (the ego is the snapshot's
+        last box); inf when the snapshot has no ego or the ego is not behind."""
+        ego = len(snap.xy) - 1
+        if ego <= me:
+            return np.inf
+        s, _ = self.path.line.project(snap.xy[ego:], s_min=self.s - 150.0, s_max=self.s)
+        gap = (self.s - self.length / 2.0) - (float(s[0]) + snap.length[ego] / 2.0)
+        return gap if gap > -snap.length[ego] else np.inf
 
     def step(self, t: float, dt: float) -> None:
         if self.stalled or not self.active:

@@ -9,7 +9,7 @@ import pytest
 from scenes.world.layouts import build_layout
 from scenes.world.lane_path import LanePath
 from scenes.world.scenarios import DESCRIPTIONS, SCENARIOS, _chain
-from scenes.world.traffic import DT_S, LaneChange, LaneFollower, make_snapshot
+from scenes.world.traffic import DT_S, Actor, LaneChange, LaneFollower, make_snapshot
 
 from scoring.episode_scores import episode_scores
 
@@ -38,7 +38,32 @@ def test_traffic_lane_change_is_smooth_and_ends_in_the_target_lane():
     assert abs(lat[0]) < 0.05
 
 
-@pytest.mark.parametrize("scenario, index", [("cut_out", 0), ("cut_out", 1), ("cut_in", 1), ("cut_in", 2)])
+def test_lane_change_starts_when_the_ego_comes_within_its_gap():
+    """The gap trigger: the ego (the snapshot's last box) behind in the next lane, front to the car's rear."""
+    layout = build_layout("straight", "lc-gap", np.random.default_rng(0), min_fwd_lanes=2)
+    m, road = layout.map, layout.roads[0]
+    a, b = LanePath(m, _chain(m, road.fwd_blocks, 0)), LanePath(m, _chain(m, road.fwd_blocks, 1))
+    width = m.lane(a.lane_ids[0]).width
+
+    def started(ego_gap: float | None) -> bool:
+        car = LaneFollower("t", "vehicle", 4.6, 1.9, 1.6, (0, 0, 0), path=b, s=60.0, v=6.0)
+        car.lane_change = LaneChange(target=a, offset=width, start_gap_m=20.0)
+        car.place()
+        boxes = [car]
+        if ego_gap is not None:  # ego box centre on lane a, its front `ego_gap` behind the car's rear
+            x, y, h = a.line.interpolate(60.0 - 2.3 - ego_gap - 2.5)
+            boxes.append(Actor("ego", "vehicle", 5.0, 2.0, 1.8, (0, 0, 0), x, y, h, 12.0 * np.cos(h), 12.0 * np.sin(h)))
+        car.decide(0.0, make_snapshot(boxes), 0, {})
+        return car.lane_change.s0 is not None
+
+    assert not started(None)  # no ego: only the (unset) time and distance triggers
+    assert not started(21.0)
+    assert started(19.0)
+    assert not started(-30.0)  # an ego far ahead of the car is not behind it
+
+
+@pytest.mark.parametrize("scenario, index", [("cut_out", 0), ("cut_out", 1), ("cut_in", 0), ("cut_in", 1),
+                                             ("cut_in", 2), ("cut_in", 5)])
 def test_constant_velocity_fails_and_the_human_passes(tmp_path, scenario, index):
     assert scenario in SCENARIOS and DESCRIPTIONS[scenario]
     stats, human, cv = episode_scores(tmp_path, "navtest", 123, index, scenario=scenario)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from scenes.world.lane_path import LanePath
-from scenes.world.scenarios import DESCRIPTIONS, PARKED_ROW_GAP_M, SCENARIOS, setup_episode
+from scenes.world.scenarios import CONE_LINE_INSET_M, DESCRIPTIONS, PARKED_ROW_GAP_M, SCENARIOS, setup_episode
 from scenes.world.traffic import Walker
 
 from scoring.episode_scores import episode_scores
@@ -40,10 +40,11 @@ def test_constant_velocity_fails_and_the_human_passes(tmp_path, scenario, index)
     assert (cv < 0.8).sum() >= 3, f"constant velocity PDMS {np.round(cv, 2)}"
 
 
-def test_construction_is_the_cone_closed_lane_and_the_human_changes_lane(tmp_path):
+@pytest.mark.parametrize("index", [1, 5, 18])  # 5 and 18: the human lost its TTC (NC) to the cone line once
+def test_construction_is_the_cone_closed_lane_and_the_human_changes_lane(tmp_path, index):
     """`construction` is the "lane closed by cones ahead" scenario (no separate cones_lane_closed label)."""
     assert "cones" in DESCRIPTIONS["construction"]
-    stats, human, cv = episode_scores(tmp_path, "navtest", 123, 1, scenario="construction")
+    stats, human, cv = episode_scores(tmp_path, "navtest", 123, index, scenario="construction")
     assert stats["notes"]["blocker"] == "construction" and stats["lane_changes"] == 1 and stats["collisions"] == 0
     assert (human >= 0.8).all(), f"human PDMS {np.round(human, 2)}"
     assert (cv < 0.8).sum() >= 3, f"constant velocity PDMS {np.round(cv, 2)}"
@@ -56,3 +57,24 @@ def test_amber_then_red_with_cross_traffic(tmp_path):
     assert stats["notes"]["event"] == "amber_red_cross" and stats["collisions"] == 0
     assert (human >= 0.8).all(), f"human PDMS {np.round(human, 2)}"
     assert (cv < 0.8).sum() >= 3, f"constant velocity PDMS {np.round(cv, 2)}"
+
+
+def test_construction_cone_line_stands_inside_the_closed_lane():
+    """The cones along the closed lane stand CONE_LINE_INSET_M inside its edge towards the open lane, where the
+    taper ends; the taper starts at the other edge."""
+    setup = None
+    for seed in range(20):  # a set-up whose blocker is the construction site
+        setup = setup_episode("construction", None, np.random.default_rng(seed), "cons-test", ("k",), 15.0, 2.0,
+                              1.0, 1.0, {})
+        if setup.notes.get("blocker") == "construction":
+            break
+    assert setup is not None and setup.notes.get("blocker") == "construction"
+    cones = [a for a in setup.actors if a.kind == "traffic_cone"]
+    path: LanePath = setup.ego.path
+    s, lat = path.line.project(np.array([[a.x, a.y] for a in cones]))
+    order = np.argsort(s)
+    s, lat = s[order], lat[order]
+    width = setup.layout.map.lane(path.lane_at(float(s[0]))).width
+    line = lat[5:]  # after the 5 taper cones
+    assert np.allclose(line, 0.5 * width - CONE_LINE_INSET_M, atol=0.05), line
+    assert abs(lat[0] - (-0.5 * width + 0.3)) < 0.05 and np.all(np.diff(lat[:6]) > 0)

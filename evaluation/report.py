@@ -173,6 +173,12 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
                 f"\n\nFrom `DATA/scene_filters/SPLIT/{scene_filter}.json` (written by the world stage): a scene is "
                 "kept when constant velocity's PDMS is below the rule's cv_max and the human's is at least its "
                 "human_min; the PDMS columns are the means over the kept scenes.")))
+            scenario_of = {tok: s["scenario"] for tok, s in filters.get(TEST_SPLIT, {}).get("scenes", {}).items()}
+            if scenario_of:
+                sections.append(("PDMS per scenario", tables.scenario_table(evals, scenario_of) + (
+                    "\n\nEach planner's mean PDMS (%) on the kept navtest scenes of a scenario, and in brackets "
+                    "DriveVer's mean ΔPDMS (FP32, points) there; `scenes` counts the scenes scored. No intervals: "
+                    "several scenarios have few scenes.")))
     unfiltered = _unfiltered(P, scale) if scene_filter != "all" else None
     if unfiltered is not None:
         n_all = next(iter(unfiltered[1].values()))["scenes"]

@@ -244,6 +244,34 @@ def scene_filter_table(filters: dict[str, dict]) -> str:
     return _md(header, rows, ["---", "---"] + ["---:"] * (len(header) - 2))
 
 
+def scenario_table(evals: list[PlannerEval], scenario_of: dict[str, str]) -> str:
+    """Per scenario of the evaluated scenes: each planner's mean PDMS and, in brackets, DriveVer's mean ΔPDMS
+    (FP32) on that scenario's scenes; where a planner is weak and where the verifier helps. `scenario_of` maps scene
+    tokens to scenario labels (the scene-filter file's). No intervals: some scenarios have few scenes."""
+    if not evals:
+        return ""
+    tokens = list(evals[0].ev["tokens"])
+    missing = [tok for tok in tokens if tok not in scenario_of]
+    if missing:
+        raise ValueError(f"{len(missing)} evaluated scenes have no scenario (first: {missing[0]!r}); expected every "
+                         "token in the scene-filter file")
+    labels = np.array([scenario_of[tok] for tok in tokens])
+    header = ["scenario", "scenes"] + [PLANNER_LABEL.get(pe.name, pe.name) for pe in evals]
+    rows = []
+    for name in [*sorted(set(labels)), None]:
+        cells, n = [], 0
+        for pe in evals:
+            if list(pe.ev["tokens"]) != tokens:
+                raise ValueError(f"planner {pe.name} was evaluated on different scenes")
+            sel = pe.valid & ((labels == name) if name is not None else True)
+            scores = pe.ev["scores"]["pdms/score"]
+            orig, ref = scores[sel, pe.col["original"]], scores[sel, pe.col["drivever-fp32"]]
+            n = max(n, int(sel.sum()))
+            cells.append(f"{pct(nan_mean(orig), 1)} ({100 * nan_mean(ref - orig):+.1f})" if sel.any() else "—")
+        rows.append(["**all**" if name is None else name, str(n)] + cells)
+    return _md(header, rows, ["---"] + ["---:"] * (len(header) - 1))
+
+
 def summary_text(evals: list[PlannerEval]) -> str:
     """The PDMS table as plain text for the terminal (quickstart)."""
     lines = [f"{'planner':<26}{'original':>10}{'+DriveVer':>11}{'  ΔPDMS [95% CI]':<30}{'refined':>8}"]

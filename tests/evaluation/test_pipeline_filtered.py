@@ -75,6 +75,8 @@ def test_every_stage_reads_only_the_kept_scenes(filtered_run):
     assert f"| navtest | **all** | {n_test} | {len(kept['navtest'])} | {share} | 100.0% |" in doc
     assert f"{len(kept['navtest'])} kept by the challenging scene filter" in doc
     assert '| scene_filter | `"challenging"` |' in doc
+    per_scenario = doc[doc.index("## PDMS per scenario"):].split("\n## ")[0]
+    assert f"| **all** | {report['planners']['ego-mlp']['scenes']} |" in per_scenario
 
 
 def test_the_unfiltered_comparison_scores_what_the_product_path_scores(filtered_run):

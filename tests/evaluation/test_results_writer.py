@@ -146,3 +146,21 @@ def test_scene_filter_table_counts_and_means_per_scenario():
     assert "| navtest | curve | 2 | 2 | 100.0% | 66.7% | 20.00 | 85.00 |" in t
     assert "| navtest | following | 1 | 0 | 0.0% | 0.0% | — | — |" in t
     assert "| navtest | **all** | 5 | 3 | 60.0% | 100.0% | 20.00 | 90.00 |" in t
+
+
+def test_scenario_table_means_per_scenario_and_drivever_gain():
+    a = fake_eval(n=6, gain=0.02, seed=2)
+    s = a["scores"]["pdms/score"]
+    s[1:, :] = 0.5  # scenes 1-5: original 0.5; scene 0 stays unscorable
+    col = {k: i for i, k in enumerate(a["names"])}
+    s[1:, col["drivever-fp32"]] = [0.52, 0.52, 0.6, 0.6, 0.6]  # cut_in +2 points, curve +10
+    b = fake_eval(n=6, seed=2)
+    b["scores"]["pdms/score"][1:, :] = [[0.1], [0.3], [1.0], [0.0], [0.5]]  # DriveVer equal to the original
+    evals = [PlannerEval("ego-mlp", a, n_boot=100, seed=0), PlannerEval("constant-velocity", b, n_boot=100, seed=0)]
+    scenario_of = {"t0": "cut_in", "t1": "cut_in", "t2": "cut_in", "t3": "curve", "t4": "curve", "t5": "curve"}
+    t = tables.scenario_table(evals, scenario_of)
+    assert "| cut_in | 2 | 50.0 (+2.0) | 20.0 (+0.0) |" in t  # the unscorable scene t0 is not counted
+    assert "| curve | 3 | 50.0 (+10.0) | 50.0 (+0.0) |" in t
+    assert "| **all** | 5 | 50.0 (+6.8) | 38.0 (+0.0) |" in t
+    with pytest.raises(ValueError, match="no scenario"):
+        tables.scenario_table(evals, {"t0": "cut_in"})

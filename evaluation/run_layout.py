@@ -10,6 +10,7 @@ from pathlib import Path
 
 from drivever.parallel import Parallel
 from evaluation.evaluate import EvalOptions
+from models.planners.config import PRIOR_KINDS
 
 TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
 BLIND_PLANNERS = {"mini-drivor-blank": "mini-drivor"}  # the camera planner fed blank cameras: does it see?
@@ -49,6 +50,11 @@ class Scale:
     min_train_scenes: int = 0  # the benchmark's floor (checked after the world stage; 0 = none)
     min_test_scenes: int = 0
     scene_filter: str = "all"  # SCENE_FILTERS: which scenes of both splits the run uses (the floors count them)
+    md_prior: str = "mlp"  # mini-drivor's ego-status path: "mlp", or "ego-mlp" (the run's ego-mlp, frozen)
+
+    def __post_init__(self) -> None:
+        if self.md_prior not in PRIOR_KINDS:
+            raise ValueError(f"md_prior must be one of {PRIOR_KINDS}, got {self.md_prior!r}")
 
     def to_dict(self) -> dict:
         d = asdict(self)

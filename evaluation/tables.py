@@ -255,14 +255,15 @@ def scenario_table(evals: list[PlannerEval], scenario_of: dict[str, str]) -> str
     if missing:
         raise ValueError(f"{len(missing)} evaluated scenes have no scenario (first: {missing[0]!r}); expected every "
                          "token in the scene-filter file")
+    other = next((pe.name for pe in evals if list(pe.ev["tokens"]) != tokens), None)
+    if other is not None:
+        raise ValueError(f"planner {other} was evaluated on different scenes")
     labels = np.array([scenario_of[tok] for tok in tokens])
     header = ["scenario", "scenes"] + [PLANNER_LABEL.get(pe.name, pe.name) for pe in evals]
     rows = []
     for name in [*sorted(set(labels)), None]:
         cells, n = [], 0
         for pe in evals:
-            if list(pe.ev["tokens"]) != tokens:
-                raise ValueError(f"planner {pe.name} was evaluated on different scenes")
             sel = pe.valid & ((labels == name) if name is not None else True)
             scores = pe.ev["scores"]["pdms/score"]
             orig, ref = scores[sel, pe.col["original"]], scores[sel, pe.col["drivever-fp32"]]

@@ -54,6 +54,10 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--bev-weight", type=float, default=d.bev_weight,
                    help=f"mini-drivor: weight of the auxiliary BEV loss (0 disables it; default {d.bev_weight})")
+    p.add_argument("--ego-prior", type=Path, default=None, metavar="EGO.pt",
+                   help="mini-drivor: a trained ego-mlp checkpoint, frozen as the planner's ego-status path; the "
+                        "image decoder starts at zero and learns the correction on top of it (default: a small "
+                        "MLP trained with the rest)")
     p.add_argument("--val-fraction", type=_fraction, default=d.val_fraction,
                    help="hold out this fraction of the logs for per-epoch ADE/FDE (default 0: train on all)")
     p.add_argument("--frame-interval", type=positive_int, default=d.frame_interval,

@@ -110,6 +110,7 @@ class TrainPlannerOptions(_TrainingStage):
     lr: float = PlannerTrainOptions.lr
     weight_decay: float = PlannerTrainOptions.weight_decay
     bev_weight: float = PlannerConfig.bev_weight  # mini-drivor only
+    ego_prior: Path | None = None  # mini-drivor only: a trained ego-mlp P.pt, frozen as its ego-status path
     val_fraction: float = 0.0  # logs held out for per-epoch ADE/FDE
     frame_interval: int = 1
     scene_filter: str = DEFAULT_SPEC
@@ -119,6 +120,11 @@ class TrainPlannerOptions(_TrainingStage):
     device: str | None = None  # default: cuda when available
     threads: int = AUTO  # torch intra-op threads (0 = auto: follow the machine's load, drivever.threads)
     quiet: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.ego_prior is not None and self.planner != "mini-drivor":
+            raise ValueError(f"ego_prior is a mini-drivor option, not one of {self.planner}")
 
 
 @dataclass(frozen=True)

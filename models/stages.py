@@ -37,7 +37,8 @@ def _log(ctx):
 
 def train_planner(options: TrainPlannerOptions) -> list[dict]:
     """Imitation-train a base planner; write `options.out` once the last epoch is done. Returns the metric rows."""
-    from models.planners import build_planner, load_planner_data, planner_config, save_planner, split_by_log
+    from models.planners import (build_planner, load_planner, load_planner_data, planner_config, save_planner,
+                                 split_by_log)
     from models.planners.train import fit_planner
 
     o = options
@@ -46,7 +47,10 @@ def train_planner(options: TrainPlannerOptions) -> list[dict]:
     try:
         pc = planner_config(o.planner, o.config)
         if pc.kind == "mini-drivor":
-            pc = replace(pc, bev_weight=o.bev_weight)
+            pc = replace(pc, bev_weight=o.bev_weight, prior="mlp" if o.ego_prior is None else "ego-mlp")
+        ego_prior = None if o.ego_prior is None else load_planner(o.ego_prior)  # checked before the data loads
+        if ego_prior is not None and ego_prior.config.kind != "ego-mlp":
+            raise ValueError(f"--ego-prior {o.ego_prior} is a {ego_prior.config.kind} planner; it must be an ego-mlp")
         images = pc.kind == "mini-drivor"
         t0 = time.time()
         scenes = resolve_scene_filter(o.data, o.split, o.scene_filter)
@@ -60,6 +64,9 @@ def train_planner(options: TrainPlannerOptions) -> list[dict]:
             f"({len(val_logs)} logs); loaded in {time.time() - t0:.1f} s")
         torch.manual_seed(o.seed)
         model = build_planner(pc)
+        if ego_prior is not None:
+            model.load_ego_prior(ego_prior.model)
+            log(f"prior: the ego-mlp {o.ego_prior}, frozen")
         loop = o.loop()
         threads = ThreadGovernor(o.threads, log=log if ctx.is_main else None)
         rows = fit_planner(model, train_data, o.run_directory(), loop, val_data, resume=o.resume,

@@ -8,6 +8,9 @@ from models.config import PRESETS, ModelConfig
 
 PLANNER_KINDS = ("constant-velocity", "ego-mlp", "mini-drivor")
 TRAINABLE_KINDS = ("ego-mlp", "mini-drivor")
+# mini-drivor's direct ego-status path: "mlp", one hidden layer trained with the rest; "ego-mlp", a trained
+# ego-mlp's network, frozen, so that the image decoder learns only the correction on top of that planner
+PRIOR_KINDS = ("mlp", "ego-mlp")
 
 # BEV auxiliary target of mini-drivor: a local grid ahead of the ego rear axle, x forward, y left.
 BEV_X_RANGE = (-8.0, 40.0)  # [m]
@@ -28,6 +31,7 @@ class PlannerConfig:
     mlp_layers: int = 3  # ego-mlp hidden layers
     bev_weight: float = 0.5  # mini-drivor: weight of the auxiliary BEV loss (0 disables the BEV head)
     bev_width: int = 32  # mini-drivor: per-token width before the BEV head's linear map
+    prior: str = "mlp"  # mini-drivor: its direct ego-status path, one of PRIOR_KINDS
 
     def __post_init__(self) -> None:
         if self.kind not in TRAINABLE_KINDS:
@@ -38,6 +42,10 @@ class PlannerConfig:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if not self.bev_weight >= 0:
             raise ValueError(f"bev_weight must be >= 0, got {self.bev_weight!r}")
+        if self.prior not in PRIOR_KINDS:
+            raise ValueError(f"prior must be one of {PRIOR_KINDS}, got {self.prior!r}")
+        if self.prior != "mlp" and self.kind != "mini-drivor":
+            raise ValueError(f"prior {self.prior!r} is a mini-drivor option; {self.kind} has no prior")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

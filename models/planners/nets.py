@@ -30,6 +30,16 @@ def _context(ego_status: torch.Tensor, command: torch.Tensor, status_scale: torc
     return torch.cat([ego_status / status_scale, command_one_hot(command, ego_status.dtype)], dim=-1)  # (B, 8)
 
 
+def ego_network(pc: PlannerConfig) -> nn.Sequential:
+    """ego-mlp's network: (ego status / status_scale, one-hot command) (B, 8) -> 24 numbers (before traj_scale)."""
+    layers, width = [], STATUS_DIM + N_COMMANDS
+    for _ in range(pc.mlp_layers):
+        layers += [nn.Linear(width, pc.mlp_hidden), nn.GELU()]
+        width = pc.mlp_hidden
+    layers.append(nn.Linear(width, N_POSES * POSE_DIM))
+    return nn.Sequential(*layers)
+
+
 class EgoMLP(nn.Module):
     """MLP on (ego status / status_scale, one-hot command) -> 24 numbers x traj_scale."""
 
@@ -41,12 +51,7 @@ class EgoMLP(nn.Module):
         cfg = pc.model
         self.register_buffer("traj_scale", torch.tensor(cfg.traj_scale, dtype=torch.float32), persistent=False)
         self.register_buffer("status_scale", torch.tensor(cfg.status_scale, dtype=torch.float32), persistent=False)
-        layers, width = [], STATUS_DIM + N_COMMANDS
-        for _ in range(pc.mlp_layers):
-            layers += [nn.Linear(width, pc.mlp_hidden), nn.GELU()]
-            width = pc.mlp_hidden
-        layers.append(nn.Linear(width, N_POSES * POSE_DIM))
-        self.net = nn.Sequential(*layers)
+        self.net = ego_network(pc)
 
     def forward(self, ego_status: torch.Tensor, command: torch.Tensor, images: torch.Tensor | None = None):
         out = self.net(_context(ego_status, command, self.status_scale)).reshape(-1, N_POSES, POSE_DIM)
@@ -70,8 +75,10 @@ class BEVHead(nn.Module):
 class MiniDrivor(nn.Module):
     """DrivoR's shape, small: SceneEncoder (ViT + per-camera scene registers) -> 64 scene tokens; a trajectory
     decoder (one context token from ego status + command, 8 learned pose queries) cross-attends to them; a head
-    per pose token gives (x, y, heading), added to a direct MLP of the ego status + command. The encoder is trained here (no pretrained weights exist for the
-    synthetic world) with an optional auxiliary BEV head, then frozen and reused as DriveVer's encoder."""
+    per pose token gives (x, y, heading), added to a direct path from the ego status + command (`pc.prior`: a small
+    MLP trained with the rest, or a trained ego-mlp's network, frozen, with the head starting at zero so that the
+    untrained planner is that ego-mlp; `load_ego_prior`). The encoder is trained here (no pretrained weights exist
+    for the synthetic world) with an optional auxiliary BEV head, then frozen and reused as DriveVer's encoder."""
 
     uses_images = True
 
@@ -89,7 +96,12 @@ class MiniDrivor(nn.Module):
         self.decoder = Decoder(d, cfg.n_heads, cfg.ffn_dim, cfg.n_layers, cfg.dropout)
         self.head = mlp(2 * d, cfg.head_hidden, POSE_DIM)
         # a direct ego-status path (as ego-mlp): the image decoder learns the correction on top of it
-        self.prior = mlp(STATUS_DIM + N_COMMANDS, cfg.embed_hidden, N_POSES * POSE_DIM)
+        if pc.prior == "ego-mlp":
+            self.prior = ego_network(pc)
+            nn.init.zeros_(self.head[-1].weight)
+            nn.init.zeros_(self.head[-1].bias)
+        else:
+            self.prior = mlp(STATUS_DIM + N_COMMANDS, cfg.embed_hidden, N_POSES * POSE_DIM)
         self.bev = BEVHead(cfg.n_scene_tokens, d, pc.bev_width) if pc.bev_weight > 0 else None
 
     def decode(self, scene: torch.Tensor, ego_status: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
@@ -108,6 +120,21 @@ class MiniDrivor(nn.Module):
         scene = self.encoder(images)  # (B, 64, d)
         bev = self.bev(scene) if self.bev is not None else None
         return self.decode(scene, ego_status, command), bev
+
+
+    def load_ego_prior(self, ego: EgoMLP) -> None:
+        """Copy a trained ego-mlp into the prior and freeze it (pc.prior "ego-mlp"; same sizes and scales)."""
+        if self.pc.prior != "ego-mlp":
+            raise ValueError(f"this mini-drivor's prior is {self.pc.prior!r}; an ego-mlp prior needs prior='ego-mlp'")
+        if not isinstance(ego, EgoMLP):
+            raise ValueError(f"the prior must be an ego-mlp planner, got {type(ego).__name__}")
+        mine = (self.pc.mlp_hidden, self.pc.mlp_layers, self.pc.model.status_scale, self.pc.model.traj_scale)
+        theirs = (ego.pc.mlp_hidden, ego.pc.mlp_layers, ego.pc.model.status_scale, ego.pc.model.traj_scale)
+        if mine != theirs:
+            raise ValueError(f"ego-mlp prior (mlp_hidden, mlp_layers, status_scale, traj_scale) {theirs} does not "
+                             f"match this mini-drivor's {mine}")
+        self.prior.load_state_dict(ego.net.state_dict())
+        self.prior.requires_grad_(False)
 
 
 NETS = {"ego-mlp": EgoMLP, "mini-drivor": MiniDrivor}

@@ -3,9 +3,13 @@ then plan and score the held-out logs' challenging scenes (PDMS v1.1), with the 
 
     python -m models.planners.recipe_sweep --data RUN/data --out DIR [--held-out 0.25] [--variants md10,md30,...]
 
-Variants (name: planner, epochs, BEV weight, training scenes): see VARIANTS. Training scenes `challenging` are the
-challenging filter's kept scenes of the training logs, `all` every scene of the training logs (more data, but
-easy scenes too). Writes DIR/<variant>.pt, DIR/filters/*.json and DIR/sweep.json (rows added as variants finish).
+Variants (name: planner, epochs, BEV weight, training scenes, seed offset, ego-mlp prior): see VARIANTS. Training
+scenes `challenging` are the challenging filter's kept scenes of the training logs, `all` every scene of the
+training logs (more data, but easy scenes too). A variant trains with seed --seed + its seed offset (the held-out
+logs are drawn with --seed alone, so every variant meets the same ones); one with an ego-mlp prior starts from the
+ego variant it names, which must come earlier in --variants. Writes DIR/<variant>.pt, DIR/filters/*.json,
+DIR/sweep.json (rows added as variants finish; each with its per-scene PDMS) and, at the end, paired 95% bootstrap
+intervals of every mini-drivor variant against each ego variant and against itself with blank cameras.
 """
 from __future__ import annotations
 
@@ -27,6 +31,8 @@ class Variant:
     bev_weight: float = 0.5
     scenes: str = "challenging"  # training scenes: challenging | all (of the training logs)
     lr: float = 1e-3
+    seed_offset: int = 0  # training seed = --seed + this
+    ego_prior: str | None = None  # mini-drivor: the ego variant (trained earlier in the sweep) frozen as its prior
 
 
 VARIANTS = {
@@ -38,6 +44,9 @@ VARIANTS = {
     "md30-nobev": Variant("mini-drivor", 30, bev_weight=0.0),
     "md30-bev2": Variant("mini-drivor", 30, bev_weight=2.0),
     "ego-all": Variant("ego-mlp", 20, scenes="all"),
+    "ego30": Variant("ego-mlp", 30),  # the benchmark's ego-mlp recipe
+    "md10-s1": Variant("mini-drivor", 10, seed_offset=1),
+    "md10-ego30": Variant("mini-drivor", 10, ego_prior="ego30"),
 }
 
 
@@ -69,6 +78,10 @@ def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -
     from models.stages import train_planner
     from scenes.scene_filters import filter_path, read_scene_filter
 
+    for i, name in enumerate(names):
+        prior = VARIANTS[name].ego_prior
+        if prior is not None and prior not in names[:i]:
+            raise ValueError(f"variant {name} starts from {prior}: list {prior} before it in --variants")
     base = read_scene_filter(filter_path(data, SPLIT, "challenging"))
     logs = sorted({s["log"] for s in base["scenes"].values()})
     rng = np.random.default_rng(seed)
@@ -79,23 +92,44 @@ def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -
     rows = []
     for name in names:
         v = VARIANTS[name]
+        prior = None if v.ego_prior is None else out / f"{v.ego_prior}.pt"
         f = _train_filter(base, held, v.scenes, out / "filters" / f"{v.scenes}.json")
         t0 = time.time()
         ckpt = out / f"{name}.pt"
         metrics = train_planner(TrainPlannerOptions(data=data, split=SPLIT, planner=v.planner, out=ckpt,
                                                     run_dir=out / f"{name}.run", epochs=v.epochs, lr=v.lr,
-                                                    bev_weight=v.bev_weight, scene_filter=str(f), seed=seed,
-                                                    device="cpu", quiet=True))
+                                                    bev_weight=v.bev_weight, scene_filter=str(f),
+                                                    seed=seed + v.seed_offset, ego_prior=prior, device="cpu",
+                                                    quiet=True))
         row = {"variant": name, **v.__dict__, "train_scenes": len(read_scene_filter(f)["tokens"]),
                "held_out_logs": len(held), "held_out_scenes": len(test), "train_s": time.time() - t0,
                "final_train_l1": metrics[-1]["train_l1"]}
         for blank in (False, True) if v.planner == "mini-drivor" else (False,):
             tok, traj = plan_split(ckpt, data, SPLIT, progress=False, scene_tokens=test, blank_cameras=blank)
-            row["pdms_blank" if blank else "pdms"] = float(100 * _pdms(data, tok, traj[:, 0], logs_of).mean())
+            order = np.argsort(np.asarray(tok))  # scenes in token order, so that rows pair up
+            per_scene = _pdms(data, [tok[i] for i in order], traj[order, 0], logs_of)
+            key = "pdms_blank" if blank else "pdms"
+            row[key], row[f"{key}_per_scene"] = float(100 * per_scene.mean()), per_scene.tolist()
         rows.append(row)
-        print(json.dumps(row))
+        print(json.dumps({k: v for k, v in row.items() if not k.endswith("_per_scene")}))
         (out / "sweep.json").write_text(json.dumps(rows, indent=1))
+    for line in paired_comparisons(rows):
+        print(line)
     return rows
+
+
+def paired_comparisons(rows: list[dict]) -> list[str]:
+    """'md - ego' and 'md - md blank' lines: mean PDMS difference in points with its paired 95% interval."""
+    from evaluation.bootstrap import paired_bootstrap
+
+    egos = [r for r in rows if r["planner"] == "ego-mlp"]
+    lines = []
+    for r in (r for r in rows if r["planner"] == "mini-drivor"):
+        pairs = [(e["variant"], e["pdms_per_scene"]) for e in egos] + [("itself, blank cameras",
+                                                                         r["pdms_blank_per_scene"])]
+        for other, base in pairs:
+            lines.append(f"{r['variant']} - {other}: {paired_bootstrap(r['pdms_per_scene'], base).format()}")
+    return lines
 
 
 def main(argv=None) -> int:

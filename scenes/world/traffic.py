@@ -141,6 +141,11 @@ class Snapshot:
     is_ped: np.ndarray  # (N,) bool
     permanent: np.ndarray  # (N,) bool: never moves (parked, stalled, static objects)
 
+    def ego_index(self, me: int) -> int | None:
+        """The ego's index (the last box) as actor `me` sees it: None when no box comes after `me`."""
+        ego = len(self.xy) - 1
+        return ego if ego > me else None
+
 
 def make_snapshot(actors: list[Actor]) -> Snapshot:
     act = list(actors)
@@ -283,8 +288,8 @@ class LaneFollower(Actor):
             self.accel = -self.brake_decel if self.v > 0 else 0.0
             return
         lc = self.lane_change
-        if lc is not None and lc.s0 is None and (t >= lc.start_time_s or self.s >= lc.start_s
-                                                 or self._ego_gap(snap, me) <= lc.start_gap_m):
+        if lc is not None and lc.s0 is None and (t >= lc.start_time_s or self.s >= lc.start_s or (
+                lc.start_gap_m > -np.inf and self._ego_gap(snap, me) <= lc.start_gap_m)):
             lc.s0, lc.length = self.s, max(self.v, 3.0) * lc.duration_s
         line = self.path.line
         limit = self.path.speed_limit_at(self.s) or self.params.fallback_speed
@@ -306,8 +311,8 @@ class LaneFollower(Actor):
     def _ego_gap(self, snap: Snapshot, me: int) -> float:
         """[m] from the ego's front to this vehicle's rear along this vehicle's path (the ego is the snapshot's
         last box); inf when the snapshot has no ego or the ego is not behind."""
-        ego = len(snap.xy) - 1
-        if ego <= me:
+        ego = snap.ego_index(me)
+        if ego is None:
             return np.inf
         s, _ = self.path.line.project(snap.xy[ego:], s_min=self.s - 150.0, s_max=self.s)
         gap = (self.s - self.length / 2.0) - (float(s[0]) + snap.length[ego] / 2.0)
@@ -355,9 +360,9 @@ class Walker(Actor):
         """Wait while a vehicle box is within ~1.5 m ahead on the walking line."""
         if not self.active or self.route is None:
             return
-        if self.trigger is not None and len(snap.xy) > me + 1:
+        ego = snap.ego_index(me)
+        if self.trigger is not None and ego is not None:
             x, y, seconds = self.trigger
-            ego = len(snap.xy) - 1
             to_front = np.hypot(x - snap.xy[ego, 0], y - snap.xy[ego, 1]) - snap.length[ego] / 2
             if to_front <= seconds * np.hypot(*snap.vel[ego]):
                 self.start_s, self.trigger = 0.0, None

@@ -128,3 +128,32 @@ def test_quickstart_arguments():
         build_parser().parse_args(["benchmark", "--out", "R", "--scale", "huge"])
     with pytest.raises(ValueError, match="huge"):
         BenchmarkOptions(out=Path("R"), scale="huge")
+
+
+def test_mini_drivor_can_start_from_the_runs_ego_mlp(small_run, tmp_path, monkeypatch):
+    """Scale.md_prior "ego-mlp": the mini-drivor stage re-runs with the run's ego-mlp as an input and --ego-prior,
+    and the planner it writes carries that ego-mlp's network unchanged; the ego-mlp stage is reused."""
+    import shutil
+    from dataclasses import replace
+
+    import torch
+
+    from evaluation import pipeline, run_layout
+    from models.planners import load_planner
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run / "run", run, ignore=shutil.ignore_patterns("browser", "eval*", "onnx", "report"))
+    monkeypatch.setitem(run_layout.SCALES, "small", replace(run_layout.SCALES["small"], md_prior="ego-mlp"))
+    p = pipeline._Pipeline(BenchmarkOptions(out=run, scale="small", parallel=Parallel(workers=1), browser=False),
+                           log=lambda m: None)
+    p.planners()
+    stage = json.loads((run / "stages" / "planner-mini-drivor.json").read_text())
+    ego_path = str(run / "planners" / "ego-mlp.pt")
+    assert stage["params"]["ego_prior"] == "ego-mlp" and stage["command"][-2:] == ["--ego-prior", ego_path]
+    assert len(stage["inputs"]) == 2
+    ego, md = load_planner(ego_path), load_planner(run / "planners" / "mini-drivor.pt")
+    assert md.config.prior == "ego-mlp"
+    for k, v in ego.model.net.state_dict().items():
+        assert torch.equal(md.model.prior.state_dict()[k], v), k
+    with pytest.raises(ValueError, match="md_prior must be one of"):
+        replace(run_layout.SCALES["small"], md_prior="big")

@@ -25,10 +25,13 @@ def planners(tiny_world, tmp_path_factory):
     assert run("train-planner", "--data", tiny_world, "--split", "mini", "--planner", "mini-drivor", "--config",
                "tiny", "--out", out / "md.pt", "--epochs", "1", "--batch-size", "2", "--val-fraction", "0.5",
                "--quiet") == 0
+    assert run("train-planner", "--data", tiny_world, "--split", "mini", "--planner", "mini-drivor", "--config",
+               "tiny", "--out", out / "md-prior.pt", "--epochs", "1", "--batch-size", "2", "--ego-prior",
+               out / "ego.pt", "--quiet") == 0
     return out
 
 
-def test_train_planner_writes_loadable_checkpoints(planners):
+def test_train_planner_writes_loadable_checkpoints(planners, tiny_world, capsys):
     from models.planners import load_planner
 
     ego, md = load_planner(planners / "ego.pt"), load_planner(planners / "md.pt")
@@ -36,6 +39,14 @@ def test_train_planner_writes_loadable_checkpoints(planners):
     assert md.config.model.image_size == tiny().image_size and md.extra["val_logs"]
     assert len(md.extra["encoder_checksum"]) == 64 and "optimizer" not in md.extra
     assert (planners / "md.pt.run" / "last.pt").is_file() and (planners / "md.pt.run" / "metrics.csv").is_file()
+    # --ego-prior: the ego-mlp's network rides along unchanged inside the mini-drivor
+    prior = load_planner(planners / "md-prior.pt")
+    assert prior.config.prior == "ego-mlp" and md.config.prior == "mlp"
+    for k, v in ego.model.net.state_dict().items():
+        assert torch.equal(prior.model.prior.state_dict()[k], v), k
+    assert run("train-planner", "--data", tiny_world, "--split", "mini", "--planner", "mini-drivor", "--out",
+               planners / "x.pt", "--ego-prior", planners / "md.pt", "--epochs", "1", "--quiet") != 0
+    assert "is a mini-drivor planner; it must be an ego-mlp" in capsys.readouterr().err
 
 
 def test_plan_writes_what_score_reads(planners, tiny_world, tmp_path):

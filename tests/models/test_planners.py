@@ -167,3 +167,44 @@ def test_training_learns_and_resume_continues_the_schedule(world_data, tmp_path)
     rows = fit_planner(mlp, world_data, tmp_path / "m", PlannerTrainOptions(epochs=30, batch_size=4, lr=3e-3),
                          val_data=world_data, log=_quiet)
     assert rows[-1]["val_l1"] < 0.5 * rows[0]["val_l1"]
+
+
+def test_mini_drivor_on_an_ego_mlp_prior_starts_as_it_and_keeps_it_frozen(world_data, tmp_path):
+    """prior "ego-mlp": the untrained planner's trajectories are the ego-mlp's (its head starts at zero), and
+    training moves the image decoder but never the copied ego-mlp."""
+    from models.options import TrainPlannerOptions
+
+    torch.manual_seed(0)
+    ego = build_planner(PlannerConfig(kind="ego-mlp", model=SMALL)).eval()
+    md = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp"))
+    md.load_ego_prior(ego)
+    b = world_data.batch(torch.arange(len(world_data)))
+    with torch.no_grad():
+        want = ego(b["ego_status"], b["command"])[0]
+        torch.testing.assert_close(md.eval()(b["ego_status"], b["command"], b["images"])[0], want,
+                                   rtol=0, atol=1e-6)
+    fit_planner(md, world_data, tmp_path / "run", PlannerTrainOptions(epochs=2, batch_size=2, lr=1e-3), log=_quiet)
+    for k, v in ego.net.state_dict().items():
+        assert torch.equal(md.prior.state_dict()[k], v), k
+    assert md.head[-1].weight.abs().sum() > 0
+    with torch.no_grad():
+        moved = md.eval()(b["ego_status"], b["command"], b["images"])[0]
+    assert (moved - want).abs().max() > 1e-4
+    save_planner(tmp_path / "md.pt", md)
+    ck = load_planner(tmp_path / "md.pt")
+    assert ck.config.prior == "ego-mlp"
+    with torch.no_grad():
+        torch.testing.assert_close(ck.model(b["ego_status"], b["command"], b["images"])[0], moved)
+    # what is refused
+    with pytest.raises(ValueError, match="prior='ego-mlp'"):
+        build_planner(PlannerConfig(kind="mini-drivor", model=SMALL)).load_ego_prior(ego)
+    with pytest.raises(ValueError, match="does not match"):
+        md.load_ego_prior(build_planner(PlannerConfig(kind="ego-mlp", model=SMALL, mlp_hidden=16)))
+    with pytest.raises(ValueError, match="must be an ego-mlp"):
+        md.load_ego_prior(md)
+    with pytest.raises(ValueError, match="mini-drivor option"):
+        PlannerConfig(kind="ego-mlp", model=SMALL, prior="ego-mlp")
+    with pytest.raises(ValueError, match="prior must be one of"):
+        PlannerConfig(kind="mini-drivor", model=SMALL, prior="big")
+    with pytest.raises(ValueError, match="ego_prior is a mini-drivor option"):
+        TrainPlannerOptions(data=tmp_path, planner="ego-mlp", out=tmp_path / "e.pt", ego_prior=tmp_path / "md.pt")

@@ -50,7 +50,9 @@ class Scale:
     min_train_scenes: int = 0  # the benchmark's floor (checked after the world stage; 0 = none)
     min_test_scenes: int = 0
     scene_filter: str = "all"  # SCENE_FILTERS: which scenes of both splits the run uses (the floors count them)
-    md_prior: str = "mlp"  # mini-drivor's ego-status path: "mlp", or "ego-mlp" (the run's ego-mlp, frozen)
+    # mini-drivor's ego-status path: "ego-mlp", the run's ego-mlp frozen inside it (held-out navtrain, README:
+    # +3.15 PDMS over "mlp", a small MLP trained with the rest), or "mlp"
+    md_prior: str = "ego-mlp"
 
     def __post_init__(self) -> None:
         if self.md_prior not in PRIOR_KINDS:

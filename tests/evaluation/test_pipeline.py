@@ -130,23 +130,17 @@ def test_quickstart_arguments():
         BenchmarkOptions(out=Path("R"), scale="huge")
 
 
-def test_mini_drivor_can_start_from_the_runs_ego_mlp(small_run, tmp_path, monkeypatch):
-    """Scale.md_prior "ego-mlp": the mini-drivor stage re-runs with the run's ego-mlp as an input and --ego-prior,
-    and the planner it writes carries that ego-mlp's network unchanged; the ego-mlp stage is reused."""
-    import shutil
+
+def test_mini_drivor_starts_from_the_runs_ego_mlp(small_run):
+    """Scale.md_prior "ego-mlp" (the default): the mini-drivor stage takes the run's ego-mlp as an input and
+    --ego-prior, and the planner it writes carries that ego-mlp's network unchanged."""
     from dataclasses import replace
 
     import torch
 
-    from evaluation import pipeline, run_layout
     from models.planners import load_planner
 
-    run = tmp_path / "run"
-    shutil.copytree(small_run / "run", run, ignore=shutil.ignore_patterns("browser", "eval*", "onnx", "report"))
-    monkeypatch.setitem(run_layout.SCALES, "small", replace(run_layout.SCALES["small"], md_prior="ego-mlp"))
-    p = pipeline._Pipeline(BenchmarkOptions(out=run, scale="small", parallel=Parallel(workers=1), browser=False),
-                           log=lambda m: None)
-    p.planners()
+    run = small_run / "run"
     stage = json.loads((run / "stages" / "planner-mini-drivor.json").read_text())
     ego_path = str(run / "planners" / "ego-mlp.pt")
     assert stage["params"]["ego_prior"] == "ego-mlp" and stage["command"][-2:] == ["--ego-prior", ego_path]
@@ -156,4 +150,4 @@ def test_mini_drivor_can_start_from_the_runs_ego_mlp(small_run, tmp_path, monkey
     for k, v in ego.model.net.state_dict().items():
         assert torch.equal(md.model.prior.state_dict()[k], v), k
     with pytest.raises(ValueError, match="md_prior must be one of"):
-        replace(run_layout.SCALES["small"], md_prior="big")
+        replace(SCALES["small"], md_prior="big")

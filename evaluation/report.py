@@ -14,6 +14,7 @@ from evaluation import figures, tables
 from evaluation.evaluate import load_planner_eval
 from evaluation.results_writer import write_results
 from evaluation.tables import PLANNER_LABEL, PlannerEval
+from scenes.atomic import atomic_write_bytes
 
 QUALITATIVE_PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor")  # the non-privileged, learned or not
 
@@ -223,7 +224,7 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
         "planners": {pe.name: _numbers(pe, opts) for pe in evals},
         "unfiltered": None if unfiltered is None else unfiltered[1],
     }
-    (P.report / "report.json").write_text(json.dumps(report, indent=1, sort_keys=True, default=str))
+    atomic_write_bytes(P.report / "report.json", json.dumps(report, indent=1, sort_keys=True, default=str).encode())
     summary = tables.summary_text(evals)
     lat_lines = _latency_lines(evals)
     results = Path(results) if results is not None else P.report / "results.md"

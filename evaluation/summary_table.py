@@ -1,0 +1,66 @@
+"""The README's summary rows of a benchmark run, read from its report.json so that no figure is retyped.
+
+`python -m evaluation.summary_table RUN/report/report.json` prints one Markdown row per planner: PDMS on the
+filtered navtest, DriveVer's ΔPDMS there (FP32, the manifest's gate), and the same two on the unfiltered split
+where the run evaluated it. Values in %, Δ in points with the report's 95% paired bootstrap interval.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from evaluation.tables import PLANNER_LABEL
+
+HEADER = ("| planner | challenging navtest | + DriveVer: ΔPDMS | all {n_all} navtest scenes | + DriveVer: ΔPDMS |\n"
+          "|---|---:|---:|---:|---:|")
+
+
+def _delta(entry: dict | None) -> str:
+    """'+1.07 [-0.01, +3.22]' from a report variant entry {'mean', 'delta': {'mean', 'low', 'high'}}."""
+    if not entry or "delta" not in entry:
+        return ""
+    d = entry["delta"]
+    return f"{100 * d['mean']:+.2f} [{100 * d['low']:+.2f}, {100 * d['high']:+.2f}]"
+
+
+def _pct(x: float | None) -> str:
+    return "" if x is None or not math.isfinite(x) else f"{100 * x:.2f}"
+
+
+def summary_rows(report: dict) -> str:
+    """The Markdown table (header and one row per planner, in the report's planner order)."""
+    for key in ("planners", "scenes"):
+        if key not in report:
+            raise ValueError(f"not a benchmark report: no {key!r} key (expected RUN/report/report.json)")
+    unfiltered = report.get("unfiltered") or {}
+    n_all = next((u["scenes"] for u in unfiltered.values()), "unfiltered")
+    lines = [HEADER.format(n_all=n_all)]
+    order = [p for p in PLANNER_LABEL if p in report["planners"]] + \
+        sorted(p for p in report["planners"] if p not in PLANNER_LABEL)
+    for name in order:
+        pdms = report["planners"][name]["pdms"]
+        u = unfiltered.get(name, {}).get("pdms", {})
+        lines.append(f"| {PLANNER_LABEL.get(name, name)} | {_pct(pdms.get('original'))} | "
+                     f"{_delta(pdms.get('drivever-fp32'))} | {_pct(u.get('original'))} | {_delta(u.get('drivever-fp32'))} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("report", type=Path, help="a benchmark run's report/report.json")
+    args = ap.parse_args(argv)
+    if not args.report.is_file():
+        raise FileNotFoundError(f"{args.report}: no such report (drivever benchmark / quickstart writes "
+                                "RUN/report/report.json)")
+    try:
+        report = json.loads(args.report.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{args.report}: not JSON ({e})") from None
+    print(summary_rows(report))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -47,6 +47,7 @@ VARIANTS = {
     "ego30": Variant("ego-mlp", 30),  # the benchmark's ego-mlp recipe
     "md10-s1": Variant("mini-drivor", 10, seed_offset=1),
     "md10-ego30": Variant("mini-drivor", 10, ego_prior="ego30"),
+    "md30-ego30": Variant("mini-drivor", 30, ego_prior="ego30"),
 }
 
 

@@ -46,3 +46,17 @@ def test_main_prints_the_table(tmp_path, capsys):
     f.write_text(json.dumps(_report()))
     assert main([str(f)]) == 0
     assert "| constant velocity | 13.65 |" in capsys.readouterr().out
+
+
+def test_wide_rows_add_int8_refined_share_no_gate_and_blank_cameras():
+    r = _report()
+    cv = r["planners"]["constant-velocity"]
+    cv["refined_rate"] = 0.975
+    cv["pdms"]["drivever-int8"] = _variant(0.1473, 0.0107, -0.0001, 0.0322)
+    cv["pdms"]["no-confidence"] = _variant(0.16, 0.0226, 0.0121, 0.0344)
+    cv["pdms"]["no-images"] = _variant(0.18, 0.0341, 0.0198, 0.0492)
+    lines = summary_rows(r, wide=True).splitlines()
+    assert lines[0].count("|") == lines[2].count("|") == 9
+    assert lines[2] == ("| constant velocity | 13.65 | +1.07 [-0.01, +3.22] | +1.07 [-0.01, +3.22] | 97.5% | "
+                        "+2.26 [+1.21, +3.44] | +3.41 [+1.98, +4.92] | 53.85 / +0.01 [-1.55, +1.61] |")
+    assert lines[3].endswith("|  |  |  |  |  |")  # the human has no INT8/no-gate/blank rows nor unfiltered entry here

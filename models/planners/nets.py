@@ -121,7 +121,6 @@ class MiniDrivor(nn.Module):
         bev = self.bev(scene) if self.bev is not None else None
         return self.decode(scene, ego_status, command), bev
 
-
     def load_ego_prior(self, ego: EgoMLP) -> None:
         """Copy a trained ego-mlp into the prior and freeze it (pc.prior "ego-mlp"; same sizes and scales)."""
         if self.pc.prior != "ego-mlp":

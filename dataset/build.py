@@ -85,6 +85,9 @@ def _score_source(scores_csv, candidates, metric: str) -> dict:
 def _check_inputs(config, human_threshold, human_scores_csv, scores_csv, candidates) -> None:
     if not isinstance(config, DatasetConfig):
         raise ValueError(f"config must be a DatasetConfig, got {type(config).__name__}")
+    if config.n_perturbed and scores_csv is not None:
+        raise ValueError(f"n_perturbed={config.n_perturbed} needs the built-in scorer: an exported-candidates CSV "
+                         f"holds retrieved candidates only (use n_perturbed=0 with scores_csv)")
     if human_threshold is not None and not (math.isfinite(human_threshold) and 0 <= human_threshold <= 1):
         raise ValueError(f"human_threshold must lie in [0, 1] (PDMS scale), got {human_threshold}")
     if human_scores_csv is not None and not Path(human_scores_csv).is_file():
@@ -211,6 +214,9 @@ def export_candidates(data_root, split: str, out_file, config: DatasetConfig = D
     (scenes whose retrieval found fewer than N_c; padded with the human, ignored when reading scores back).
     """
     out_file = Path(out_file)
+    if config.n_perturbed:
+        raise ValueError(f"n_perturbed={config.n_perturbed}: the exported candidates are the retrieved ones only; "
+                         f"export with n_perturbed=0")
     if library is None:
         lib = library_from_split(data_root, split, config, workers, progress, parallel)
         lib.save(out_file.with_name(out_file.stem + ".library.npz"))

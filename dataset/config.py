@@ -32,12 +32,16 @@ class DatasetConfig:
     frame_interval: int = 1  # scenes start every this many frames (NAVSIM navtrain: 1); 0 = non-overlapping
     exclude_same_log: bool = True  # also never retrieve primitives of the scene's own log (near-copies at interval 1)
     scene_filter_file: str = ""  # scene-filter JSON whose kept scenes are built ("" = every scene; scenes.scene_filters)
+    n_perturbed: int = 0  # perturbed copies of the human (dataset.perturb) added to the retrieved candidates; 0 = the
+    # paper's retrieval only
 
     def __post_init__(self) -> None:
         for name in ("n_candidates", "n_half", "state_clusters", "kmeans_n_init"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.n_perturbed, int) or isinstance(self.n_perturbed, bool) or self.n_perturbed < 0:
+            raise ValueError(f"n_perturbed must be an integer >= 0 (0 = retrieval only), got {self.n_perturbed!r}")
         if not isinstance(self.primitives_per_cluster, int) or self.primitives_per_cluster < 0:
             raise ValueError(f"primitives_per_cluster must be an integer >= 0 (0 = keep all), got "
                              f"{self.primitives_per_cluster!r}")
@@ -73,7 +77,11 @@ class DatasetConfig:
                            tokens=_filter_tokens(self.scene_filter_file) if self.scene_filter_file else None)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The fields; n_perturbed only when set, so that retrieval-only builds keep their fingerprints."""
+        d = asdict(self)
+        if not self.n_perturbed:
+            del d["n_perturbed"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "DatasetConfig":

@@ -36,6 +36,7 @@ class DatasetOptions:
     primitives_per_cluster: int = _D.primitives_per_cluster
     frame_interval: int = _D.frame_interval
     exclude_same_log: bool = _D.exclude_same_log
+    n_perturbed: int = _D.n_perturbed
     scene_filter: str = DEFAULT_SPEC
     seed: int = _D.seed
     metric: str = _D.metric
@@ -79,6 +80,10 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser
     p.add_argument("--include-same-log", dest="exclude_same_log", action="store_false",
                    help="also retrieve primitives from the scene's own log (by default they are excluded: with "
                         "overlapping scenes they are near-copies of the scene's human trajectory)")
+    p.add_argument("--n-perturbed", type=int, default=d.n_perturbed,
+                   help="add this many perturbed copies of the human trajectory (re-timed x0.5-1.5, bent up to 2 m "
+                        "at 4 s) to each scene's retrieved candidates before the balanced sampling: near-human "
+                        f"mistakes and small corrections (default {d.n_perturbed}: the paper's retrieval only)")
     p.add_argument("--scene-filter", default=d.scene_filter, help=SPEC_HELP)
     p.add_argument("--seed", type=int, default=d.seed,
                    help=f"random seed (default {d.seed})")
@@ -122,7 +127,7 @@ def _config(o: DatasetOptions) -> DatasetConfig:
     return DatasetConfig(n_candidates=o.n_candidates, n_half=o.n_half, state_clusters=o.state_clusters,
                          primitives_per_cluster=o.primitives_per_cluster, seed=o.seed, metric=o.metric,
                          frame_interval=o.frame_interval, exclude_same_log=o.exclude_same_log,
-                         scene_filter_file=scene_filter)
+                         scene_filter_file=scene_filter, n_perturbed=o.n_perturbed)
 
 
 def build_dataset(options: DatasetOptions) -> int:

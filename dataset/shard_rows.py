@@ -16,11 +16,13 @@ from dataset.config import DATASET_FORMAT, DatasetConfig
 from scenes.atomic import read_npz_if_valid, str_array, write_json, write_npz
 from dataset.io import token_seed
 from dataset.library import PrimitiveLibrary
+from dataset.perturb import perturbed_humans
 from dataset.sampling import SIDE_HUMAN, BalancedSample, TooFewCandidates, balanced_sample, direction_labels
 from dataset.scene_pool import read_log_scenes, retrieve_scene
 from dataset.scores import HUMAN_NAME
 from runtime.contract import N_POSES, POSE_DIM
 
+PERTURBED_PREFIX = "perturbed-human-"  # source_token of a perturbed copy of the scene's human (then its index)
 STAGES = ("read_log", "load_cache", "retrieve", "score", "sample_label", "write")
 POSE = (N_POSES, POSE_DIM)
 
@@ -53,6 +55,7 @@ class Candidates:
     cluster: int = -1
     clusters_used: int = 0
     crossed_command: bool = False
+    n_perturbed: int = 0  # the last this many candidates are perturbed copies of the human, not retrieved
 
 
 @dataclass(frozen=True)
@@ -86,12 +89,13 @@ def scene_rows(s: int, token: str, human: np.ndarray, c: Candidates, pick: Balan
     residual, u, mask = direction_labels(human, traj, cfg.direction_eps)
     mask[0] = False  # the human itself: no direction
     u[0] = 0.0
+    n_retrieved = len(c.trajectories) - c.n_perturbed
     rp = np.full(cfg.n_candidates, np.nan)
-    rp[: len(c.score) - 1] = c.score[1:]
+    rp[:n_retrieved] = c.score[1:1 + n_retrieved]
     return SceneRows(scene=s, trajectories=traj, side=np.concatenate([[SIDE_HUMAN], pick.side]).astype(np.int8),
                      source_token=[token] + [str(x) for x in np.asarray(c.names)[pick.indices]],
                      pdms=c.score[rows], subs={k: v[rows] for k, v in c.subs.items()}, residual=residual, u_gt=u,
-                     u_mask=mask, retrieved_pdms=rp, n_retrieved=len(c.trajectories), cluster=c.cluster,
+                     u_mask=mask, retrieved_pdms=rp, n_retrieved=n_retrieved, cluster=c.cluster,
                      clusters_used=c.clusters_used, crossed_command=c.crossed_command, n_high=pick.n_high,
                      n_low=pick.n_low, fill=pick.fill)
 
@@ -169,11 +173,15 @@ def _scored_candidates(job: ShardJob, lib: PrimitiveLibrary, scenes: dict, s: in
     t = time.perf_counter()
     ret = retrieve_scene(lib, scenes, s, job.log_name, cfg)
     cand, names = lib.trajectories[ret.indices], lib.tokens[ret.indices]
+    if cfg.n_perturbed:
+        extra = perturbed_humans(scenes["human"][s], cfg.n_perturbed, token_seed(cfg.seed, token, "perturb"))
+        cand = np.concatenate([cand, extra]).astype(np.float32)
+        names = np.concatenate([names, [f"{PERTURBED_PREFIX}{i}" for i in range(cfg.n_perturbed)]])
     timings["retrieve"] += time.perf_counter() - t
     t = time.perf_counter()
     score, subs = score_with_scorer(cache, np.concatenate([scenes["human"][s][None], cand]), cfg.metric)
     timings["score"] += time.perf_counter() - t
-    return Candidates(cand, names, score, subs, ret.cluster, ret.clusters_used, ret.crossed_command)
+    return Candidates(cand, names, score, subs, ret.cluster, ret.clusters_used, ret.crossed_command, cfg.n_perturbed)
 
 
 def _metric_subscores(metric: str, csv_scores) -> set[str]:

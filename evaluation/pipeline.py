@@ -88,14 +88,15 @@ class _Pipeline:
         s = self.scale
         opts = DatasetOptions(data=self.P.data, split=TRAIN_SPLIT, out=self.P.dataset, n_candidates=s.n_candidates,
                               n_half=s.n_half, state_clusters=s.state_clusters, seed=s.seed, scene_filter=self.filter,
-                              parallel=self.parallel, quiet=self.quiet)
-        params = {k: self.sc[k] for k in ("n_candidates", "n_half", "state_clusters", "seed")}
+                              n_perturbed=s.n_perturbed, parallel=self.parallel, quiet=self.quiet)
+        params = {k: self.sc[k] for k in ("n_candidates", "n_half", "state_clusters", "seed", "n_perturbed")}
         return self.run.stage("dataset", {**params, "scene_filter": self.filter},
                               [self.data_in], [self.ds_out], lambda: _call(build_dataset, opts),
                               ["drivever", "dataset", "--data", str(self.P.data), "--split", TRAIN_SPLIT, "--out",
                                str(self.P.dataset), "--n-candidates", str(s.n_candidates), "--n-half", str(s.n_half),
                                "--state-clusters", str(s.state_clusters), "--seed", str(s.seed),
-                               "--scene-filter", self.filter])
+                               "--scene-filter", self.filter] +
+                              (["--n-perturbed", str(s.n_perturbed)] if s.n_perturbed else []))
 
     def planners(self) -> None:
         from models.options import TrainPlannerOptions

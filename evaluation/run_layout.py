@@ -53,6 +53,7 @@ class Scale:
     # mini-drivor's ego-status path: "ego-mlp", the run's ego-mlp frozen inside it (held-out navtrain, README:
     # +3.15 PDMS over "mlp", a small MLP trained with the rest), or "mlp"
     md_prior: str = "ego-mlp"
+    n_perturbed: int = 0  # dataset: perturbed copies of the human per scene among the candidates (0 = retrieval only)
 
     def __post_init__(self) -> None:
         if self.md_prior not in PRIOR_KINDS:

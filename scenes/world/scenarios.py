@@ -32,26 +32,28 @@ LANE_CHANGE_EVENTS = ("cut_out", "cut_in")  # need a second lane in the ego's di
 # (constant velocity PDMS < 0.8, human >= 0.8) keeps >= 40% of a world's scenes with no scenario above 25% of the
 # kept ones (issue 16): scenarios that constant velocity mostly solves (queues, red lights, car parks, approaches
 # to a turn) are drawn rarely; weight ~ wanted share of the kept scenes / the scenario's keep rate. Re-weighted
-# with the navtrain keep rates of docs/results.md's full run (40.7% kept; navtest 38.6%): amber_red_cross and cut_in
-# down, curve, stopped_leader, construction and parked_in_lane up, which those rates expect to keep 42.7%.
+# twice from a full run's navtrain keep rates only (never navtest's): last from the run at c711ff6 (navtrain 44.0%
+# kept, navtest 39.2%): the rarely kept ones (car park, red light, amber, free flow, following, straight through,
+# turns; cut_in 28.6%) down, curve, stopped_leader, parked_in_lane, construction and merge up, which those rates
+# expect to keep 47.3% of navtrain (largest share curve 20.2%), a margin for the split-to-split spread seen (-4.8).
 SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
-    "free_flow": (0.02, ("straight", "curve", "carpark")),
-    "following": (0.02, ("straight", "curve", "cross", "tee")),
-    "curve": (0.12, ("curve",)),
-    "turn_left": (0.04, ("cross", "tee")),
-    "turn_right": (0.03, ("cross", "tee")),
-    "straight_through": (0.02, ("cross",)),
-    "red_light_stop": (0.02, ("cross", "tee")),
-    "stopped_leader": (0.12, ("straight", "curve", "carpark")),
-    "parked_in_lane": (0.05, ("straight", "carpark")),
-    "construction": (0.08, ("straight", "curve")),
+    "free_flow": (0.01, ("straight", "curve", "carpark")),
+    "following": (0.015, ("straight", "curve", "cross", "tee")),
+    "curve": (0.13, ("curve",)),
+    "turn_left": (0.025, ("cross", "tee")),
+    "turn_right": (0.02, ("cross", "tee")),
+    "straight_through": (0.015, ("cross",)),
+    "red_light_stop": (0.01, ("cross", "tee")),
+    "stopped_leader": (0.14, ("straight", "curve", "carpark")),
+    "parked_in_lane": (0.08, ("straight", "carpark")),
+    "construction": (0.1, ("straight", "curve")),
     "hard_brake": (0.11, ("straight", "curve", "carpark")),
-    "carpark": (0.01, ("carpark",)),
+    "carpark": (0.005, ("carpark",)),
     "cut_out": (0.07, ("straight",)),
-    "cut_in": (0.10, ("straight",)),
+    "cut_in": (0.08, ("straight",)),
     "pedestrian_between_parked": (0.11, ("straight",)),
-    "amber_red_cross": (0.02, ("cross",)),
-    "merge": (0.08, ("lane_drop",)),
+    "amber_red_cross": (0.01, ("cross",)),
+    "merge": (0.09, ("lane_drop",)),
 }
 # what the scenarios whose event the ego history cannot foretell (the cameras show it) are about
 DESCRIPTIONS: dict[str, str] = {

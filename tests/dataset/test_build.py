@@ -213,3 +213,31 @@ def test_blas_thread_count_does_not_change_the_dataset(reference_build, fake_roo
     _same_dataset(tmp_path / "t1", tmp_path / "t2")
     _same_dataset(reference_build, tmp_path / "t1")
     assert sha256_file(tmp_path / "t1" / "library.npz") == sha256_file(tmp_path / "t2" / "library.npz")
+
+
+def test_perturbed_humans_join_the_candidates(reference_build, fake_root, small_config, tmp_path):
+    from dataclasses import replace
+
+    from dataset.shard_rows import PERTURBED_PREFIX
+
+    cfg = replace(small_config, n_perturbed=6)
+    out = tmp_path / "ds"
+    assert build_dataset(fake_root, "mini", out, cfg, progress=False).complete
+    d, ref = load_dataset(out), load_dataset(reference_build)
+    assert read_manifest(out)["config"]["n_perturbed"] == 6
+    assert "n_perturbed" not in read_manifest(reference_build)["config"]  # retrieval-only fingerprints unchanged
+    np.testing.assert_array_equal(d["n_retrieved"], ref["n_retrieved"])  # retrieval itself is unchanged
+    src = d["source_token"].astype(str)
+    pert = np.char.startswith(src, PERTURBED_PREFIX)
+    assert pert.any() and not pert[:, 0].any()  # sampled like any candidate; row 0 stays the human
+    for s, r in zip(*np.nonzero(pert)):  # each is the scene's own human, re-timed and bent: same start, same turn
+        tau, human = d["trajectories"][s, r], d["human"][s]
+        assert not np.allclose(tau, human)
+        assert np.sign(tau[-1, 0]) == np.sign(human[-1, 0]) or abs(human[-1, 0]) < 1e-3
+    # the rows' labels follow the same definitions as the retrieved ones
+    res = d["human"][:, None] - d["trajectories"]
+    np.testing.assert_allclose(d["residual"][..., :2], res[..., :2], atol=1e-5)
+    cand = d["side"] != SIDE_HUMAN
+    assert np.all((d["pdms"][cand] >= 0.5) == (d["side"][cand] == SIDE_HIGH))
+    with pytest.raises(ValueError, match="n_perturbed"):
+        DatasetConfig(n_perturbed=-1)

@@ -4,7 +4,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from evaluation.scaling import VARIANT_GRID, bend, best_of_n, candidate_variants, iterative_refine, retime
+from dataset.perturb import bend, retime
+from evaluation.scaling import VARIANT_GRID, best_of_n, candidate_variants, iterative_refine
 
 
 def straight(speed=8.0):
@@ -73,3 +74,19 @@ def test_best_of_n_keeps_the_most_confident():
     assert r["index"] == 1 and not r["gated"]  # p = 0.16 <= 0.3: passes unchanged
     np.testing.assert_allclose(r["refined"], cands[1])
     np.testing.assert_allclose(r["confidence"], [0.48, 0.16, 0.32], rtol=1e-6)
+
+
+def test_perturbed_humans_are_retimed_and_bent_copies():
+    from dataset.perturb import perturbed_humans
+
+    tau = np.stack([np.arange(1, 9) * 4.0, np.zeros(8), np.zeros(8)], axis=1)  # 8 m/s straight ahead
+    p = perturbed_humans(tau, 50, np.random.default_rng(0))
+    assert p.shape == (50, 8, 3) and p.dtype == np.float32
+    # speed x [0.5, 1.5]: the last pose lies 16..48 m ahead; the bend is at most 2 m at 4 s
+    assert np.all((p[:, -1, 0] > 16.0 - 1.0) & (p[:, -1, 0] < 48.0 + 1e-3))
+    assert np.all(np.abs(p[:, -1, 1]) <= 2.0 + 1e-6) and np.abs(p[:, -1, 1]).max() > 1.0
+    again = perturbed_humans(tau, 50, np.random.default_rng(0))
+    np.testing.assert_array_equal(p, again)
+    assert perturbed_humans(tau, 0, np.random.default_rng(0)).shape == (0, 8, 3)
+    with pytest.raises(ValueError, match="max_speed_change"):
+        perturbed_humans(tau, 3, np.random.default_rng(0), max_speed_change=2.0)

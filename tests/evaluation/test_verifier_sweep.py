@@ -1,0 +1,45 @@
+"""The verifier sweep's bookkeeping: the held-out filter keeps exactly the held-out logs' challenging scenes, the
+table prints each variant x planner row, and missing inputs name the command that makes them."""
+from __future__ import annotations
+
+import pytest
+
+from evaluation.verifier_sweep import COLUMNS, VARIANTS, _heldout_filter, format_table, main
+from scenes.scene_filters import FILTER_FORMAT, read_scene_filter
+
+
+def _base_filter() -> dict:
+    scenes = {"a1": ("logA", True), "a2": ("logA", False), "b1": ("logB", True), "b2": ("logB", False),
+              "c1": ("logC", True)}
+    return {"format": FILTER_FORMAT, "split": "navtrain", "rule": {"name": "challenging", "cv_max": 0.8},
+            "tokens": sorted(t for t, (_, k) in scenes.items() if k),
+            "scenes": {t: {"log": lg, "kept": k, "reason": "kept" if k else "constant velocity solves it"}
+                       for t, (lg, k) in scenes.items()}}
+
+
+def test_heldout_filter_keeps_the_held_out_logs_challenging_scenes(tmp_path):
+    path = _heldout_filter(_base_filter(), {"logB", "logC"}, tmp_path / "heldout.json")
+    doc = read_scene_filter(path)
+    assert doc["tokens"] == ["b1", "c1"]  # b2 was not challenging, logA is a training log
+    assert doc["rule"]["name"] == "verifier-heldout" and doc["rule"]["held_out_logs"] == ["logB", "logC"]
+    assert doc["scenes"]["a1"]["reason"] == "verifier sweep: a training log"
+    assert doc["scenes"]["b2"]["reason"] == "constant velocity solves it"
+
+
+def test_format_table_one_row_per_variant_and_planner():
+    cell = {"delta": 0.25, "low": 0.01, "high": 0.58}
+    result = {"held_out_scenes": 3, "train_scenes": 7, "variants": {
+        "direction": {"planners": {"ego-mlp": {"original": 74.56, "refined_share": 0.187,
+                                               **{c: cell for c in COLUMNS}}}}}}
+    lines = format_table(result)
+    assert lines[0].startswith("held-out navtrain: 3 challenging scenes") and "7 scenes" in lines[0]
+    assert lines[2].startswith("| direction | ego-mlp | 74.56 | 18.7% | +0.25 [+0.01, +0.58] |")
+    assert lines[2].count("+0.25 [+0.01, +0.58]") == len(COLUMNS)
+
+
+def test_missing_recipe_sweep_output_and_unknown_variants_are_named(tmp_path):
+    assert {"direction", "residual"} <= set(VARIANTS)
+    with pytest.raises(FileNotFoundError, match="recipe_sweep"):
+        main(["--data", str(tmp_path), "--planners", str(tmp_path / "sweep"), "--out", str(tmp_path / "o")])
+    with pytest.raises(ValueError, match="unknown variants"):
+        main(["--data", str(tmp_path), "--planners", str(tmp_path), "--out", str(tmp_path), "--variants", "nope"])

@@ -67,8 +67,9 @@ class Scale:
 
 
 SCALES = {
-    # end to end in a few minutes: the test
-    "small": Scale("small", train_logs=4, test_logs=2, image_size=(64, 36), tiny_world=True, n_candidates=4,
+    # end to end in a few minutes: the test (5 navtrain logs: with the weights of f53afd4 the first 4 keep every
+    # scene, and the filtered test needs one that the challenging filter drops)
+    "small": Scale("small", train_logs=5, test_logs=2, image_size=(64, 36), tiny_world=True, n_candidates=4,
                    n_half=2, state_clusters=1, planner_epochs=(("ego-mlp", 1), ("mini-drivor", 1)),
                    verifier_epochs=1, verifier_batch=8, calib_samples=3, calib_eval_samples=2,
                    evaluation=EvalOptions(thresholds=(0.0, 0.5, 0.75, 0.9), alphas=(0.25, 0.5, 1.0), max_steps=2,

@@ -7,9 +7,9 @@ SWEEP is a `models.planners.recipe_sweep` folder: its `filters/challenging.json`
 scenes, with the held-out logs named in its rule), and the planners trained on the training logs only
 (`--ego ego30 --md md30-ego30` by default). Those planners plan the held-out logs' challenging scenes (constant
 velocity, PDM-Closed and the human beside them); their frozen mini-drivor encoder is the verifiers' (as in the
-benchmark). Every variant is evaluated with the benchmark's evaluation (gate and step sweeps included) and its
-paired 95% bootstrap ΔPDMS per planner is printed and written to DIR/verifier_sweep.json. Stages found done in DIR
-(a checkpoint, an onnx_dir, an evaluation) are reused.
+benchmark). Every variant is evaluated with the benchmark's evaluation and its paired 95% bootstrap ΔPDMS per
+planner (direction variants also at other thresholds and steps) is printed and written to DIR/verifier_sweep.json.
+Stages found done in DIR (a checkpoint, an onnx_dir, an evaluation) are reused.
 """
 from __future__ import annotations
 
@@ -63,6 +63,7 @@ def sweep(data: Path, planners: Path, out: Path, names: list[str], ego: str, md:
     from export.to_onnx import ExportOptions, export_onnx
     from models.options import CacheTokensOptions, TrainOptions
     from models.stages import cache_tokens, train_verifier
+    from scenes.atomic import write_json
     from scenes.scene_filters import filter_path, read_scene_filter
 
     train_filter = planners / "filters" / "challenging.json"
@@ -87,12 +88,14 @@ def sweep(data: Path, planners: Path, out: Path, names: list[str], ego: str, md:
     result = {"held_out_scenes": len(read_scene_filter(held)["tokens"]), "train_scenes": len(tf["tokens"]),
               "planners": {"ego-mlp": ego, "mini-drivor": md}, "variants": {}}
     ev = EvalOptions(thresholds=(0.5, 0.75, 0.9, 0.95), alphas=(0.25, 0.5, 1.0), max_steps=1, best_of=1)
+    refined_of: dict[str, np.ndarray] = {}
     for name in names:
         v = VARIANTS[name]
         ckpt, onnx_dir, ev_dir = out / f"{name}.pt", out / "onnx" / name, out / "eval" / name
         if not ckpt.is_file():
-            train_verifier(TrainOptions(dataset=dataset(v.n_perturbed), out=ckpt, encoder=encoder, target=v.target, epochs=v.epochs,
-                                        lam=v.lam, seed=0, run_dir=out / f"{name}.run", device="cpu"))
+            train_verifier(TrainOptions(dataset=dataset(v.n_perturbed), out=ckpt, encoder=encoder, target=v.target,
+                                        epochs=v.epochs, lam=v.lam, seed=0, run_dir=out / f"{name}.run",
+                                        device="cpu"))
         if not (onnx_dir / "manifest.json").is_file():
             export_onnx(ExportOptions(checkpoint=ckpt, out=onnx_dir))
         if not all((ev_dir / f"{p}.npz").is_file() for p in PLANNERS):
@@ -103,12 +106,16 @@ def sweep(data: Path, planners: Path, out: Path, names: list[str], ego: str, md:
             e = load_planner_eval(ev_dir / f"{p}.npz")
             score = e["scores"]["pdms/score"]
             base = score[:, e["names"].index("original")]
+            refined = score[:, e["names"].index("drivever-fp32")]
+            first = refined_of.setdefault(p, refined)  # the first variant's, which the others are compared with
             rows[p] = {"original": float(100 * base.mean()), "refined_share": float(np.mean(e["gated_fp32"]))}
-            for c in COLUMNS:
+            for c in COLUMNS if v.target == "direction" else COLUMNS[:1]:  # the sweeps step along a unit u
                 iv = paired_bootstrap(100 * score[:, e["names"].index(c)], 100 * base)
                 rows[p][c] = {"delta": iv.mean, "low": iv.low, "high": iv.high}
+            iv = paired_bootstrap(100 * refined, 100 * first)
+            rows[p]["minus_first"] = {"delta": iv.mean, "low": iv.low, "high": iv.high}
         result["variants"][name] = {**v.__dict__, "planners": rows}
-        (out / "verifier_sweep.json").write_text(json.dumps(result, indent=1))
+        write_json(out / "verifier_sweep.json", result)
     return result
 
 
@@ -118,9 +125,15 @@ def format_table(result: dict) -> list[str]:
              "| variant | planner | original | refined | " + " | ".join(COLUMNS) + " |"]
     for name, v in result["variants"].items():
         for p, r in v["planners"].items():
-            cells = [f"{r[c]['delta']:+.2f} [{r[c]['low']:+.2f}, {r[c]['high']:+.2f}]" for c in COLUMNS]
+            cells = [f"{r[c]['delta']:+.2f} [{r[c]['low']:+.2f}, {r[c]['high']:+.2f}]" if c in r else "—"
+                     for c in COLUMNS]
             lines.append(f"| {name} | {p} | {r['original']:.2f} | {100 * r['refined_share']:.1f}% | "
                          + " | ".join(cells) + " |")
+    names = list(result["variants"])
+    for name in names[1:]:
+        cells = [f"{p} {r['minus_first']['delta']:+.2f} [{r['minus_first']['low']:+.2f}, "
+                 f"{r['minus_first']['high']:+.2f}]" for p, r in result["variants"][name]["planners"].items()]
+        lines.append(f"{name} - {names[0]} (+ DriveVer, paired): " + ", ".join(cells))
     return lines
 
 

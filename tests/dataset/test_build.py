@@ -241,3 +241,11 @@ def test_perturbed_humans_join_the_candidates(reference_build, fake_root, small_
     assert np.all((d["pdms"][cand] >= 0.5) == (d["side"][cand] == SIDE_HIGH))
     with pytest.raises(ValueError, match="n_perturbed"):
         DatasetConfig(n_perturbed=-1)
+    # an external scorer only scores the exported (retrieved) candidates: refused rather than silently dropped
+    from dataset.build import export_candidates
+
+    with pytest.raises(ValueError, match="n_perturbed=6 needs the built-in scorer"):
+        build_dataset(fake_root, "mini", tmp_path / "csv", cfg, scores_csv=tmp_path / "s.csv",
+                      candidates=tmp_path / "c.npz", progress=False)
+    with pytest.raises(ValueError, match="export with n_perturbed=0"):
+        export_candidates(fake_root, "mini", tmp_path / "c.npz", cfg, progress=False)

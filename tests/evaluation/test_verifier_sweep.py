@@ -31,7 +31,12 @@ def test_format_table_one_row_per_variant_and_planner():
     result = {"held_out_scenes": 3, "train_scenes": 7, "variants": {
         "direction": {"planners": {"ego-mlp": {"original": 74.56, "refined_share": 0.187,
                                                **{c: cell for c in COLUMNS}}}}}}
+    result["variants"]["direction-p24"] = {"planners": {"ego-mlp": {
+        "original": 74.56, "refined_share": 0.18, "drivever-fp32": cell, "minus_first": {"delta": 0.18, "low": -0.1,
+                                                                                           "high": 0.5}}}}
     lines = format_table(result)
+    assert lines[-1] == "direction-p24 - direction (+ DriveVer, paired): ego-mlp +0.18 [-0.10, +0.50]"
+    assert lines[3].endswith("| +0.25 [+0.01, +0.58] | — | — | — | — | — | — |")  # only the product column
     assert lines[0].startswith("held-out navtrain: 3 challenging scenes") and "7 scenes" in lines[0]
     assert lines[2].startswith("| direction | ego-mlp | 74.56 | 18.7% | +0.25 [+0.01, +0.58] |")
     assert lines[2].count("+0.25 [+0.01, +0.58]") == len(COLUMNS)

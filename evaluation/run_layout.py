@@ -75,7 +75,7 @@ SCALES = {
                    evaluation=EvalOptions(thresholds=(0.0, 0.5, 0.75, 0.9), alphas=(0.25, 0.5, 1.0), max_steps=2,
                                           best_of=4),
                    bootstrap=200, figure_scenes=1),
-    # a fresh machine, 2 CPU cores, <= 15 minutes (13.2 min on an idle 2-core EPYC, 5.3 min on a Xeon; README)
+    # a fresh machine, 2 CPU cores, <= 15 minutes (13.2 min on an idle 2-core EPYC, 6.0 min on a Xeon; README)
     "quickstart": Scale("quickstart", train_logs=32, test_logs=10, image_size=(320, 180), tiny_world=False,
                         n_candidates=32, n_half=4, state_clusters=4,
                         planner_epochs=(("ego-mlp", 20), ("mini-drivor", 30)), verifier_epochs=12,

@@ -14,7 +14,6 @@ Stages found done in DIR (a checkpoint, an onnx_dir, an evaluation) are reused.
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,16 +42,10 @@ VARIANTS = {
 
 def _heldout_filter(base: dict, held: set[str], path: Path) -> Path:
     """The challenging scenes of the logs the recipe sweep held out."""
-    from scenes.scene_filters import write_scene_filter
+    from scenes.scene_filters import filter_by_logs, write_scene_filter
 
-    doc = json.loads(json.dumps(base))
-    for s in doc["scenes"].values():
-        s["kept"] = s["log"] in held and s["kept"]
-        if s["log"] not in held:
-            s["reason"] = "verifier sweep: a training log"
-    doc["tokens"] = sorted(t for t, s in doc["scenes"].items() if s["kept"])
-    doc["rule"] = {"name": "verifier-heldout", "base": base["rule"], "held_out_logs": sorted(held)}
-    return write_scene_filter(path, doc)
+    return write_scene_filter(path, filter_by_logs(base, held, True, {"name": "verifier-heldout"},
+                                                   "verifier sweep: a training log"))
 
 
 def sweep(data: Path, planners: Path, out: Path, names: list[str], ego: str, md: str) -> dict:

@@ -52,6 +52,10 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
                    help=f"global batch, scenes (default {d.batch_size})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"AdamW peak learning rate, cosine to 0 (default {d.lr})")
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    p.add_argument("--warmup", type=_fraction, default=d.warmup,
+                   help=f"fraction of the steps with a linear learning-rate warm-up (default {d.warmup})")
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip,
+                   help=f"clip the global gradient norm to this (0 = no clipping; default {d.grad_clip})")
     p.add_argument("--bev-weight", type=float, default=d.bev_weight,
                    help=f"mini-drivor: weight of the auxiliary BEV loss (0 disables it; default {d.bev_weight})")
     p.add_argument("--ego-prior", type=Path, default=None, metavar="EGO.pt",
@@ -116,6 +120,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=d.lr, help=f"AdamW peak learning rate (default {d.lr})")
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--lam", type=float, default=d.lam, help=f"L = lam L_dir + (1 - lam) L_conf (default {d.lam})")
+    p.add_argument("--warmup", type=_fraction, default=d.warmup,
+                   help=f"fraction of the steps with a linear learning-rate warm-up (default {d.warmup})")
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip,
+                   help=f"clip the global gradient norm to this (0 = no clipping; default {d.grad_clip})")
     p.add_argument("--val-fraction", type=_fraction, default=d.val_fraction,
                    help=f"fraction of the logs held out for per-epoch AUROC / accuracy / cosine (default "
                         f"{d.val_fraction})")

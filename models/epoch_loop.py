@@ -44,9 +44,12 @@ class EpochTask:
     evaluate: Callable[[torch.nn.Module], dict[str, float]] | None = None
 
 
-def cosine_lr(step: int, total: int, peak: float) -> float:
-    """peak * 0.5 * (1 + cos(pi * step / total)), from peak at step 0 to 0 at step total."""
-    return peak * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
+def cosine_lr(step: int, total: int, peak: float, warmup: int = 0) -> float:
+    """Linear from peak / warmup at step 0 to peak at step warmup - 1, then peak * 0.5 * (1 + cos(pi * s / n)) with s
+    the steps since the warm-up and n = total - warmup: from peak to 0 at step total."""
+    if step < warmup:
+        return peak * (step + 1) / warmup
+    return peak * 0.5 * (1.0 + math.cos(math.pi * min(step - warmup, total - warmup) / (total - warmup)))
 
 
 def to_device(b: dict, device: torch.device) -> dict:
@@ -81,6 +84,7 @@ def run_epochs(task: EpochTask, model: torch.nn.Module, params: list[torch.nn.Pa
     local_bs = local_batch_size(options.batch_size, ctx)
     steps_per_epoch = math.ceil(len(epoch_indices(len(data), 0, options.seed, ctx)) / local_bs)  # same on all ranks
     total = options.epochs * steps_per_epoch
+    warmup = min(int(round(options.warmup * total)), total - 1)
     end_epoch = options.epochs if stop_after is None else min(options.epochs, start_epoch + stop_after)
     lr = options.lr
     for epoch in range(start_epoch, end_epoch):
@@ -91,7 +95,7 @@ def run_epochs(task: EpochTask, model: torch.nn.Module, params: list[torch.nn.Pa
         for i in range(steps_per_epoch):
             if threads is not None:
                 threads.tick()
-            lr = cosine_lr(epoch * steps_per_epoch + i, total, options.lr)
+            lr = cosine_lr(epoch * steps_per_epoch + i, total, options.lr, warmup)
             for g in opt.param_groups:
                 g["lr"] = lr
             terms, n = task.loss(net, to_device(data.batch(order[i * local_bs:(i + 1) * local_bs]), ctx.device), ctx)
@@ -99,6 +103,8 @@ def run_epochs(task: EpochTask, model: torch.nn.Module, params: list[torch.nn.Pa
                 raise FloatingPointError(f"non-finite loss at epoch {epoch} step {i}")
             opt.zero_grad(set_to_none=True)
             terms["loss"].backward()
+            if options.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, options.grad_clip)
             opt.step()
             count += n
             sums = dict.fromkeys(terms, 0.0) if sums is None else sums

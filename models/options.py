@@ -25,6 +25,13 @@ def _check_loop(epochs: int, batch_size: int, lr: float, weight_decay: float) ->
         raise ValueError(f"need lr > 0 and weight_decay >= 0, got {lr}, {weight_decay}")
 
 
+def _check_stabilisers(warmup: float, grad_clip: float) -> None:
+    if not 0.0 <= warmup < 1.0:
+        raise ValueError(f"warmup must be a fraction of the steps in [0, 1), got {warmup}")
+    if not grad_clip >= 0.0:
+        raise ValueError(f"grad_clip must be a gradient norm >= 0 (0 = no clipping), got {grad_clip}")
+
+
 def _check_fraction(name: str, v: float) -> None:
     if not 0.0 <= v < 1.0:
         raise ValueError(f"{name} must be a fraction in [0, 1), got {v}")
@@ -67,25 +74,36 @@ class VerifierTrainOptions:
     weight_decay: float = 0.01
     lam: float = DEFAULT_LOSS_LAMBDA  # L = lam * L_dir + (1 - lam) * L_conf
     seed: int = 0
+    warmup: float = 0.0  # fraction of the steps with a linear warm-up to `lr` (the paper's heads train without)
+    grad_clip: float = 0.0  # max global gradient norm (0 = none)
 
     def __post_init__(self) -> None:
         _check_loop(self.epochs, self.batch_size, self.lr, self.weight_decay)
+        _check_stabilisers(self.warmup, self.grad_clip)
         if not 0.0 <= self.lam <= 1.0:
             raise ValueError(f"need lam in [0, 1], got {self.lam}")
 
 
 @dataclass(frozen=True)
 class PlannerTrainOptions:
-    """A base planner's imitation loop: AdamW peak `lr`, cosine to 0; epoch e is shuffled with seed + e."""
+    """A base planner's imitation loop: AdamW peak `lr` after a linear warm-up over `warmup` of the steps, cosine to
+    0; gradients clipped to norm `grad_clip`; epoch e is shuffled with seed + e."""
 
     epochs: int = 20
     batch_size: int = 16  # global batch (scenes per step, summed over ranks)
     lr: float = 1e-3
     weight_decay: float = 0.01
     seed: int = 0
+    # mini-drivor's image decoder starts at zero on a frozen ego-mlp: without a warm-up and clipping, AdamW's first
+    # steps at the peak lr put noise larger than the correction to learn on its output (quickstart navtrain, 25% of
+    # the logs held out: training L1 stayed at the prior's, 0.0320 after 30 epochs, vs 0.0311 with these; the full
+    # run at f53afd4 ended at its prior's L1, README)
+    warmup: float = 0.05
+    grad_clip: float = 1.0
 
     def __post_init__(self) -> None:
         _check_loop(self.epochs, self.batch_size, self.lr, self.weight_decay)
+        _check_stabilisers(self.warmup, self.grad_clip)
 
 
 # ------------------------------------------------------------------------------------------------ stages
@@ -109,6 +127,8 @@ class TrainPlannerOptions(_TrainingStage):
     batch_size: int = PlannerTrainOptions.batch_size
     lr: float = PlannerTrainOptions.lr
     weight_decay: float = PlannerTrainOptions.weight_decay
+    warmup: float = PlannerTrainOptions.warmup
+    grad_clip: float = PlannerTrainOptions.grad_clip
     bev_weight: float = PlannerConfig.bev_weight  # mini-drivor only
     ego_prior: Path | None = None  # mini-drivor only: a trained ego-mlp P.pt, frozen as its ego-status path
     val_fraction: float = 0.0  # logs held out for per-epoch ADE/FDE
@@ -181,6 +201,8 @@ class TrainOptions(_TrainingStage):
     lr: float = VerifierTrainOptions.lr
     weight_decay: float = VerifierTrainOptions.weight_decay
     lam: float = VerifierTrainOptions.lam
+    warmup: float = VerifierTrainOptions.warmup
+    grad_clip: float = VerifierTrainOptions.grad_clip
     val_fraction: float = 0.1  # logs held out for per-epoch AUROC / accuracy / cosine
     seed: int = VerifierTrainOptions.seed
     run_dir: Path | None = None

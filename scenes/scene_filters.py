@@ -44,6 +44,25 @@ def write_scene_filter(path: str | os.PathLike, document: dict) -> Path:
     return Path(path)
 
 
+def filter_by_logs(base: dict, logs: set[str], keep_logs: bool, rule: dict, reason: str,
+                   only_base_kept: bool = True) -> dict:
+    """A copy of filter document `base` keeping the scenes of `logs` (keep_logs) or of every other log (not
+    keep_logs): only those `base` kept, or all of them when not only_base_kept. Scenes dropped for their log get
+    `reason`; `rule` (with the base rule and the logs added) becomes the new rule. For held-out-log experiments."""
+    doc = json.loads(json.dumps(base))
+    for s in doc["scenes"].values():
+        log_ok = (s["log"] in logs) == keep_logs
+        kept = log_ok and (s["kept"] or not only_base_kept)
+        if not log_ok:
+            s["reason"] = reason
+        elif kept and not s["kept"]:
+            s["reason"] = "kept"
+        s["kept"] = kept
+    doc["tokens"] = sorted(t for t, s in doc["scenes"].items() if s["kept"])
+    doc["rule"] = {**rule, "base": base["rule"], "held_out_logs": sorted(logs)}
+    return doc
+
+
 def read_scene_filter(path: str | os.PathLike) -> dict:
     """A filter document, checked for format and consistency (kept tokens = scenes marked kept)."""
     path = Path(path)

@@ -36,3 +36,16 @@ def small_benchmark(tmp_path_factory):
     assert rc == 0
     assert (docs.stat().st_mtime_ns if docs.exists() else None) == before  # the test never writes docs/
     return root
+
+
+@pytest.fixture
+def log_filter() -> dict:
+    """A navtrain challenging-filter document over three logs: a1, b1, c1 kept; a2, b2 solved by constant velocity."""
+    from scenes.scene_filters import FILTER_FORMAT
+
+    scenes = {"a1": ("logA", True), "a2": ("logA", False), "b1": ("logB", True), "b2": ("logB", False),
+              "c1": ("logC", True)}
+    return {"format": FILTER_FORMAT, "split": "navtrain", "rule": {"name": "challenging", "cv_max": 0.8},
+            "tokens": sorted(t for t, (_, k) in scenes.items() if k),
+            "scenes": {t: {"log": lg, "kept": k, "reason": "kept" if k else "constant velocity solves it"}
+                       for t, (lg, k) in scenes.items()}}

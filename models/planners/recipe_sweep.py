@@ -53,15 +53,11 @@ VARIANTS = {
 
 def _train_filter(base: dict, held: set[str], scenes: str, path: Path) -> Path:
     """A filter file keeping the training logs' scenes (challenging ones, or all) and none of the held-out logs."""
-    from scenes.scene_filters import write_scene_filter
+    from scenes.scene_filters import filter_by_logs, write_scene_filter
 
-    doc = json.loads(json.dumps(base))
-    for s in doc["scenes"].values():
-        s["kept"] = s["log"] not in held and (scenes == "all" or s["kept"])
-        s["reason"] = "kept" if s["kept"] else "recipe sweep: not a training scene"
-    doc["tokens"] = sorted(t for t, s in doc["scenes"].items() if s["kept"])
-    doc["rule"] = {"name": f"recipe-{scenes}", "base": base["rule"], "held_out_logs": sorted(held)}
-    return write_scene_filter(path, doc)
+    return write_scene_filter(path, filter_by_logs(base, held, False, {"name": f"recipe-{scenes}"},
+                                                   "recipe sweep: not a training scene",
+                                                   only_base_kept=scenes != "all"))
 
 
 def _pdms(data: Path, tokens, traj: np.ndarray, logs: dict) -> np.ndarray:

@@ -5,20 +5,11 @@ from __future__ import annotations
 import pytest
 
 from evaluation.verifier_sweep import COLUMNS, VARIANTS, _heldout_filter, format_table, main
-from scenes.scene_filters import FILTER_FORMAT, read_scene_filter
+from scenes.scene_filters import read_scene_filter
 
 
-def _base_filter() -> dict:
-    scenes = {"a1": ("logA", True), "a2": ("logA", False), "b1": ("logB", True), "b2": ("logB", False),
-              "c1": ("logC", True)}
-    return {"format": FILTER_FORMAT, "split": "navtrain", "rule": {"name": "challenging", "cv_max": 0.8},
-            "tokens": sorted(t for t, (_, k) in scenes.items() if k),
-            "scenes": {t: {"log": lg, "kept": k, "reason": "kept" if k else "constant velocity solves it"}
-                       for t, (lg, k) in scenes.items()}}
-
-
-def test_heldout_filter_keeps_the_held_out_logs_challenging_scenes(tmp_path):
-    path = _heldout_filter(_base_filter(), {"logB", "logC"}, tmp_path / "heldout.json")
+def test_heldout_filter_keeps_the_held_out_logs_challenging_scenes(tmp_path, log_filter):
+    path = _heldout_filter(log_filter, {"logB", "logC"}, tmp_path / "heldout.json")
     doc = read_scene_filter(path)
     assert doc["tokens"] == ["b1", "c1"]  # b2 was not challenging, logA is a training log
     assert doc["rule"]["name"] == "verifier-heldout" and doc["rule"]["held_out_logs"] == ["logB", "logC"]

@@ -22,3 +22,17 @@ def test_paired_comparisons_against_each_ego_variant_and_blank_cameras():
     name, interval = lines[0].split(": ")
     mean, low, high = (float(x) for x in interval.replace("[", "").replace("]", "").replace(",", "").split())
     assert name == "md10 - ego30" and mean == pytest.approx(100 / 3, abs=0.005) and 0 <= low <= mean <= high <= 50
+
+
+def test_the_training_filter_keeps_the_other_logs_challenging_or_all_scenes(tmp_path, log_filter):
+    from models.planners.recipe_sweep import _train_filter
+    from scenes.scene_filters import read_scene_filter
+
+    challenging = read_scene_filter(_train_filter(log_filter, {"logB", "logC"}, "challenging", tmp_path / "c.json"))
+    assert challenging["tokens"] == ["a1"]  # a2 was not challenging; logB and logC are held out
+    assert challenging["scenes"]["b1"]["reason"] == "recipe sweep: not a training scene"
+    assert challenging["scenes"]["a2"]["reason"] == "constant velocity solves it"
+    every = read_scene_filter(_train_filter(log_filter, {"logB", "logC"}, "all", tmp_path / "a.json"))
+    assert every["tokens"] == ["a1", "a2"] and every["scenes"]["a2"]["reason"] == "kept"
+    assert every["rule"]["name"] == "recipe-all" and every["rule"]["held_out_logs"] == ["logB", "logC"]
+    assert every["rule"]["base"] == {"name": "challenging", "cv_max": 0.8}

@@ -39,6 +39,41 @@ def test_cosine_lr():
     assert cosine_lr(10, 10, 1e-4) == pytest.approx(0.0)
 
 
+def test_warmup_rises_linearly_to_the_peak_then_follows_the_cosine():
+    peak, total, warm = 1e-3, 12, 4
+    assert [cosine_lr(s, total, peak, warm) for s in range(warm)] == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3])
+    assert cosine_lr(warm, total, peak, warm) == pytest.approx(peak)  # the cosine starts at its peak
+    assert cosine_lr(warm + 4, total, peak, warm) == pytest.approx(peak / 2)  # halfway through the 8 cosine steps
+    assert cosine_lr(total, total, peak, warm) == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("bad", [{"warmup": 1.0}, {"warmup": -0.1}, {"grad_clip": -1.0}])
+def test_bad_warmup_or_clip_is_refused(bad):
+    from models.options import PlannerTrainOptions
+
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        PlannerTrainOptions(**bad)
+
+
+def test_grad_clip_bounds_the_gradient_the_optimiser_sees(tmp_path, monkeypatch):
+    seen = []
+    model = _model()
+    for p in model.parameters():
+        if p.requires_grad:
+            p.register_hook(lambda g: g * 1e6)  # an exploding gradient
+    step = torch.optim.AdamW.step
+
+    def spy(self, *a, **k):
+        grads = [p.grad for g in self.param_groups for p in g["params"] if p.grad is not None]
+        seen.append(torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads])).item())
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", spy)
+    train(model, _data(), tmp_path / "c", VerifierTrainOptions(epochs=1, batch_size=3, grad_clip=0.5),
+          log=lambda s: None)
+    assert len(seen) == 2 and seen == pytest.approx([0.5, 0.5], rel=1e-4)  # clipped down from ~1e6
+
+
 def test_train_writes_metrics_and_resumes_exactly(tmp_path):
     opts = VerifierTrainOptions(epochs=2, batch_size=4, lr=1e-3)
     data = _data()

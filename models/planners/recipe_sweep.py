@@ -31,6 +31,8 @@ class Variant:
     bev_weight: float = 0.5
     scenes: str = "challenging"  # training scenes: challenging | all (of the training logs)
     lr: float = 1e-3
+    warmup: float = 0.05  # fraction of the steps warming up (PlannerTrainOptions.warmup; 0 before f526b8a)
+    grad_clip: float = 1.0  # gradient-norm clip (PlannerTrainOptions.grad_clip; 0 = none, as before f526b8a)
     seed_offset: int = 0  # training seed = --seed + this
     ego_prior: str | None = None  # mini-drivor: the ego variant (trained earlier in the sweep) frozen as its prior
 
@@ -48,6 +50,8 @@ VARIANTS = {
     "md10-s1": Variant("mini-drivor", 10, seed_offset=1),
     "md10-ego30": Variant("mini-drivor", 10, ego_prior="ego30"),
     "md30-ego30": Variant("mini-drivor", 30, ego_prior="ego30"),
+    # the recipe of the full run at f53afd4, whose mini-drivor stayed on its prior: no warm-up, no clipping
+    "md30-ego30-nostab": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.0, grad_clip=0.0),
 }
 
 
@@ -95,6 +99,7 @@ def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -
         ckpt = out / f"{name}.pt"
         metrics = train_planner(TrainPlannerOptions(data=data, split=SPLIT, planner=v.planner, out=ckpt,
                                                     run_dir=out / f"{name}.run", epochs=v.epochs, lr=v.lr,
+                                                    warmup=v.warmup, grad_clip=v.grad_clip,
                                                     bev_weight=v.bev_weight, scene_filter=str(f),
                                                     seed=seed + v.seed_offset, ego_prior=prior, device="cpu",
                                                     quiet=True))

@@ -13,6 +13,14 @@ def test_a_variant_with_an_ego_prior_needs_its_ego_variant_first(tmp_path):
         sweep(tmp_path, tmp_path, ["md10-ego30", "ego30"], 0.25, 0)
 
 
+def test_variants_default_to_the_planner_loop_and_the_old_recipe_is_kept():
+    from models.options import PlannerTrainOptions
+
+    d = PlannerTrainOptions()
+    assert (VARIANTS["md30-ego30"].warmup, VARIANTS["md30-ego30"].grad_clip) == (d.warmup, d.grad_clip)
+    assert (VARIANTS["md30-ego30-nostab"].warmup, VARIANTS["md30-ego30-nostab"].grad_clip) == (0.0, 0.0)
+
+
 def test_paired_comparisons_against_each_ego_variant_and_blank_cameras():
     rows = [{"variant": "ego30", "planner": "ego-mlp", "pdms_per_scene": [0.5, 0.5, 1.0]},
             {"variant": "md10", "planner": "mini-drivor", "pdms_per_scene": [1.0, 1.0, 1.0],

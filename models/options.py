@@ -130,6 +130,7 @@ class TrainPlannerOptions(_TrainingStage):
     warmup: float = PlannerTrainOptions.warmup
     grad_clip: float = PlannerTrainOptions.grad_clip
     bev_weight: float = PlannerConfig.bev_weight  # mini-drivor only
+    head_init_std: float = PlannerConfig.head_init_std  # mini-drivor on an ego prior: init of its head's last layer
     ego_prior: Path | None = None  # mini-drivor only: a trained ego-mlp P.pt, frozen as its ego-status path
     val_fraction: float = 0.0  # logs held out for per-epoch ADE/FDE
     frame_interval: int = 1

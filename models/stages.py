@@ -47,7 +47,8 @@ def train_planner(options: TrainPlannerOptions) -> list[dict]:
     try:
         pc = planner_config(o.planner, o.config)
         if pc.kind == "mini-drivor":
-            pc = replace(pc, bev_weight=o.bev_weight, prior="mlp" if o.ego_prior is None else "ego-mlp")
+            pc = replace(pc, bev_weight=o.bev_weight, head_init_std=o.head_init_std,
+                         prior="mlp" if o.ego_prior is None else "ego-mlp")
         ego_prior = None if o.ego_prior is None else load_planner(o.ego_prior)  # checked before the data loads
         if ego_prior is not None and ego_prior.config.kind != "ego-mlp":
             raise ValueError(f"--ego-prior {o.ego_prior} is a {ego_prior.config.kind} planner; it must be an ego-mlp")

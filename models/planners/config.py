@@ -32,6 +32,11 @@ class PlannerConfig:
     bev_weight: float = 0.5  # mini-drivor: weight of the auxiliary BEV loss (0 disables the BEV head)
     bev_width: int = 32  # mini-drivor: per-token width before the BEV head's linear map
     prior: str = "mlp"  # mini-drivor: its direct ego-status path, one of PRIOR_KINDS
+    # mini-drivor on an ego-mlp prior: std of the truncated-normal init of the decoder head's last layer (0: zeros, so
+    # the untrained planner is exactly its prior). Zeros leave a saddle: the decoder's gradient is proportional to
+    # those weights, and the L1 loss's sign gradients average out on them, so the head stayed ~0.0004 in traj_scale
+    # units after 12 epochs (residual 0.0287; held-out navtrain, README). 0.002 starts it at ~0.01.
+    head_init_std: float = 0.002
 
     def __post_init__(self) -> None:
         if self.kind not in TRAINABLE_KINDS:
@@ -44,6 +49,8 @@ class PlannerConfig:
             raise ValueError(f"bev_weight must be >= 0, got {self.bev_weight!r}")
         if self.prior not in PRIOR_KINDS:
             raise ValueError(f"prior must be one of {PRIOR_KINDS}, got {self.prior!r}")
+        if not self.head_init_std >= 0:
+            raise ValueError(f"head_init_std must be >= 0, got {self.head_init_std!r}")
         if self.prior != "mlp" and self.kind != "mini-drivor":
             raise ValueError(f"prior {self.prior!r} is a mini-drivor option; {self.kind} has no prior")
 

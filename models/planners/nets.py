@@ -76,8 +76,8 @@ class MiniDrivor(nn.Module):
     """DrivoR's shape, small: SceneEncoder (ViT + per-camera scene registers) -> 64 scene tokens; a trajectory
     decoder (one context token from ego status + command, 8 learned pose queries) cross-attends to them; a head
     per pose token gives (x, y, heading), added to a direct path from the ego status + command (`pc.prior`: a small
-    MLP trained with the rest, or a trained ego-mlp's network, frozen, with the head starting at zero so that the
-    untrained planner is that ego-mlp; `load_ego_prior`). The encoder is trained here (no pretrained weights exist
+    MLP trained with the rest, or a trained ego-mlp's network, frozen, with the head's last layer starting near zero
+    (`pc.head_init_std`) so that the untrained planner is close to that ego-mlp; `load_ego_prior`). The encoder is trained here (no pretrained weights exist
     for the synthetic world) with an optional auxiliary BEV head, then frozen and reused as DriveVer's encoder."""
 
     uses_images = True
@@ -98,7 +98,8 @@ class MiniDrivor(nn.Module):
         # a direct ego-status path (as ego-mlp): the image decoder learns the correction on top of it
         if pc.prior == "ego-mlp":
             self.prior = ego_network(pc)
-            nn.init.zeros_(self.head[-1].weight)
+            nn.init.trunc_normal_(self.head[-1].weight, std=pc.head_init_std) if pc.head_init_std > 0 else \
+                nn.init.zeros_(self.head[-1].weight)
             nn.init.zeros_(self.head[-1].bias)
         else:
             self.prior = mlp(STATUS_DIM + N_COMMANDS, cfg.embed_hidden, N_POSES * POSE_DIM)

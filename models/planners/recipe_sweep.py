@@ -33,6 +33,7 @@ class Variant:
     lr: float = 1e-3
     warmup: float = 0.05  # fraction of the steps warming up (PlannerTrainOptions.warmup; 0 before f526b8a)
     grad_clip: float = 1.0  # gradient-norm clip (PlannerTrainOptions.grad_clip; 0 = none, as before f526b8a)
+    head_init_std: float = 0.002  # PlannerConfig.head_init_std (0 = zeros, as before this variant field)
     seed_offset: int = 0  # training seed = --seed + this
     ego_prior: str | None = None  # mini-drivor: the ego variant (trained earlier in the sweep) frozen as its prior
 
@@ -50,8 +51,10 @@ VARIANTS = {
     "md10-s1": Variant("mini-drivor", 10, seed_offset=1),
     "md10-ego30": Variant("mini-drivor", 10, ego_prior="ego30"),
     "md30-ego30": Variant("mini-drivor", 30, ego_prior="ego30"),
-    # the recipe of the full run at f53afd4, whose mini-drivor stayed on its prior: no warm-up, no clipping
-    "md30-ego30-nostab": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.0, grad_clip=0.0),
+    # the head's last layer at zero (f526b8a): warm-up and clipping, the head starting at zero
+    "md30-ego30-zero": Variant("mini-drivor", 30, ego_prior="ego30", head_init_std=0.0),
+    # the recipe of the full run at f53afd4, whose mini-drivor stayed on its prior: no warm-up, no clipping, zeros
+    "md30-ego30-nostab": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.0, grad_clip=0.0, head_init_std=0.0),
 }
 
 
@@ -100,6 +103,7 @@ def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -
         metrics = train_planner(TrainPlannerOptions(data=data, split=SPLIT, planner=v.planner, out=ckpt,
                                                     run_dir=out / f"{name}.run", epochs=v.epochs, lr=v.lr,
                                                     warmup=v.warmup, grad_clip=v.grad_clip,
+                                                    head_init_std=v.head_init_std,
                                                     bev_weight=v.bev_weight, scene_filter=str(f),
                                                     seed=seed + v.seed_offset, ego_prior=prior, device="cpu",
                                                     quiet=True))

@@ -16,7 +16,7 @@ from drivever.threads import add_threads_argument
 from models.config import PRESETS
 from models.const import REFINE_TARGETS
 from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions
-from models.planners.config import TRAINABLE_KINDS
+from models.planners.config import IMITATION_LOSSES, TRAINABLE_KINDS
 from scenes.scene_filters import SPEC_HELP
 
 DEVICES = ("cpu", "cuda")
@@ -58,6 +58,8 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
                    help=f"clip the global gradient norm to this (0 = no clipping; default {d.grad_clip})")
     p.add_argument("--bev-weight", type=float, default=d.bev_weight,
                    help=f"mini-drivor: weight of the auxiliary BEV loss (0 disables it; default {d.bev_weight})")
+    p.add_argument("--loss", choices=IMITATION_LOSSES, default=d.loss,
+                   help=f"imitation loss on the traj_scale-normalised poses: l1 (DrivoR's) or l2 (default {d.loss})")
     p.add_argument("--head-init-std", type=float, default=d.head_init_std,
                    help="mini-drivor with --ego-prior: std of the init of the decoder head's last layer (0: zeros, "
                         f"so the untrained planner is exactly the prior; default {d.head_init_std})")

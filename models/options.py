@@ -14,7 +14,7 @@ from typing import ClassVar
 from drivever.parallel import Parallel
 from drivever.threads import AUTO, check_threads
 from models.const import DEFAULT_LOSS_LAMBDA, REFINE_TARGETS
-from models.planners.config import TRAINABLE_KINDS, PlannerConfig
+from models.planners.config import IMITATION_LOSSES, TRAINABLE_KINDS, PlannerConfig
 from scenes.scene_filters import DEFAULT_SPEC
 
 
@@ -100,10 +100,13 @@ class PlannerTrainOptions:
     # run at f53afd4 ended at its prior's L1, README)
     warmup: float = 0.05
     grad_clip: float = 1.0
+    loss: str = "l1"  # imitation loss, one of IMITATION_LOSSES
 
     def __post_init__(self) -> None:
         _check_loop(self.epochs, self.batch_size, self.lr, self.weight_decay)
         _check_stabilisers(self.warmup, self.grad_clip)
+        if self.loss not in IMITATION_LOSSES:
+            raise ValueError(f"loss {self.loss!r} is not one of {IMITATION_LOSSES}")
 
 
 # ------------------------------------------------------------------------------------------------ stages
@@ -129,6 +132,7 @@ class TrainPlannerOptions(_TrainingStage):
     weight_decay: float = PlannerTrainOptions.weight_decay
     warmup: float = PlannerTrainOptions.warmup
     grad_clip: float = PlannerTrainOptions.grad_clip
+    loss: str = PlannerTrainOptions.loss
     bev_weight: float = PlannerConfig.bev_weight  # mini-drivor only
     head_init_std: float = PlannerConfig.head_init_std  # mini-drivor on an ego prior: init of its head's last layer
     ego_prior: Path | None = None  # mini-drivor only: a trained ego-mlp P.pt, frozen as its ego-status path

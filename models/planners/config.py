@@ -11,6 +11,8 @@ TRAINABLE_KINDS = ("ego-mlp", "mini-drivor")
 # mini-drivor's direct ego-status path: "mlp", one hidden layer trained with the rest; "ego-mlp", a trained
 # ego-mlp's network, frozen, so that the image decoder learns only the correction on top of that planner
 PRIOR_KINDS = ("mlp", "ego-mlp")
+# the imitation loss over the 24 traj_scale-normalised numbers: "l1" (DrivoR's) or "l2" (squared error)
+IMITATION_LOSSES = ("l1", "l2")
 
 # BEV auxiliary target of mini-drivor: a local grid ahead of the ego rear axle, x forward, y left.
 BEV_X_RANGE = (-8.0, 40.0)  # [m]

@@ -11,7 +11,7 @@ from torch import nn
 from models.const import N_CAMERAS, N_COMMANDS, N_POSES, POSE_DIM, STATUS_DIM, wrap_heading_tensor
 from models.decoder import Decoder
 from models.encoder import SceneEncoder
-from models.planners.config import BEV_CHANNELS, PlannerConfig, bev_grid
+from models.planners.config import BEV_CHANNELS, IMITATION_LOSSES, PlannerConfig, bev_grid
 from models.trajectory_encoder import command_one_hot, mlp
 
 POSE_DT = 0.5  # [s] between poses
@@ -144,10 +144,11 @@ def build_planner(pc: PlannerConfig) -> nn.Module:
     return NETS[pc.kind](pc)
 
 
-def imitation_loss(pred: torch.Tensor, target: torch.Tensor, traj_scale: torch.Tensor) -> torch.Tensor:
-    """Mean L1 over the 24 numbers, each divided by traj_scale (x / 30 m, y / 10 m, heading / 1 rad).
-
-    Headings are compared wrapped to [-pi, pi)."""
+def imitation_loss(pred: torch.Tensor, target: torch.Tensor, traj_scale: torch.Tensor, kind: str = "l1") -> torch.Tensor:
+    """Mean L1 ("l1") or squared error ("l2") over the 24 numbers, each divided by traj_scale (x / 30 m, y / 10 m,
+    heading / 1 rad). Headings are compared wrapped to [-pi, pi)."""
+    if kind not in IMITATION_LOSSES:
+        raise ValueError(f"imitation loss {kind!r} is not one of {IMITATION_LOSSES}")
     diff = pred - target
-    diff = torch.cat([diff[..., :2], wrap_heading_tensor(diff[..., 2:])], dim=-1)
-    return (diff.abs() / traj_scale).mean()
+    diff = torch.cat([diff[..., :2], wrap_heading_tensor(diff[..., 2:])], dim=-1) / traj_scale
+    return diff.abs().mean() if kind == "l1" else diff.square().mean()

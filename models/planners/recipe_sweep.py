@@ -34,6 +34,7 @@ class Variant:
     warmup: float = 0.05  # fraction of the steps warming up (PlannerTrainOptions.warmup; 0 before f526b8a)
     grad_clip: float = 1.0  # gradient-norm clip (PlannerTrainOptions.grad_clip; 0 = none, as before f526b8a)
     head_init_std: float = 0.002  # PlannerConfig.head_init_std (0 = zeros, as before this variant field)
+    loss: str = "l1"  # PlannerTrainOptions.loss
     seed_offset: int = 0  # training seed = --seed + this
     ego_prior: str | None = None  # mini-drivor: the ego variant (trained earlier in the sweep) frozen as its prior
 
@@ -53,6 +54,8 @@ VARIANTS = {
     "md30-ego30": Variant("mini-drivor", 30, ego_prior="ego30"),
     # the head's last layer at zero (f526b8a): warm-up and clipping, the head starting at zero
     "md30-ego30-zero": Variant("mini-drivor", 30, ego_prior="ego30", head_init_std=0.0),
+    # squared error: the scenes the prior gets badly wrong (where the cameras tell) dominate the gradient
+    "md30-ego30-l2": Variant("mini-drivor", 30, ego_prior="ego30", loss="l2"),
     # the recipe of the full run at f53afd4, whose mini-drivor stayed on its prior: no warm-up, no clipping, zeros
     "md30-ego30-nostab": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.0, grad_clip=0.0, head_init_std=0.0),
 }
@@ -103,7 +106,7 @@ def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -
         metrics = train_planner(TrainPlannerOptions(data=data, split=SPLIT, planner=v.planner, out=ckpt,
                                                     run_dir=out / f"{name}.run", epochs=v.epochs, lr=v.lr,
                                                     warmup=v.warmup, grad_clip=v.grad_clip,
-                                                    head_init_std=v.head_init_std,
+                                                    head_init_std=v.head_init_std, loss=v.loss,
                                                     bev_weight=v.bev_weight, scene_filter=str(f),
                                                     seed=seed + v.seed_offset, ego_prior=prior, device="cpu",
                                                     quiet=True))

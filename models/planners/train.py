@@ -13,13 +13,14 @@ from models.planners.data import PlannerData
 from models.planners.nets import imitation_loss
 
 
-def planner_loss(model: torch.nn.Module, b: dict, ctx: DistContext | None = None) -> dict[str, torch.Tensor]:
-    """{"loss", "l1", "bev"}: L1 imitation (+ bev_weight x BCE of the BEV head), means over the batch; rescaled
-    under DDP so the averaged gradient is the global batch's."""
+def planner_loss(model: torch.nn.Module, b: dict, ctx: DistContext | None = None,
+                 kind: str = "l1") -> dict[str, torch.Tensor]:
+    """{"loss", "l1", "bev"}: the `kind` imitation loss (+ bev_weight x BCE of the BEV head), means over the batch,
+    and the L1 (reported whichever loss trains); rescaled under DDP so the averaged gradient is the global batch's."""
     net = unwrap(model)
     pred, bev = model(b["ego_status"], b["command"], b["images"] if net.uses_images else None)
     l1 = imitation_loss(pred, b["target"], net.traj_scale)
-    total = l1
+    total = l1 if kind == "l1" else imitation_loss(pred, b["target"], net.traj_scale, kind)
     bev_loss = torch.zeros((), device=l1.device)
     if bev is not None:
         if b["bev"] is None:
@@ -55,7 +56,7 @@ def fit_planner(model: torch.nn.Module, data: PlannerData, out_dir, options: Pla
     """Train every parameter; out_dir/last.pt (a planner checkpoint + optimiser, RNG, epoch) and metrics.csv after
     each epoch, written by rank 0. resume: continue from out_dir/last.pt (same config and options required), with
     the cosine schedule continuing at the next step. stop_after: at most this many epochs in this call."""
-    task = EpochTask(loss=lambda net, b, ctx: (planner_loss(net, b, ctx), b["target"].shape[0]),
+    task = EpochTask(loss=lambda net, b, ctx: (planner_loss(net, b, ctx, options.loss), b["target"].shape[0]),
                      save=save_planner, load=load_planner, config=model.pc,
                      evaluate=None if val_data is None else (lambda m: evaluate_planner(m, val_data)))
     return run_epochs(task, model, list(model.parameters()), data, out_dir, options, resume=resume,

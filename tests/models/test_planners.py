@@ -113,6 +113,8 @@ def test_planner_shapes_loss_and_checkpoint_roundtrip(tmp_path):
     assert imitation_loss(a, c, torch.tensor([30.0, 10.0, 1.0])) < 1e-3
     with pytest.raises(ValueError, match="planner kind"):
         PlannerConfig(kind="constant-velocity", model=SMALL)
+    with pytest.raises(ValueError, match="head_init_std must be >= 0, got -0.1"):
+        PlannerConfig(kind="mini-drivor", model=SMALL, head_init_std=-0.1)
 
 
 def test_encoder_checksum_and_files(tmp_path):
@@ -170,19 +172,25 @@ def test_training_learns_and_resume_continues_the_schedule(world_data, tmp_path)
 
 
 def test_mini_drivor_on_an_ego_mlp_prior_starts_as_it_and_keeps_it_frozen(world_data, tmp_path):
-    """prior "ego-mlp": the untrained planner's trajectories are the ego-mlp's (its head starts at zero), and
-    training moves the image decoder but never the copied ego-mlp."""
+    """prior "ego-mlp": with head_init_std 0 the untrained planner's trajectories are the ego-mlp's (its head starts
+    at zero); with the default the head's last layer has that std and the start is near the prior; training moves
+    the image decoder but never the copied ego-mlp."""
     from models.options import TrainPlannerOptions
 
     torch.manual_seed(0)
     ego = build_planner(PlannerConfig(kind="ego-mlp", model=SMALL)).eval()
-    md = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp"))
-    md.load_ego_prior(ego)
     b = world_data.batch(torch.arange(len(world_data)))
+    near = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp"))
+    near.load_ego_prior(ego)
+    assert near.head[-1].weight.std().item() == pytest.approx(PlannerConfig.head_init_std, rel=0.2)
+    md = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp", head_init_std=0.0))
+    md.load_ego_prior(ego)
     with torch.no_grad():
         want = ego(b["ego_status"], b["command"])[0]
         torch.testing.assert_close(md.eval()(b["ego_status"], b["command"], b["images"])[0], want,
                                    rtol=0, atol=1e-6)
+        start = (near.eval()(b["ego_status"], b["command"], b["images"])[0] - want) / near.traj_scale
+    assert 0 < start.abs().mean() < 0.05  # traj_scale units: a small offset from the prior, not zero
     fit_planner(md, world_data, tmp_path / "run", PlannerTrainOptions(epochs=2, batch_size=2, lr=1e-3), log=_quiet)
     for k, v in ego.net.state_dict().items():
         assert torch.equal(md.prior.state_dict()[k], v), k

@@ -65,7 +65,7 @@ def add_train_planner_arguments(p: argparse.ArgumentParser) -> argparse.Argument
                         f"so the untrained planner is exactly the prior; default {d.head_init_std})")
     p.add_argument("--ego-prior", type=Path, default=None, metavar="EGO.pt",
                    help="mini-drivor: a trained ego-mlp checkpoint, frozen as the planner's ego-status path; the "
-                        "image decoder starts near zero and learns the correction on top of it (default: a small "
+                        "image decoder starts at zero and learns the correction on top of it (default: a small "
                         "MLP trained with the rest)")
     p.add_argument("--val-fraction", type=_fraction, default=d.val_fraction,
                    help="hold out this fraction of the logs for per-epoch ADE/FDE (default 0: train on all)")

@@ -94,12 +94,8 @@ class PlannerTrainOptions:
     lr: float = 1e-3
     weight_decay: float = 0.01
     seed: int = 0
-    # mini-drivor's image decoder starts at zero on a frozen ego-mlp: without a warm-up and clipping, AdamW's first
-    # steps at the peak lr put noise larger than the correction to learn on its output (quickstart navtrain, 25% of
-    # the logs held out: training L1 stayed at the prior's, 0.0320 after 30 epochs, vs 0.0311 with these; the full
-    # run at f53afd4 ended at its prior's L1, README)
-    warmup: float = 0.05
-    grad_clip: float = 1.0
+    warmup: float = 0.0  # fraction of the steps with a linear warm-up (0: none, the recipe of docs/results.md)
+    grad_clip: float = 0.0  # max global gradient norm (0 = none)
     loss: str = "l1"  # imitation loss, one of IMITATION_LOSSES
 
     def __post_init__(self) -> None:

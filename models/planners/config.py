@@ -35,10 +35,9 @@ class PlannerConfig:
     bev_width: int = 32  # mini-drivor: per-token width before the BEV head's linear map
     prior: str = "mlp"  # mini-drivor: its direct ego-status path, one of PRIOR_KINDS
     # mini-drivor on an ego-mlp prior: std of the truncated-normal init of the decoder head's last layer (0: zeros, so
-    # the untrained planner is exactly its prior). Zeros leave a saddle: the decoder's gradient is proportional to
-    # those weights, and the L1 loss's sign gradients average out on them, so the head stayed ~0.0004 in traj_scale
-    # units after 12 epochs (residual 0.0287; held-out navtrain, README). 0.002 starts it at ~0.01.
-    head_init_std: float = 0.002
+    # the untrained planner is exactly its prior; the recipe of docs/results.md). The decoder's gradient is
+    # proportional to those weights: README, "mini-drivor's start", for what a non-zero start did and did not change.
+    head_init_std: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kind not in TRAINABLE_KINDS:

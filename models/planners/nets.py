@@ -76,8 +76,8 @@ class MiniDrivor(nn.Module):
     """DrivoR's shape, small: SceneEncoder (ViT + per-camera scene registers) -> 64 scene tokens; a trajectory
     decoder (one context token from ego status + command, 8 learned pose queries) cross-attends to them; a head
     per pose token gives (x, y, heading), added to a direct path from the ego status + command (`pc.prior`: a small
-    MLP trained with the rest, or a trained ego-mlp's network, frozen, with the head's last layer starting near zero
-    (`pc.head_init_std`) so that the untrained planner is close to that ego-mlp; `load_ego_prior`). The encoder is trained here (no pretrained weights exist
+    MLP trained with the rest, or a trained ego-mlp's network, frozen, with the head's last layer starting at zero
+    (or at a small std, `pc.head_init_std`) so that the untrained planner is that ego-mlp; `load_ego_prior`). The encoder is trained here (no pretrained weights exist
     for the synthetic world) with an optional auxiliary BEV head, then frozen and reused as DriveVer's encoder."""
 
     uses_images = True

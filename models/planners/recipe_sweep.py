@@ -31,9 +31,9 @@ class Variant:
     bev_weight: float = 0.5
     scenes: str = "challenging"  # training scenes: challenging | all (of the training logs)
     lr: float = 1e-3
-    warmup: float = 0.05  # fraction of the steps warming up (PlannerTrainOptions.warmup; 0 before f526b8a)
-    grad_clip: float = 1.0  # gradient-norm clip (PlannerTrainOptions.grad_clip; 0 = none, as before f526b8a)
-    head_init_std: float = 0.002  # PlannerConfig.head_init_std (0 = zeros, as before this variant field)
+    warmup: float = 0.0  # fraction of the steps warming up (PlannerTrainOptions.warmup)
+    grad_clip: float = 0.0  # gradient-norm clip (PlannerTrainOptions.grad_clip; 0 = none)
+    head_init_std: float = 0.0  # PlannerConfig.head_init_std (0 = the head's last layer starts at zero)
     loss: str = "l1"  # PlannerTrainOptions.loss
     seed_offset: int = 0  # training seed = --seed + this
     ego_prior: str | None = None  # mini-drivor: the ego variant (trained earlier in the sweep) frozen as its prior
@@ -52,12 +52,12 @@ VARIANTS = {
     "md10-s1": Variant("mini-drivor", 10, seed_offset=1),
     "md10-ego30": Variant("mini-drivor", 10, ego_prior="ego30"),
     "md30-ego30": Variant("mini-drivor", 30, ego_prior="ego30"),
-    # the head's last layer at zero (f526b8a): warm-up and clipping, the head starting at zero
-    "md30-ego30-zero": Variant("mini-drivor", 30, ego_prior="ego30", head_init_std=0.0),
-    # squared error: the scenes the prior gets badly wrong (where the cameras tell) dominate the gradient
-    "md30-ego30-l2": Variant("mini-drivor", 30, ego_prior="ego30", loss="l2"),
-    # the recipe of the full run at f53afd4, whose mini-drivor stayed on its prior: no warm-up, no clipping, zeros
-    "md30-ego30-nostab": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.0, grad_clip=0.0, head_init_std=0.0),
+    # start-up variants of md30-ego30 (README, "mini-drivor's start"): a 5% warm-up and gradient clipping at 1;
+    # those and a head starting at std 0.002; those and the squared-error loss
+    "md30-ego30-stab": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.05, grad_clip=1.0),
+    "md30-ego30-init": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.05, grad_clip=1.0, head_init_std=0.002),
+    "md30-ego30-l2": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.05, grad_clip=1.0, head_init_std=0.002,
+                             loss="l2"),
 }
 
 

@@ -172,18 +172,18 @@ def test_training_learns_and_resume_continues_the_schedule(world_data, tmp_path)
 
 
 def test_mini_drivor_on_an_ego_mlp_prior_starts_as_it_and_keeps_it_frozen(world_data, tmp_path):
-    """prior "ego-mlp": with head_init_std 0 the untrained planner's trajectories are the ego-mlp's (its head starts
-    at zero); with the default the head's last layer has that std and the start is near the prior; training moves
-    the image decoder but never the copied ego-mlp."""
+    """prior "ego-mlp": with head_init_std 0 (the default) the untrained planner's trajectories are the ego-mlp's
+    (its head starts at zero); with a std the head's last layer has it and the start is near the prior; training
+    moves the image decoder but never the copied ego-mlp."""
     from models.options import TrainPlannerOptions
 
     torch.manual_seed(0)
     ego = build_planner(PlannerConfig(kind="ego-mlp", model=SMALL)).eval()
     b = world_data.batch(torch.arange(len(world_data)))
-    near = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp"))
+    near = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp", head_init_std=0.002))
     near.load_ego_prior(ego)
-    assert near.head[-1].weight.std().item() == pytest.approx(PlannerConfig.head_init_std, rel=0.2)
-    md = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp", head_init_std=0.0))
+    assert near.head[-1].weight.std().item() == pytest.approx(0.002, rel=0.2)
+    md = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, prior="ego-mlp"))
     md.load_ego_prior(ego)
     with torch.no_grad():
         want = ego(b["ego_status"], b["command"])[0]

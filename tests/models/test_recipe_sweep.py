@@ -13,12 +13,14 @@ def test_a_variant_with_an_ego_prior_needs_its_ego_variant_first(tmp_path):
         sweep(tmp_path, tmp_path, ["md10-ego30", "ego30"], 0.25, 0)
 
 
-def test_variants_default_to_the_planner_loop_and_the_old_recipe_is_kept():
+def test_variants_default_to_the_planner_loop_and_config():
     from models.options import PlannerTrainOptions
+    from models.planners.config import PlannerConfig
 
-    d = PlannerTrainOptions()
-    assert (VARIANTS["md30-ego30"].warmup, VARIANTS["md30-ego30"].grad_clip) == (d.warmup, d.grad_clip)
-    assert (VARIANTS["md30-ego30-nostab"].warmup, VARIANTS["md30-ego30-nostab"].grad_clip) == (0.0, 0.0)
+    d, v = PlannerTrainOptions(), VARIANTS["md30-ego30"]
+    assert (v.warmup, v.grad_clip, v.loss, v.lr) == (d.warmup, d.grad_clip, d.loss, d.lr)
+    assert v.head_init_std == PlannerConfig.head_init_std
+    assert (VARIANTS["md30-ego30-l2"].loss, VARIANTS["md30-ego30-init"].head_init_std) == ("l2", 0.002)
 
 
 def test_paired_comparisons_against_each_ego_variant_and_blank_cameras():

@@ -26,7 +26,7 @@ def planner_loss(model: torch.nn.Module, b: dict, ctx: DistContext | None = None
         if b["bev"] is None:
             raise ValueError("the planner has a BEV head but the data has no BEV targets (load them with_bev)")
         bev_loss = F.binary_cross_entropy_with_logits(bev, b["bev"])
-        total = l1 + net.pc.bev_weight * bev_loss
+        total = total + net.pc.bev_weight * bev_loss
     if ctx is not None and ctx.distributed:
         w = ctx.mean_weight(b["target"].shape[0])
         total, l1, bev_loss = total * w, l1 * w, bev_loss * w

@@ -216,3 +216,23 @@ def test_mini_drivor_on_an_ego_mlp_prior_starts_as_it_and_keeps_it_frozen(world_
         PlannerConfig(kind="mini-drivor", model=SMALL, prior="big")
     with pytest.raises(ValueError, match="ego_prior is a mini-drivor option"):
         TrainPlannerOptions(data=tmp_path, planner="ego-mlp", out=tmp_path / "e.pt", ego_prior=tmp_path / "md.pt")
+
+
+def test_the_l2_loss_trains_and_the_l1_is_still_reported():
+    """planner_loss: loss = the chosen imitation term + bev_weight x BEV BCE (by definition); "l1" is always the L1."""
+    from models.planners.train import planner_loss
+
+    torch.manual_seed(0)
+    net = build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, bev_weight=0.5)).eval()
+    b = {"ego_status": torch.randn(2, 4), "command": torch.tensor([0, 2]), "target": torch.randn(2, 8, 3),
+         "images": torch.randn(2, 4, 3, *SMALL.image_size), "bev": torch.rand(2, len(BEV_CHANNELS), *bev_grid())}
+    with torch.no_grad():
+        pred, bev = net(b["ego_status"], b["command"], b["images"])
+        bce = torch.nn.functional.binary_cross_entropy_with_logits(bev, b["bev"])
+        for kind in ("l1", "l2"):
+            terms = planner_loss(net, b, kind=kind)
+            want = imitation_loss(pred, b["target"], net.traj_scale, kind) + 0.5 * bce
+            torch.testing.assert_close(terms["loss"], want)
+            torch.testing.assert_close(terms["l1"], imitation_loss(pred, b["target"], net.traj_scale))
+    with pytest.raises(ValueError, match="imitation loss 'l3'"):
+        imitation_loss(pred, b["target"], net.traj_scale, "l3")

@@ -77,8 +77,9 @@ class MiniDrivor(nn.Module):
     decoder (one context token from ego status + command, 8 learned pose queries) cross-attends to them; a head
     per pose token gives (x, y, heading), added to a direct path from the ego status + command (`pc.prior`: a small
     MLP trained with the rest, or a trained ego-mlp's network, frozen, with the head's last layer starting at zero
-    (or at a small std, `pc.head_init_std`) so that the untrained planner is that ego-mlp; `load_ego_prior`). The encoder is trained here (no pretrained weights exist
-    for the synthetic world) with an optional auxiliary BEV head, then frozen and reused as DriveVer's encoder."""
+    (or at a small std, `pc.head_init_std`) so that the untrained planner is that ego-mlp; `load_ego_prior`). The
+    encoder is trained here (no pretrained weights exist for the synthetic world) with an optional auxiliary BEV
+    head, then frozen and reused as DriveVer's encoder."""
 
     uses_images = True
 
@@ -98,7 +99,9 @@ class MiniDrivor(nn.Module):
         # a direct ego-status path (as ego-mlp): the image decoder learns the correction on top of it
         if pc.prior == "ego-mlp":
             self.prior = ego_network(pc)
-            nn.init.trunc_normal_(self.head[-1].weight, std=pc.head_init_std) if pc.head_init_std > 0 else \
+            if pc.head_init_std > 0:
+                nn.init.trunc_normal_(self.head[-1].weight, std=pc.head_init_std)
+            else:
                 nn.init.zeros_(self.head[-1].weight)
             nn.init.zeros_(self.head[-1].bias)
         else:
@@ -144,7 +147,8 @@ def build_planner(pc: PlannerConfig) -> nn.Module:
     return NETS[pc.kind](pc)
 
 
-def imitation_loss(pred: torch.Tensor, target: torch.Tensor, traj_scale: torch.Tensor, kind: str = "l1") -> torch.Tensor:
+def imitation_loss(pred: torch.Tensor, target: torch.Tensor, traj_scale: torch.Tensor,
+                   kind: str = "l1") -> torch.Tensor:
     """Mean L1 ("l1") or squared error ("l2") over the 24 numbers, each divided by traj_scale (x / 30 m, y / 10 m,
     heading / 1 rad). Headings are compared wrapped to [-pi, pi)."""
     if kind not in IMITATION_LOSSES:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import shutil
 import time
+from dataclasses import asdict
 from typing import Callable
 
 from drivever.parallel import Parallel
@@ -102,21 +103,21 @@ class _Pipeline:
         from models.options import TrainPlannerOptions
         from models.stages import train_planner
 
-        epochs = dict(self.scale.planner_epochs)
+        epochs, recipes = dict(self.scale.planner_epochs), dict(self.scale.planner_recipes)
         for name in TRAINED_PLANNERS:  # ego-mlp first: mini-drivor may start from it
             prior = self.P.planner("ego-mlp") if name == "mini-drivor" and self.scale.md_prior == "ego-mlp" else None
             opts = TrainPlannerOptions(data=self.P.data, split=TRAIN_SPLIT, planner=name, out=self.P.planner(name),
                                        run_dir=self.P.work / f"planner-{name}", epochs=epochs[name],
                                        seed=self.scale.seed, scene_filter=self.filter, ego_prior=prior, device="cpu",
-                                       quiet=self.quiet)
+                                       quiet=self.quiet, **asdict(recipes[name]))
             params = {"epochs": epochs[name], "seed": self.scale.seed, "scene_filter": self.filter,
-                      **({"ego_prior": "ego-mlp"} if prior else {})}
+                      "recipe": asdict(recipes[name]), **({"ego_prior": "ego-mlp"} if prior else {})}
             self.run.stage(f"planner-{name}", params, [self.data_in] + ([Output(prior)] if prior else []),
                            [Output(self.P.planner(name))], lambda opts=opts: _call(train_planner, opts),
                            ["drivever", "train-planner", "--data", str(self.P.data), "--split", TRAIN_SPLIT,
                             "--planner", name, "--out", str(opts.out), "--run-dir", str(opts.run_dir), "--epochs",
                             str(opts.epochs), "--seed", str(opts.seed), "--scene-filter", self.filter,
-                            "--device", "cpu"] + (["--ego-prior", str(prior)] if prior else []))
+                            "--device", "cpu", *recipes[name].args()] + (["--ego-prior", str(prior)] if prior else []))
 
     def tokens(self) -> None:
         from models.options import CacheTokensOptions

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from drivever.parallel import Parallel
 from evaluation.evaluate import EvalOptions
-from models.planners.config import PRIOR_KINDS
+from models.planners.config import IMITATION_LOSSES, PRIOR_KINDS
 
 TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
 BLIND_PLANNERS = {"mini-drivor-blank": "mini-drivor"}  # the camera planner fed blank cameras: does it see?
@@ -22,6 +22,33 @@ SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challengi
 BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages
 DEFAULT_RESULTS = Path("docs/results.md")
 QUICKSTART_DIR = Path("drivever-quickstart")
+
+
+@dataclass(frozen=True)
+class PlannerRecipe:
+    """How a base planner trains besides its epochs: the train-planner options of the same names."""
+
+    warmup: float = 0.0  # fraction of the steps warming up
+    grad_clip: float = 0.0  # gradient-norm clip (0 = none)
+    head_init_std: float = 0.0  # mini-drivor on an ego prior: std of its decoder head's last layer (0 = zeros)
+    loss: str = "l1"  # imitation loss, one of IMITATION_LOSSES
+
+    def __post_init__(self) -> None:
+        if self.loss not in IMITATION_LOSSES:
+            raise ValueError(f"loss {self.loss!r} is not one of {IMITATION_LOSSES}")
+
+    def args(self) -> list[str]:
+        """The recipe as `drivever train-planner` flags."""
+        return ["--warmup", str(self.warmup), "--grad-clip", str(self.grad_clip), "--head-init-std",
+                str(self.head_init_std), "--loss", self.loss]
+
+
+# mini-drivor on its frozen ego-mlp: with the L1 the decoder's correction of the prior is pulled to zero and the
+# cameras go unused (docs/results.md at f53afd4: mini-drivor = ego-mlp, blank cameras -0.00); the squared error keeps
+# it alive. Held-out navtrain (98 logs, `python -m models.planners.recipe_sweep ... --variants ego30,md30-ego30-l2`,
+# README): 79.17 vs ego-mlp 77.94 and blank cameras 67.35, where the L1 recipe stayed on the prior (77.82)
+MD_RECIPE = PlannerRecipe(warmup=0.05, grad_clip=1.0, head_init_std=0.002, loss="l2")
+PLANNER_RECIPES = (("ego-mlp", PlannerRecipe()), ("mini-drivor", MD_RECIPE))
 
 
 @dataclass(frozen=True)
@@ -54,6 +81,7 @@ class Scale:
     # +3.15 PDMS over "mlp", a small MLP trained with the rest), or "mlp"
     md_prior: str = "ego-mlp"
     n_perturbed: int = 0  # dataset: perturbed copies of the human per scene among the candidates (0 = retrieval only)
+    planner_recipes: tuple[tuple[str, PlannerRecipe], ...] = PLANNER_RECIPES  # (planner, recipe) of the trained ones
 
     def __post_init__(self) -> None:
         if self.md_prior not in PRIOR_KINDS:
@@ -63,6 +91,7 @@ class Scale:
         d = asdict(self)
         d["image_size"] = list(self.image_size)
         d["planner_epochs"] = dict(self.planner_epochs)
+        d["planner_recipes"] = {name: asdict(r) for name, r in self.planner_recipes}
         return d
 
 

@@ -151,3 +151,29 @@ def test_mini_drivor_starts_from_the_runs_ego_mlp(small_run):
         assert torch.equal(md.model.prior.state_dict()[k], v), k
     with pytest.raises(ValueError, match="md_prior must be one of"):
         replace(SCALES["small"], md_prior="big")
+
+
+def test_each_planner_trains_with_its_scales_recipe(small_run):
+    """Scale.planner_recipes reach the training loop: mini-drivor's checkpoint records the squared-error loss, the
+    warm-up, the clip and its head's init, ego-mlp's the plain L1 loop; the stages record the recipe (so changing it
+    retrains) and the equivalent train-planner flags."""
+    from models.planners import load_planner
+    from evaluation.run_layout import MD_RECIPE, PlannerRecipe
+
+    run = small_run / "run"
+    recipes = dict(SCALES["small"].planner_recipes)
+    assert recipes["mini-drivor"] == MD_RECIPE and recipes["ego-mlp"] == PlannerRecipe()
+    for name in ("ego-mlp", "mini-drivor"):
+        r = recipes[name]
+        ck = load_planner(run / "planners" / f"{name}.pt")
+        loop = ck.extra["options"]
+        assert (loop["loss"], loop["warmup"], loop["grad_clip"]) == (r.loss, r.warmup, r.grad_clip), name
+        stage = json.loads((run / "stages" / f"planner-{name}.json").read_text())
+        assert stage["params"]["recipe"] == {"warmup": r.warmup, "grad_clip": r.grad_clip,
+                                             "head_init_std": r.head_init_std, "loss": r.loss}
+        cmd = stage["command"]
+        assert cmd[cmd.index("--loss") + 1] == r.loss and float(cmd[cmd.index("--warmup") + 1]) == r.warmup
+    assert load_planner(run / "planners" / "mini-drivor.pt").config.head_init_std == MD_RECIPE.head_init_std
+    assert MD_RECIPE.loss == "l2" and MD_RECIPE.warmup > 0  # the recipe chosen on held-out navtrain (README)
+    with pytest.raises(ValueError, match="loss 'huber' is not one of"):
+        PlannerRecipe(loss="huber")

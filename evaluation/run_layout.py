@@ -104,7 +104,7 @@ SCALES = {
                    evaluation=EvalOptions(thresholds=(0.0, 0.5, 0.75, 0.9), alphas=(0.25, 0.5, 1.0), max_steps=2,
                                           best_of=4),
                    bootstrap=200, figure_scenes=1),
-    # a fresh machine, 2 CPU cores, <= 15 minutes (13.2 min on an idle 2-core EPYC, 6.0 min on a Xeon; README)
+    # a fresh machine, 2 CPU cores, <= 15 minutes (10.3 min on an idle 2-core EPYC Zen 3, 6.0 min on a Xeon; README)
     "quickstart": Scale("quickstart", train_logs=32, test_logs=10, image_size=(320, 180), tiny_world=False,
                         n_candidates=32, n_half=4, state_clusters=4,
                         planner_epochs=(("ego-mlp", 20), ("mini-drivor", 30)), verifier_epochs=12,
@@ -113,8 +113,8 @@ SCALES = {
     # log; the quickstart's seed-0 navtrain keeps 33.5%, 5.1 per log, its seed-1 navtest 46.8%: sized for the lower
     # rate on both; 320x180 cameras, since the tiny encoder reads 196x112). Epochs: 12 DriveVer epochs over the
     # ~2,850 kept navtrain scenes pass as many scenes as the 15 of the earlier 2,167-scene full scale; mini-drivor
-    # trains 30 epochs on the frozen ego-mlp: on 98 held-out navtrain logs 30 beat ego-mlp by +2.48 [+1.32, +3.71]
-    # where 10 tied it (`python -m models.planners.recipe_sweep ... --variants ego30,md30-ego30`, README)
+    # trains 30 epochs on the frozen ego-mlp (MD_RECIPE): on 98 held-out navtrain logs 30 beat ego-mlp by +2.48
+    # [+1.32, +3.71] where 10 tied it (`python -m models.planners.recipe_sweep ... --variants ego30,md30-ego30`, README)
     "full": Scale("full", train_logs=420, test_logs=100, image_size=(320, 180), tiny_world=False,
                   n_candidates=64, n_half=8, state_clusters=8,
                   planner_epochs=(("ego-mlp", 30), ("mini-drivor", 30)), verifier_epochs=12, verifier_batch=32,

@@ -113,8 +113,9 @@ SCALES = {
     # log; the quickstart's seed-0 navtrain keeps 33.5%, 5.1 per log, its seed-1 navtest 46.8%: sized for the lower
     # rate on both; 320x180 cameras, since the tiny encoder reads 196x112). Epochs: 12 DriveVer epochs over the
     # ~2,850 kept navtrain scenes pass as many scenes as the 15 of the earlier 2,167-scene full scale; mini-drivor
-    # trains 30 epochs on the frozen ego-mlp (MD_RECIPE): on 98 held-out navtrain logs 30 beat ego-mlp by +2.48
-    # [+1.32, +3.71] where 10 tied it (`python -m models.planners.recipe_sweep ... --variants ego30,md30-ego30`, README)
+    # trains 30 epochs on the frozen ego-mlp with MD_RECIPE (above); on 98 held-out navtrain logs of an earlier world
+    # 30 L1 epochs beat ego-mlp by +2.48 [+1.32, +3.71] where 10 tied it (`python -m models.planners.recipe_sweep ...
+    # --variants ego30,md30-ego30`, README)
     "full": Scale("full", train_logs=420, test_logs=100, image_size=(320, 180), tiny_world=False,
                   n_candidates=64, n_half=8, state_clusters=8,
                   planner_epochs=(("ego-mlp", 30), ("mini-drivor", 30)), verifier_epochs=12, verifier_batch=32,

@@ -10,7 +10,8 @@ from pathlib import Path
 
 from drivever.parallel import Parallel
 from evaluation.evaluate import EvalOptions
-from models.planners.config import IMITATION_LOSSES, PRIOR_KINDS
+from models.options import MD_RECIPE, PlannerRecipe
+from models.planners.config import PRIOR_KINDS
 
 TRAINED_PLANNERS = ("ego-mlp", "mini-drivor")
 BLIND_PLANNERS = {"mini-drivor-blank": "mini-drivor"}  # the camera planner fed blank cameras: does it see?
@@ -22,32 +23,7 @@ SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challengi
 BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages
 DEFAULT_RESULTS = Path("docs/results.md")
 QUICKSTART_DIR = Path("drivever-quickstart")
-
-
-@dataclass(frozen=True)
-class PlannerRecipe:
-    """How a base planner trains besides its epochs: the train-planner options of the same names."""
-
-    warmup: float = 0.0  # fraction of the steps warming up
-    grad_clip: float = 0.0  # gradient-norm clip (0 = none)
-    head_init_std: float = 0.0  # mini-drivor on an ego prior: std of its decoder head's last layer (0 = zeros)
-    loss: str = "l1"  # imitation loss, one of IMITATION_LOSSES
-
-    def __post_init__(self) -> None:
-        if self.loss not in IMITATION_LOSSES:
-            raise ValueError(f"loss {self.loss!r} is not one of {IMITATION_LOSSES}")
-
-    def args(self) -> list[str]:
-        """The recipe as `drivever train-planner` flags."""
-        return ["--warmup", str(self.warmup), "--grad-clip", str(self.grad_clip), "--head-init-std",
-                str(self.head_init_std), "--loss", self.loss]
-
-
-# mini-drivor on its frozen ego-mlp: with the L1 the decoder's correction of the prior is pulled to zero and the
-# cameras go unused (docs/results.md at f53afd4: mini-drivor = ego-mlp, blank cameras -0.00); the squared error keeps
-# it alive. Held-out navtrain (98 logs, `python -m models.planners.recipe_sweep ... --variants ego30,md30-ego30-l2`,
-# README): 79.17 vs ego-mlp 77.94 and blank cameras 67.35, where the L1 recipe stayed on the prior (77.82)
-MD_RECIPE = PlannerRecipe(warmup=0.05, grad_clip=1.0, head_init_std=0.002, loss="l2")
+# how each trained planner trains besides its epochs (mini-drivor: the recipe chosen on held-out navtrain, MD_RECIPE)
 PLANNER_RECIPES = (("ego-mlp", PlannerRecipe()), ("mini-drivor", MD_RECIPE))
 
 
@@ -113,9 +89,9 @@ SCALES = {
     # log; the quickstart's seed-0 navtrain keeps 33.5%, 5.1 per log, its seed-1 navtest 46.8%: sized for the lower
     # rate on both; 320x180 cameras, since the tiny encoder reads 196x112). Epochs: 12 DriveVer epochs over the
     # ~2,850 kept navtrain scenes pass as many scenes as the 15 of the earlier 2,167-scene full scale; mini-drivor
-    # trains 30 epochs on the frozen ego-mlp with MD_RECIPE (above); on 98 held-out navtrain logs of an earlier world
-    # 30 L1 epochs beat ego-mlp by +2.48 [+1.32, +3.71] where 10 tied it (`python -m models.planners.recipe_sweep ...
-    # --variants ego30,md30-ego30`, README)
+    # trains 30 epochs on the frozen ego-mlp with MD_RECIPE (models/options.py); on 98 held-out navtrain logs of an
+    # earlier world 30 L1 epochs beat ego-mlp by +2.48 [+1.32, +3.71] where 10 tied it
+    # (`python -m models.planners.recipe_sweep ... --variants ego30,md30-ego30`, README)
     "full": Scale("full", train_logs=420, test_logs=100, image_size=(320, 180), tiny_world=False,
                   n_candidates=64, n_half=8, state_clusters=8,
                   planner_epochs=(("ego-mlp", 30), ("mini-drivor", 30)), verifier_epochs=12, verifier_batch=32,

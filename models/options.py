@@ -32,6 +32,11 @@ def _check_stabilisers(warmup: float, grad_clip: float) -> None:
         raise ValueError(f"grad_clip must be a gradient norm >= 0 (0 = no clipping), got {grad_clip}")
 
 
+def _check_loss(loss: str) -> None:
+    if loss not in IMITATION_LOSSES:
+        raise ValueError(f"loss {loss!r} is not one of {IMITATION_LOSSES}")
+
+
 def _check_fraction(name: str, v: float) -> None:
     if not 0.0 <= v < 1.0:
         raise ValueError(f"{name} must be a fraction in [0, 1), got {v}")
@@ -101,8 +106,36 @@ class PlannerTrainOptions:
     def __post_init__(self) -> None:
         _check_loop(self.epochs, self.batch_size, self.lr, self.weight_decay)
         _check_stabilisers(self.warmup, self.grad_clip)
-        if self.loss not in IMITATION_LOSSES:
-            raise ValueError(f"loss {self.loss!r} is not one of {IMITATION_LOSSES}")
+        _check_loss(self.loss)
+
+
+@dataclass(frozen=True)
+class PlannerRecipe:
+    """How a base planner trains besides its epochs: the train-planner options of the same names (shared by the
+    benchmark's scales and the recipe sweep, models/planners/recipe_sweep.py)."""
+
+    warmup: float = PlannerTrainOptions.warmup
+    grad_clip: float = PlannerTrainOptions.grad_clip
+    head_init_std: float = PlannerConfig.head_init_std  # mini-drivor on an ego prior: std of its head's last layer
+    loss: str = PlannerTrainOptions.loss
+
+    def __post_init__(self) -> None:
+        _check_stabilisers(self.warmup, self.grad_clip)
+        _check_loss(self.loss)
+        if not self.head_init_std >= 0:
+            raise ValueError(f"head_init_std must be >= 0, got {self.head_init_std!r}")
+
+    def args(self) -> list[str]:
+        """The recipe as `drivever train-planner` flags."""
+        return ["--warmup", str(self.warmup), "--grad-clip", str(self.grad_clip), "--head-init-std",
+                str(self.head_init_std), "--loss", self.loss]
+
+
+# mini-drivor on its frozen ego-mlp: with the L1 the decoder's correction of the prior is pulled to zero and the
+# cameras go unused (docs/results.md at f53afd4: mini-drivor = ego-mlp, blank cameras -0.00); the squared error keeps
+# it alive. Held-out navtrain (98 logs, `python -m models.planners.recipe_sweep ... --variants ego30,md30-ego30-l2`,
+# README): 79.17 vs ego-mlp 77.94 and blank cameras 67.35, where the L1 recipe stayed on the prior (77.82)
+MD_RECIPE = PlannerRecipe(warmup=0.05, grad_clip=1.0, head_init_std=0.002, loss="l2")
 
 
 # ------------------------------------------------------------------------------------------------ stages

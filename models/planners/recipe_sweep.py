@@ -16,10 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from models.options import MD_RECIPE, PlannerRecipe
 
 SPLIT = "navtrain"
 
@@ -31,10 +33,7 @@ class Variant:
     bev_weight: float = 0.5
     scenes: str = "challenging"  # training scenes: challenging | all (of the training logs)
     lr: float = 1e-3
-    warmup: float = 0.0  # fraction of the steps warming up (PlannerTrainOptions.warmup)
-    grad_clip: float = 0.0  # gradient-norm clip (PlannerTrainOptions.grad_clip; 0 = none)
-    head_init_std: float = 0.0  # PlannerConfig.head_init_std (0 = the head's last layer starts at zero)
-    loss: str = "l1"  # PlannerTrainOptions.loss
+    recipe: PlannerRecipe = PlannerRecipe()  # warm-up, gradient clip, head init and loss (models.options)
     seed_offset: int = 0  # training seed = --seed + this
     ego_prior: str | None = None  # mini-drivor: the ego variant (trained earlier in the sweep) frozen as its prior
 
@@ -54,10 +53,10 @@ VARIANTS = {
     "md30-ego30": Variant("mini-drivor", 30, ego_prior="ego30"),
     # start-up variants of md30-ego30 (README, "mini-drivor's start"): a 5% warm-up and gradient clipping at 1;
     # those and a head starting at std 0.002; those and the squared-error loss
-    "md30-ego30-stab": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.05, grad_clip=1.0),
-    "md30-ego30-init": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.05, grad_clip=1.0, head_init_std=0.002),
-    "md30-ego30-l2": Variant("mini-drivor", 30, ego_prior="ego30", warmup=0.05, grad_clip=1.0, head_init_std=0.002,
-                             loss="l2"),
+    "md30-ego30-stab": Variant("mini-drivor", 30, ego_prior="ego30", recipe=PlannerRecipe(warmup=0.05, grad_clip=1.0)),
+    "md30-ego30-init": Variant("mini-drivor", 30, ego_prior="ego30",
+                               recipe=PlannerRecipe(warmup=0.05, grad_clip=1.0, head_init_std=0.002)),
+    "md30-ego30-l2": Variant("mini-drivor", 30, ego_prior="ego30", recipe=MD_RECIPE),  # the benchmark's
 }
 
 
@@ -105,12 +104,10 @@ def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -
         ckpt = out / f"{name}.pt"
         metrics = train_planner(TrainPlannerOptions(data=data, split=SPLIT, planner=v.planner, out=ckpt,
                                                     run_dir=out / f"{name}.run", epochs=v.epochs, lr=v.lr,
-                                                    warmup=v.warmup, grad_clip=v.grad_clip,
-                                                    head_init_std=v.head_init_std, loss=v.loss,
-                                                    bev_weight=v.bev_weight, scene_filter=str(f),
+                                                    **asdict(v.recipe), bev_weight=v.bev_weight, scene_filter=str(f),
                                                     seed=seed + v.seed_offset, ego_prior=prior, device="cpu",
                                                     quiet=True))
-        row = {"variant": name, **v.__dict__, "train_scenes": len(read_scene_filter(f)["tokens"]),
+        row = {"variant": name, **asdict(v), "train_scenes": len(read_scene_filter(f)["tokens"]),
                "held_out_logs": len(held), "held_out_scenes": len(test), "train_s": time.time() - t0,
                "final_train_l1": metrics[-1]["train_l1"]}
         for blank in (False, True) if v.planner == "mini-drivor" else (False,):

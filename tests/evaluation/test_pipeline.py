@@ -158,7 +158,7 @@ def test_each_planner_trains_with_its_scales_recipe(small_run):
     warm-up, the clip and its head's init, ego-mlp's the plain L1 loop; the stages record the recipe (so changing it
     retrains) and the equivalent train-planner flags."""
     from models.planners import load_planner
-    from evaluation.run_layout import MD_RECIPE, PlannerRecipe
+    from models.options import MD_RECIPE, PlannerRecipe
 
     run = small_run / "run"
     recipes = dict(SCALES["small"].planner_recipes)

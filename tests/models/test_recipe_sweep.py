@@ -13,14 +13,30 @@ def test_a_variant_with_an_ego_prior_needs_its_ego_variant_first(tmp_path):
         sweep(tmp_path, tmp_path, ["md10-ego30", "ego30"], 0.25, 0)
 
 
-def test_variants_default_to_the_planner_loop_and_config():
-    from models.options import PlannerTrainOptions
+def test_variants_default_to_the_planner_loop_and_config_and_md30_ego30_l2_is_the_benchmarks():
+    from evaluation.run_layout import SCALES
+    from models.options import PlannerRecipe, PlannerTrainOptions
     from models.planners.config import PlannerConfig
 
     d, v = PlannerTrainOptions(), VARIANTS["md30-ego30"]
-    assert (v.warmup, v.grad_clip, v.loss, v.lr) == (d.warmup, d.grad_clip, d.loss, d.lr)
-    assert v.head_init_std == PlannerConfig.head_init_std
-    assert (VARIANTS["md30-ego30-l2"].loss, VARIANTS["md30-ego30-init"].head_init_std) == ("l2", 0.002)
+    r = v.recipe
+    assert (r.warmup, r.grad_clip, r.loss, v.lr) == (d.warmup, d.grad_clip, d.loss, d.lr)
+    assert r.head_init_std == PlannerConfig.head_init_std and r == PlannerRecipe()
+    assert (VARIANTS["md30-ego30-l2"].recipe.loss, VARIANTS["md30-ego30-init"].recipe.head_init_std) == ("l2", 0.002)
+    # the variant the README reports as the benchmark's recipe trains exactly as the full scale's mini-drivor
+    assert VARIANTS["md30-ego30-l2"].recipe == dict(SCALES["full"].planner_recipes)["mini-drivor"]
+    assert VARIANTS["md30-ego30-l2"].epochs == dict(SCALES["full"].planner_epochs)["mini-drivor"]
+
+
+@pytest.mark.parametrize("bad, match", [({"warmup": 1.0}, "warmup must be a fraction"),
+                                        ({"grad_clip": -1.0}, "grad_clip must be a gradient norm"),
+                                        ({"head_init_std": -0.1}, "head_init_std must be >= 0"),
+                                        ({"loss": "huber"}, "loss 'huber' is not one of")])
+def test_a_bad_recipe_is_refused_naming_the_value(bad, match):
+    from models.options import PlannerRecipe
+
+    with pytest.raises(ValueError, match=match):
+        PlannerRecipe(**bad)
 
 
 def test_paired_comparisons_against_each_ego_variant_and_blank_cameras():

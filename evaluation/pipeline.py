@@ -9,12 +9,14 @@ from __future__ import annotations
 import shutil
 import time
 from dataclasses import asdict
+from functools import partial
 from typing import Callable
 
 from drivever.parallel import Parallel
+from drivever.threads import AUTO
 from evaluation.run_layout import (BLIND_PLANNERS, PLANNERS, SCALES, TEST_SPLIT, TRAIN_SPLIT, TRAINED_PLANNERS,
                                    UNFILTERED_PLANNERS, BenchmarkOptions, Paths)
-from evaluation.stage_cache import Output, Run, StageRecord
+from evaluation.stage_cache import Output, Run, StageRecord, StageSpec, side_by_side
 
 
 def calibration_available() -> bool:
@@ -131,23 +133,32 @@ class _Pipeline:
                         str(encoder), "--out", str(self.P.dataset), "--device", "cpu"])
 
     def verifiers(self) -> None:
-        """DriveVer: direction (cosine, the paper's) and residual (L1, the ablation)."""
+        """DriveVer: direction (cosine, the paper's) and residual (L1, the ablation). With 2+ workers the two train
+        side by side, one torch thread each (perf/verifier_side_by_side.py: on 2 cores two one-thread trainings do
+        about 1.5x the steps of one after another with two threads each); alone, each follows the machine's load."""
         from models.options import TrainOptions
         from models.stages import train_verifier
 
         s, encoder = self.scale, self.P.planner("mini-drivor")
+        together = self.parallel.workers >= 2
+        specs = []
         for target in ("direction", "residual"):
             opts = TrainOptions(dataset=self.P.dataset, out=self.P.verifier(target), encoder=encoder, target=target,
                                 epochs=s.verifier_epochs, batch_size=s.verifier_batch, seed=s.seed,
-                                run_dir=self.P.work / f"train-{target}", device="cpu")
-            self.run.stage(f"train-{target}", {"epochs": s.verifier_epochs, "batch": s.verifier_batch, "seed": s.seed,
-                                               "target": target},
-                           [self.ds_out, self.tok_out, Output(encoder)], [Output(opts.out)],
-                           lambda opts=opts: _call(train_verifier, opts),
-                           ["drivever", "train", "--dataset", str(self.P.dataset), "--out", str(opts.out),
-                            "--encoder", str(encoder), "--target", target, "--epochs", str(opts.epochs),
-                            "--batch-size", str(opts.batch_size), "--seed", str(opts.seed), "--run-dir",
-                            str(opts.run_dir), "--device", "cpu"])
+                                run_dir=self.P.work / f"train-{target}", device="cpu", threads=1 if together else AUTO)
+            specs.append(StageSpec(
+                f"train-{target}", {"epochs": s.verifier_epochs, "batch": s.verifier_batch, "seed": s.seed,
+                                    "target": target},
+                [self.ds_out, self.tok_out, Output(encoder)], [Output(opts.out)], partial(_call, train_verifier, opts),
+                ["drivever", "train", "--dataset", str(self.P.dataset), "--out", str(opts.out), "--encoder",
+                 str(encoder), "--target", target, "--epochs", str(opts.epochs), "--batch-size", str(opts.batch_size),
+                 "--seed", str(opts.seed), "--run-dir", str(opts.run_dir), "--device", "cpu"] +
+                (["--threads", "1"] if together else [])))
+        if together:
+            self.run.stage_group("verifiers", specs, lambda pending: side_by_side(pending, workers=2))
+        else:
+            for spec in specs:
+                self.run.stage(spec.name, spec.params, spec.inputs, spec.outputs, spec.fn, spec.command)
 
     def export(self) -> None:
         from export.to_onnx import ExportOptions, export_onnx

@@ -220,7 +220,8 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
     report = {
         "scale": params, "scene_filter": scene_filter, "scenes": kept, "evaluation_info": eval_info, "calibration": calib_info,
         "train_metrics": train_metrics,
-        "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped} for r in records],
+        "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped, "group": r.group,
+                    "group_seconds": r.group_seconds} for r in records],
         "planners": {pe.name: _numbers(pe, opts) for pe in evals},
         "unfiltered": None if unfiltered is None else unfiltered[1],
     }

@@ -82,8 +82,16 @@ def _fmt_s(s: float) -> str:
     return f"{s:.1f} s" if s < 120 else f"{s / 60:.1f} min"
 
 
+def total_seconds(records) -> float:
+    """The stages' wall time: stages that ran side by side (the same group and group wall time, Run.stage_group)
+    count once, with the group's wall time."""
+    groups = {(r.group, r.group_seconds) for r in records if r.group is not None}
+    return sum(r.seconds for r in records if r.group is None) + sum(g for _, g in groups)
+
+
 def stage_table(records) -> str:
-    """Wall time per stage: when the outputs were made, and what this invocation spent on it."""
+    """Wall time per stage: when the outputs were made, and what this invocation spent on it (side-by-side stages
+    say so; the total counts their group's wall time once)."""
     lines = ["| stage | wall time (when made) | this run | command |", "|---|---:|---|---|"]
     for r in records:
         cmd = " ".join(r.command) if r.command else ""
@@ -91,9 +99,11 @@ def stage_table(records) -> str:
             cmd = cmd[:157] + "..."
         cmd = cmd.replace("|", "\\|")  # a pipe would end the table cell, even inside backticks
         now = f"reused ({r.seconds_now:.1f} s check)" if r.skipped else "ran"
+        if r.group is not None:
+            now += f"; side by side in {r.group} ({_fmt_s(r.group_seconds)} together)"
         lines.append(f"| {r.name} | {_fmt_s(r.seconds)} | {now} | `{cmd}` |" if cmd else
                      f"| {r.name} | {_fmt_s(r.seconds)} | {now} | |")
-    lines.append(f"| **all stages** | **{_fmt_s(sum(r.seconds for r in records))}** | | |")
+    lines.append(f"| **all stages** | **{_fmt_s(total_seconds(records))}** | | |")
     return "\n".join(lines)
 
 

@@ -67,6 +67,8 @@ class StageRecord:
     seconds_now: float  # wall time spent on it in this invocation (checks only, when skipped)
     command: list[str] = field(default_factory=list)
     info: dict = field(default_factory=dict)
+    group: str | None = None  # stages that ran side by side (Run.stage_group) share a group ...
+    group_seconds: float | None = None  # ... and its wall time, counted once in a run's total
 
 
 def write_json(path: Path, obj) -> None:
@@ -115,42 +117,105 @@ class Run:
     def stage(self, name: str, params: dict, inputs: list[Output], outputs: list[Output],
               fn: Callable[[], dict | None], command: list[str] | None = None) -> StageRecord:
         """Run `fn` unless the stage's manifest matches; `fn` writes `outputs` and may return info for the record."""
+        return self.stage_group(None, [StageSpec(name, params, inputs, outputs, fn, command)], _one_after_another)[0]
+
+    def stage_group(self, group: str | None, specs: list["StageSpec"],
+                    run_pending: Callable[[list["StageSpec"]], list[tuple[dict | None, float]]]) -> list[StageRecord]:
+        """Stages checked one by one as `stage` does, whose pending work `run_pending` runs together (side by side:
+        its (info, seconds) per pending spec); each manifest then records the group and the group's wall time, which
+        the run's total counts once."""
         t0 = time.perf_counter()
-        params = json.loads(json.dumps(params, sort_keys=True, default=str))  # as it will read back
-        manifest_path = self.stages_dir / f"{name}.json"
-        attempt_path = self.stages_dir / f"{name}.attempt.json"
-        ins = self.checksums(inputs)
+        checked = [self._check(spec) for spec in specs]
+        pending = [(spec, c) for spec, c in zip(specs, checked) if not isinstance(c, StageRecord)]
+        for spec, (params, ins) in pending:
+            self._begin(spec, params, ins)
+        t_run = time.perf_counter()
+        results = run_pending([spec for spec, _ in pending]) if pending else []
+        group_s = time.perf_counter() - t_run
+        done = iter([self._finish(spec, params, ins, info, seconds, t0, group, group_s)
+                     for (spec, (params, ins)), (info, seconds) in zip(pending, results)])
+        records = [c if isinstance(c, StageRecord) else next(done) for c in checked]
+        self.records += records
+        return records
+
+    def _check(self, spec: "StageSpec") -> StageRecord | tuple[dict, dict]:
+        """The skipped stage's record when its manifest matches, else its (params, input checksums) to run with."""
+        t0 = time.perf_counter()
+        params = json.loads(json.dumps(spec.params, sort_keys=True, default=str))  # as it will read back
+        ins = self.checksums(spec.inputs)
         missing = [k for k, v in ins.items() if v is None]
         if missing:
-            raise FileNotFoundError(f"stage {name}: inputs {missing} do not exist (an earlier stage failed?)")
-        old = _read_json(manifest_path)
+            raise FileNotFoundError(f"stage {spec.name}: inputs {missing} do not exist (an earlier stage failed?)")
+        old = _read_json(self.stages_dir / f"{spec.name}.json")
         if (old is not None and old.get("format") == STAGE_FORMAT and old.get("params") == params
-                and old.get("inputs") == ins and old.get("outputs") == self.checksums(outputs)):
-            rec = StageRecord(name, True, float(old.get("seconds", 0.0)), time.perf_counter() - t0,
-                              old.get("command", []), old.get("info", {}))
-            self.log(f"[{name}] up to date (made in {rec.seconds:.1f} s), skipped")
-            self.records.append(rec)
+                and old.get("inputs") == ins and old.get("outputs") == self.checksums(spec.outputs)):
+            rec = StageRecord(spec.name, True, float(old.get("seconds", 0.0)), time.perf_counter() - t0,
+                              old.get("command", []), old.get("info", {}), old.get("group"),
+                              old.get("group_seconds"))
+            self.log(f"[{spec.name}] up to date (made in {rec.seconds:.1f} s), skipped")
             return rec
+        return params, ins
+
+    def _begin(self, spec: "StageSpec", params: dict, ins: dict) -> None:
+        manifest_path = self.stages_dir / f"{spec.name}.json"
+        attempt_path = self.stages_dir / f"{spec.name}.attempt.json"
         key = {"params": params, "inputs": ins}
         if _read_json(attempt_path) != key:  # a different attempt left these outputs: start clean
-            for o in outputs:
+            for o in spec.outputs:
                 _clear(o)
         write_json(attempt_path, key)
         if manifest_path.exists():
             manifest_path.unlink()
-        self.log(f"[{name}] running" + (f": {' '.join(command)}" if command else ""))
-        t_run = time.perf_counter()
-        info = fn() or {}
-        seconds = time.perf_counter() - t_run
-        outs = self.checksums(outputs)
+        self.log(f"[{spec.name}] running" + (f": {' '.join(spec.command)}" if spec.command else ""))
+
+    def _finish(self, spec: "StageSpec", params: dict, ins: dict, info: dict | None, seconds: float, t0: float,
+                group: str | None, group_s: float) -> StageRecord:
+        outs = self.checksums(spec.outputs)
         absent = [k for k, v in outs.items() if v is None]
         if absent:
-            raise RuntimeError(f"stage {name} finished without writing {absent}")
-        write_json(manifest_path, {"format": STAGE_FORMAT, "stage": name, "params": params, "inputs": ins,
-                                    "outputs": outs, "seconds": seconds, "command": command or [], "info": info,
-                                    "finished_unix": time.time()})
-        attempt_path.unlink(missing_ok=True)
-        rec = StageRecord(name, False, seconds, time.perf_counter() - t0, command or [], info)
-        self.log(f"[{name}] done in {seconds:.1f} s")
-        self.records.append(rec)
+            raise RuntimeError(f"stage {spec.name} finished without writing {absent}")
+        group_seconds = group_s if group else None
+        write_json(self.stages_dir / f"{spec.name}.json",
+                   {"format": STAGE_FORMAT, "stage": spec.name, "params": params, "inputs": ins, "outputs": outs,
+                    "seconds": seconds, "command": spec.command or [], "info": info or {}, "group": group,
+                    "group_seconds": group_seconds, "finished_unix": time.time()})
+        (self.stages_dir / f"{spec.name}.attempt.json").unlink(missing_ok=True)
+        rec = StageRecord(spec.name, False, seconds, time.perf_counter() - t0, spec.command or [], info or {},
+                          group, group_seconds)
+        self.log(f"[{spec.name}] done in {seconds:.1f} s" + (f" (beside the rest of {group})" if group else ""))
         return rec
+
+
+@dataclass
+class StageSpec:
+    """One stage of `Run.stage_group`: what `Run.stage` takes. With a side-by-side runner `fn` must pickle (a
+    module-level function or a functools.partial of one)."""
+
+    name: str
+    params: dict
+    inputs: list[Output]
+    outputs: list[Output]
+    fn: Callable[[], dict | None]
+    command: list[str] | None = None
+
+
+def timed(fn: Callable[[], dict | None]) -> tuple[dict | None, float]:
+    """(fn's info, its wall time): one stage's work, wherever it runs."""
+    t0 = time.perf_counter()
+    info = fn()
+    return info, time.perf_counter() - t0
+
+
+def _one_after_another(specs: list[StageSpec]) -> list[tuple[dict | None, float]]:
+    return [timed(spec.fn) for spec in specs]
+
+
+def side_by_side(specs: list[StageSpec], workers: int) -> list[tuple[dict | None, float]]:
+    """Run the stages' work in up to `workers` local processes at once (drivever.parallel's map; a failed stage is
+    retried, then raised after the others finish)."""
+    from drivever.parallel import Parallel, map_logs
+
+    if len(specs) < 2 or workers < 2:
+        return _one_after_another(specs)
+    return map_logs(timed, [spec.fn for spec in specs], [spec.name for spec in specs],
+                    Parallel(workers=min(workers, len(specs))), desc="stages", unit="stage", progress=False)

@@ -226,7 +226,11 @@ def train_verifier(options: TrainOptions) -> list[dict]:
 
     o = options
     ctx = init_distributed(o.device)
-    log = _log(ctx)
+    say = _log(ctx)
+
+    def log(msg: str) -> None:  # tagged: the benchmark trains both targets side by side
+        say(f"[{o.target}] {msg}")
+
     try:
         checksum, cdir = find_token_cache(o.dataset, o.encoder)
         encoder, enc_sum = load_encoder(cdir / ENCODER_FILE)

@@ -1,5 +1,6 @@
 """The benchmark's stage bookkeeping, and the whole pipeline at the smallest scale, end to end."""
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -56,6 +57,51 @@ def test_stage_skip_rerun_and_resume(tmp_path):
         run.stage("t", {}, [Output(tmp_path / "missing")], [Output(out)], lambda: None)
 
 
+def _write_pid(path: Path, text: str) -> dict:
+    """A stage's work for the side-by-side test (module level: it runs in a spawned process)."""
+    import os
+
+    path.write_text(text)
+    return {"pid": os.getpid()}
+
+
+def test_stages_side_by_side_run_in_their_own_processes_and_count_once(tmp_path):
+    from functools import partial
+
+    from evaluation.results_writer import total_seconds
+    from evaluation.stage_cache import StageSpec, side_by_side
+
+    run = Run(tmp_path / "run", log=lambda m: None)
+    src = tmp_path / "in.txt"
+    src.write_text("a")
+
+    def specs(text):
+        return [StageSpec(name, {"k": 1}, [Output(src)], [Output(tmp_path / f"{name}.txt")],
+                          partial(_write_pid, tmp_path / f"{name}.txt", text)) for name in ("a", "b")]
+
+    recs = run.stage_group("pair", specs("x"), lambda pending: side_by_side(pending, workers=2))
+    assert [r.name for r in recs] == ["a", "b"] and not any(r.skipped for r in recs)
+    pids = {r.info["pid"] for r in recs}
+    assert len(pids) == 2 and os.getpid() not in pids  # one spawned worker each
+    assert {r.group for r in recs} == {"pair"} and recs[0].group_seconds == recs[1].group_seconds > 0
+    assert all(r.seconds <= r.group_seconds for r in recs)
+    m = json.loads((tmp_path / "run" / "stages" / "b.json").read_text())
+    assert m["group"] == "pair" and m["group_seconds"] == recs[0].group_seconds
+    # the total counts the pair's wall time once, beside a stage that ran alone
+    alone = run.stage("c", {}, [Output(src)], [Output(tmp_path / "c.txt")],
+                      lambda: (tmp_path / "c.txt").write_text("c") and None)
+    assert alone.group is None
+    assert total_seconds(recs + [alone]) == pytest.approx(recs[0].group_seconds + alone.seconds)
+    # unchanged: both skipped; one output changed: only that one runs again
+    again = run.stage_group("pair", specs("x"), lambda pending: side_by_side(pending, workers=2))
+    assert all(r.skipped for r in again) and again[1].group_seconds == recs[1].group_seconds
+    (tmp_path / "b.txt").write_text("tampered")
+    ran = []
+    third = run.stage_group("pair", specs("y"), lambda pending: ran.extend(p.name for p in pending) or
+                            side_by_side(pending, workers=2))
+    assert ran == ["b"] and third[0].skipped and not third[1].skipped and (tmp_path / "b.txt").read_text() == "y"
+
+
 def test_tree_checksum_excludes(tmp_path):
     d = tmp_path / "d"
     (d / "token_cache").mkdir(parents=True)
@@ -100,6 +146,7 @@ def test_small_benchmark_end_to_end(small_run):
     assert 0 <= ev["original"] <= 1 and "drivever-fp32" in ev and "no-confidence" in ev and "iter-2" in ev
     stages = [s["name"] for s in report["stages"]]
     assert stages[:2] == ["world", "dataset"] and "calibrate" in stages and stages[-1] == "evaluate"
+    assert all(s["group"] is None for s in report["stages"])  # one worker: the verifiers train one after another
 
 
 def test_small_benchmark_resumes_without_work(small_run):

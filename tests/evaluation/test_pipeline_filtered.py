@@ -15,7 +15,7 @@ def filtered_run(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("bench_filtered")
     rc = main(["benchmark", "--out", str(root / "run"), "--scale", "small", "--scene-filter", "challenging",
-               "--workers", "1", "--results", str(root / "out" / "results.md"), "--no-browser"])
+               "--workers", "2", "--results", str(root / "out" / "results.md"), "--no-browser"])
     assert rc == 0
     return root
 
@@ -68,6 +68,13 @@ def test_every_stage_reads_only_the_kept_scenes(filtered_run):
         assert set(tokens) == every and len(tokens) == len(every), planner
         assert 0 < report["unfiltered"][planner]["scenes"] <= len(every)
     assert [s["name"] for s in report["stages"]][-2:] == ["plan-all", "evaluate-all"]
+    # with 2 workers the two verifiers train side by side, one thread each, and the total counts them once
+    trained = [s for s in report["stages"] if s["name"] in ("train-direction", "train-residual")]
+    assert [s["group"] for s in trained] == ["verifiers"] * 2 and trained[0]["group_seconds"] == trained[1]["group_seconds"]
+    for target in ("direction", "residual"):
+        cmd = json.loads((run / "stages" / f"train-{target}.json").read_text())["command"]
+        assert cmd[cmd.index("--threads") + 1] == "1"
+    assert "side by side in verifiers" in (filtered_run / "out" / "results.md").read_text()
     doc = (filtered_run / "out" / "results.md").read_text()
     assert "## Table 1 on the unfiltered navtest (every scene)" in doc
     n_test = len(_filter(run, "navtest")["scenes"])

@@ -1,0 +1,97 @@
+"""DriveVer's two trainings (direction, residual) one after another vs side by side: wall time on this machine.
+
+    python perf/verifier_side_by_side.py --dataset RUN/dataset --encoder RUN/planners/mini-drivor.pt \
+        [--epochs 2] [--batch-size 32] [--rounds 1] [--out X.json]
+
+Why: the benchmark trains both verifiers on the same token cache; their steps are small matmuls, and on 2 cores one
+torch process with 2 threads waits at every parallel region, so two 1-thread processes side by side may finish
+sooner than two 2-thread runs in a row. This runs the benchmark's own code path (evaluation.stage_cache: a stage
+group run one after another with the load-following thread count, or side by side in two spawned processes with one
+thread each) on a real verification dataset, alternating the two modes per round, and prints the wall time of each,
+the ratio, and the trained verifiers' held-out metrics (the modes must train equally good verifiers; threads change
+float sums, so they are not bit-identical). Not a test: pytest does not collect it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from functools import partial
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+TARGETS = ("direction", "residual")
+
+
+def _specs(dataset: Path, encoder: Path, work: Path, epochs: int, batch_size: int, threads: int):
+    from evaluation.pipeline import _call
+    from evaluation.stage_cache import Output, StageSpec
+    from models.options import TrainOptions
+    from models.stages import train_verifier
+
+    specs = []
+    for target in TARGETS:
+        opts = TrainOptions(dataset=dataset, out=work / f"{target}.pt", encoder=encoder, target=target, epochs=epochs,
+                            batch_size=batch_size, run_dir=work / f"train-{target}", device="cpu", threads=threads)
+        specs.append(StageSpec(f"train-{target}", {}, [Output(dataset)], [Output(opts.out)],
+                               partial(_call, train_verifier, opts)))
+    return specs
+
+
+def _val_metrics(path: Path) -> dict:
+    from models.checkpoint import load_checkpoint
+
+    rows = load_checkpoint(path).extra.get("metrics") or []
+    last = rows[-1] if rows else {}
+    return {k: last.get(k) for k in ("val_auroc", "val_acc75", "val_cos", "seconds")}
+
+
+def run_mode(mode: str, dataset: Path, encoder: Path, epochs: int, batch_size: int) -> dict:
+    from drivever.threads import AUTO
+    from evaluation.stage_cache import Run, _one_after_another, side_by_side
+
+    with tempfile.TemporaryDirectory() as d:
+        work = Path(d)
+        together = mode == "side-by-side"
+        specs = _specs(dataset, encoder, work, epochs, batch_size, 1 if together else AUTO)
+        run = Run(work / "run", log=lambda m: None)
+        t0 = time.perf_counter()
+        run.stage_group("verifiers" if together else None, specs,
+                        (lambda p: side_by_side(p, workers=2)) if together else _one_after_another)
+        wall = time.perf_counter() - t0
+        return {"mode": mode, "wall_s": wall, **{t: _val_metrics(work / f"{t}.pt") for t in TARGETS}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", type=Path, required=True, help="a verification dataset with its token cache")
+    ap.add_argument("--encoder", type=Path, required=True, help="the mini-drivor checkpoint that made the tokens")
+    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--batch-size", type=int, default=32, help="scenes per step (the full scale's 32)")
+    ap.add_argument("--rounds", type=int, default=1, help="alternating rounds of both modes")
+    ap.add_argument("--out", type=Path, help="write the rows as JSON here")
+    a = ap.parse_args(argv)
+    for p in (a.dataset, a.encoder):
+        if not p.exists():
+            raise FileNotFoundError(f"{p} does not exist (a benchmark run folder's dataset/ and planners/ hold them)")
+    rows = []
+    for r in range(a.rounds):
+        for mode in ("one-after-another", "side-by-side") if r % 2 == 0 else ("side-by-side", "one-after-another"):
+            row = run_mode(mode, a.dataset, a.encoder, a.epochs, a.batch_size)
+            rows.append({"round": r, **row})
+            print(json.dumps(rows[-1]), flush=True)
+    med = {m: statistics.median(x["wall_s"] for x in rows if x["mode"] == m)
+           for m in ("one-after-another", "side-by-side")}
+    print(f"median wall: one after another {med['one-after-another']:.1f} s, side by side {med['side-by-side']:.1f} s: "
+          f"{med['one-after-another'] / med['side-by-side']:.2f}x")
+    if a.out:
+        a.out.write_text(json.dumps({"rows": rows, "median_wall_s": med}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -2,7 +2,7 @@
 
     python perf/verifier_side_by_side.py --dataset RUN/dataset --encoder RUN/planners/mini-drivor.pt \
         [--epochs 2] [--batch-size 32] [--rounds 1] [--out X.json]
-    python perf/verifier_side_by_side.py --steps --candidates 17 [--batch-size 32] [--n 30]
+    python perf/verifier_side_by_side.py --steps --candidates 17 [--batch-size 32] [--n 30] [--hogs 1]
 
 Why: the benchmark trains both verifiers on the same token cache; their steps are small matmuls, and on 2 cores one
 torch process with 2 threads waits at every parallel region, so two 1-thread processes side by side may finish
@@ -12,7 +12,8 @@ thread each) on a real verification dataset, alternating the two modes per round
 the ratio, and the trained verifiers' held-out metrics (the modes must train equally good verifiers; threads change
 float sums, so they are not bit-identical). `--steps` needs no run: it times training steps of the tiny DriveVer on
 random inputs of the given shape (the full scale keeps 17 candidates per scene, 32 scenes per step) with 2 threads
-alone, 1 thread alone, and two 1-thread processes at once. Not a test: pytest does not collect it.
+alone, 1 thread alone, and two 1-thread processes at once, optionally beside `--hogs` busy processes (a shared
+machine). Not a test: pytest does not collect it.
 """
 from __future__ import annotations
 
@@ -108,14 +109,23 @@ def _step_procs(count: int, threads: int, a) -> list[float]:
 
 
 def steps(a) -> None:
-    two = _step_procs(1, 2, a)[0]
-    one = _step_procs(1, 1, a)[0]
-    pair = _step_procs(2, 1, a)
-    both = max(pair)
-    print(f"{a.batch_size} scenes x {a.candidates} candidates per step: 2 threads alone {two:.3f} s, 1 thread alone "
-          f"{one:.3f} s, two 1-thread processes at once {pair[0]:.3f} / {pair[1]:.3f} s per step")
-    print(f"two trainings: one after another (2 threads) {2 * two:.3f} s per pair of steps, side by side {both:.3f} s: "
-          f"{2 * two / both:.2f}x")
+    import subprocess
+
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(a.hogs)]
+    try:
+        two = _step_procs(1, 2, a)[0]
+        one = _step_procs(1, 1, a)[0]
+        pair = _step_procs(2, 1, a)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    both, alone = max(pair), min(one, two)  # one after another, each training would run at its better count
+    print(f"{a.batch_size} scenes x {a.candidates} candidates per step, {a.hogs} busy process(es) beside: 2 threads "
+          f"alone {two:.3f} s, 1 thread alone {one:.3f} s, two 1-thread processes at once {pair[0]:.3f} / "
+          f"{pair[1]:.3f} s per step")
+    print(f"two trainings: one after another ({1 if one < two else 2} thread(s), the faster) {2 * alone:.3f} s per "
+          f"pair of steps, side by side {both:.3f} s: {2 * alone / both:.2f}x")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", action="store_true", help="time steps on random inputs instead (no dataset)")
     ap.add_argument("--candidates", type=int, default=17, help="--steps: candidates per scene")
     ap.add_argument("--n", type=int, default=30, help="--steps: timed steps per process")
+    ap.add_argument("--hogs", type=int, default=0, help="--steps: busy processes spinning beside the measurement")
     ap.add_argument("--one-step-run", type=int, help=argparse.SUPPRESS)  # internal: one process of --steps
     ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--batch-size", type=int, default=32, help="scenes per step (the full scale's 32)")

@@ -117,7 +117,7 @@ class Run:
     def stage(self, name: str, params: dict, inputs: list[Output], outputs: list[Output],
               fn: Callable[[], dict | None], command: list[str] | None = None) -> StageRecord:
         """Run `fn` unless the stage's manifest matches; `fn` writes `outputs` and may return info for the record."""
-        return self.stage_group(None, [StageSpec(name, params, inputs, outputs, fn, command)], _one_after_another)[0]
+        return self.stage_group(None, [StageSpec(name, params, inputs, outputs, fn, command)], one_after_another)[0]
 
     def stage_group(self, group: str | None, specs: list["StageSpec"],
                     run_pending: Callable[[list["StageSpec"]], list[tuple[dict | None, float]]]) -> list[StageRecord]:
@@ -206,7 +206,8 @@ def timed(fn: Callable[[], dict | None]) -> tuple[dict | None, float]:
     return info, time.perf_counter() - t0
 
 
-def _one_after_another(specs: list[StageSpec]) -> list[tuple[dict | None, float]]:
+def one_after_another(specs: list[StageSpec]) -> list[tuple[dict | None, float]]:
+    """Run the stages' work here, one after another (the ungrouped way)."""
     return [timed(spec.fn) for spec in specs]
 
 
@@ -216,6 +217,6 @@ def side_by_side(specs: list[StageSpec], workers: int) -> list[tuple[dict | None
     from drivever.parallel import Parallel, map_logs
 
     if len(specs) < 2 or workers < 2:
-        return _one_after_another(specs)
+        return one_after_another(specs)
     return map_logs(timed, [spec.fn for spec in specs], [spec.name for spec in specs],
                     Parallel(workers=min(workers, len(specs))), desc="stages", unit="stage", progress=False)

@@ -56,7 +56,7 @@ def _val_metrics(path: Path) -> dict:
 
 def run_mode(mode: str, dataset: Path, encoder: Path, epochs: int, batch_size: int) -> dict:
     from drivever.threads import AUTO
-    from evaluation.stage_cache import Run, _one_after_another, side_by_side
+    from evaluation.stage_cache import Run, one_after_another, side_by_side
 
     with tempfile.TemporaryDirectory() as d:
         work = Path(d)
@@ -65,7 +65,7 @@ def run_mode(mode: str, dataset: Path, encoder: Path, epochs: int, batch_size: i
         run = Run(work / "run", log=lambda m: None)
         t0 = time.perf_counter()
         run.stage_group("verifiers" if together else None, specs,
-                        (lambda p: side_by_side(p, workers=2)) if together else _one_after_another)
+                        (lambda p: side_by_side(p, workers=2)) if together else one_after_another)
         wall = time.perf_counter() - t0
         return {"mode": mode, "wall_s": wall, **{t: _val_metrics(work / f"{t}.pt") for t in TARGETS}}
 

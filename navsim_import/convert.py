@@ -13,6 +13,20 @@ Field by field (fixture README ``navsim-cache-v1.1``, "How the scorer uses the f
 - map: the ``PDMDrivableMap`` polygons with their ``SemanticMapLayer``; route lane ids and centerline as stored.
 
 v1.1 caches carry no red lights, human trajectory, past or previous token, so those stay empty / None.
+
+nuPlan computes some attributes lazily (``functools.cached_property``): they are in a pickle only if something
+read them before the dump, and navsim dumps the metric cache's ego state fresh. Audit of what this converter reads:
+
+- ``CarFootprint.rear_axle`` is lazy: derived here from ``_center`` and ``_vehicle_parameters`` (nuPlan: the rear
+  axle lies ``rear_axle_to_center = (front_length - rear_length) / 2`` behind the centre along the heading). When
+  it is present it must agree with the derived pose (``REAR_AXLE_TOLERANCE_M``, ``HEADING_TOLERANCE_RAD``) and is
+  then used as stored (it is what navsim reads); ``DynamicCarState._rear_axle_to_center_dist`` must agree too;
+- everything else read is set by a constructor, not lazily: ``OrientedBox._center / _length / _width / _height``,
+  ``DynamicCarState``'s rear-axle velocity, acceleration, yaw rate / acceleration and steering rate,
+  ``StateSE2`` / ``StateVector2D`` / ``TimePoint`` fields, the occupancy-map footprints (stored polygons);
+- lazy attributes never read, so neither required nor checked: ``OrientedBox.geometry`` (the footprints come
+  from the occupancy maps), ``DynamicCarState.center_velocity_2d / center_acceleration_2d / speed /
+  acceleration``, ``EgoState.agent / waypoint``.
 """
 from __future__ import annotations
 
@@ -34,6 +48,11 @@ from scenes.vehicle import STATE_DIM, StateIndex
 SOURCE_FORMAT = "navsim-metric-cache-v1.1"
 REFERENCE_INTERVAL_US = 100_000  # PDM-Closed knots every 0.1 s
 BOX_SIZE_TOLERANCE_M = 1e-6  # a track's box must keep its size over the steps (our cache holds one size per track)
+# a stored rear axle must lie where nuPlan's geometry puts it (float64 rounding at UTM coordinates is ~1e-10 m)
+REAR_AXLE_TOLERANCE_M = 1e-6
+HEADING_TOLERANCE_RAD = 1e-9
+VEHICLE_PARAMETER_ARGS = ("width", "front_length", "rear_length", "cog_position_from_rear_axle", "wheel_base",
+                          "vehicle_name", "vehicle_type", "height")
 
 # nuPlan SemanticMapLayer values emitted by navsim's PDMDrivableMap.from_simulation -> our polygon types
 MAP_LAYERS = {0: "lane", 1: "intersection", 5: "drivable_area", 11: "lane_connector", 15: "carpark_area",
@@ -85,13 +104,49 @@ def _time_us(value, where: str) -> int:
     return _int(_record(value, "TimePoint", where).get("time_us"), f"{where}.time_us")
 
 
+def rear_axle_to_center(value, where: str) -> float:
+    """nuPlan's ``VehicleParameters.rear_axle_to_center`` [m] from its 8 constructor arguments."""
+    args = dict(zip(VEHICLE_PARAMETER_ARGS, _call(value, "VehicleParameters", len(VEHICLE_PARAMETER_ARGS), where)))
+    front = _float(args["front_length"], f"{where}.front_length")
+    rear = _float(args["rear_length"], f"{where}.rear_length")
+    return 0.5 * (front - rear)
+
+
+def footprint_rear_axle(value, where: str) -> tuple[tuple[float, float, float], float]:
+    """Rear-axle pose of a nuPlan CarFootprint and its rear axle -> centre distance.
+
+    The pose is derived from ``_center`` and the vehicle parameters; a stored ``rear_axle`` (a cached property,
+    present only if it was read before the dump) must agree with it, and is then returned as stored."""
+    fp = _record(value, "CarFootprint", where)
+    cx, cy, heading = _se2(fp.get("_center"), f"{where}._center")
+    dist = rear_axle_to_center(fp.get("_vehicle_parameters"), f"{where}._vehicle_parameters")
+    derived = (cx - dist * np.cos(heading), cy - dist * np.sin(heading), heading)
+    stored = fp.find("rear_axle")
+    if stored is None:
+        return derived, dist
+    pose = _se2(stored, f"{where}.rear_axle")
+    off = float(np.hypot(pose[0] - derived[0], pose[1] - derived[1]))
+    turn = abs(float(np.angle(np.exp(1j * (pose[2] - heading)))))
+    if off > REAR_AXLE_TOLERANCE_M or turn > HEADING_TOLERANCE_RAD:
+        raise ValueError(f"{where}: CarFootprint attribute 'rear_axle' ({pose[0]:.6f}, {pose[1]:.6f}, "
+                         f"{pose[2]:.9f}) disagrees with the pose derived from '_center' and "
+                         f"'_vehicle_parameters' ({derived[0]:.6f}, {derived[1]:.6f}, {derived[2]:.9f}): "
+                         f"{off:.3g} m, {turn:.3g} rad apart (tolerance {REAR_AXLE_TOLERANCE_M} m, "
+                         f"{HEADING_TOLERANCE_RAD} rad) - a corrupt or foreign cache")
+    return pose, dist
+
+
 def ego_state_row(value, where: str = "ego_state") -> tuple[np.ndarray, int]:
     """(11,) StateIndex row and time [us] of a nuPlan EgoState."""
     ego = _record(value, "EgoState", where)
-    fp = _record(ego.get("_car_footprint"), "CarFootprint", f"{where}._car_footprint")
     dyn = _record(ego.get("_dynamic_car_state"), "DynamicCarState", f"{where}._dynamic_car_state")
+    rear_axle, dist = footprint_rear_axle(ego.get("_car_footprint"), f"{where}._car_footprint")
+    stored_dist = _float(dyn.get("_rear_axle_to_center_dist"), f"{where}._dynamic_car_state._rear_axle_to_center_dist")
+    if abs(stored_dist - dist) > REAR_AXLE_TOLERANCE_M:
+        raise ValueError(f"{where}: DynamicCarState attribute '_rear_axle_to_center_dist' is {stored_dist:.6f} m, "
+                         f"but the footprint's vehicle parameters give {dist:.6f} m - a corrupt or foreign cache")
     s = np.zeros(STATE_DIM)
-    s[StateIndex.X], s[StateIndex.Y], s[StateIndex.HEADING] = _se2(fp.get("rear_axle"), f"{where}.rear_axle")
+    s[StateIndex.X], s[StateIndex.Y], s[StateIndex.HEADING] = rear_axle
     s[StateIndex.VELOCITY_X], s[StateIndex.VELOCITY_Y] = _vec2(dyn.get("_rear_axle_velocity_2d"), f"{where}.velocity")
     s[StateIndex.ACCELERATION_X], s[StateIndex.ACCELERATION_Y] = _vec2(dyn.get("_rear_axle_acceleration_2d"),
                                                                        f"{where}.acceleration")

@@ -93,6 +93,10 @@ class Record:
             raise ValueError(f"{self.class_name} lacks attribute {name!r}")
         return fields[name]
 
+    def find(self, name: str, default=None):
+        """An attribute that may be absent (e.g. a lazily cached property nobody read before the dump)."""
+        return (getattr(self, "fields", None) or {}).get(name, default)
+
     def __repr__(self) -> str:
         return f"Record({self.class_name})"
 

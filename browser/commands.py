@@ -5,7 +5,7 @@ import argparse
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivever.argtypes import positive_int
+from stages.argtypes import positive_int
 from drivever.stage import Command
 
 

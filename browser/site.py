@@ -323,7 +323,7 @@ def _render_scene(job: _SceneJob) -> str:
 
 def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> None:
     """Every scene page; with workers > 1 the images are made in that many (spawned) processes."""
-    from drivever.parallel import Parallel, map_logs
+    from parallel import Parallel, map_logs
     from evaluation.tables import PLANNER_LABEL
 
     names = [scene_page_name(sc.index, sc.token)[:-len(".html")] for sc in data.scenes]

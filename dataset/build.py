@@ -42,7 +42,7 @@ from dataset.library import PrimitiveLibrary
 from dataset.scene_pool import build_library_once, library_from_split, read_log_scenes, retrieve_scene, split_logs
 from dataset.scores import HUMAN_NAME, read_candidate_csv, read_candidate_file
 from dataset.shard_rows import ShardJob, build_shard, shard_is_done
-from drivever.parallel import Parallel, map_logs
+from parallel import Parallel, map_logs
 from runtime.manifest import sha256_file
 
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dataset.config import DatasetConfig
-from drivever.argtypes import positive_int
-from drivever.parallel import Parallel, add_parallel_arguments
+from stages.argtypes import positive_int
+from parallel import Parallel, add_parallel_arguments
 from drivever.stage import Command
 from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
 

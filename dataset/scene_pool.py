@@ -15,7 +15,7 @@ import numpy as np
 from dataset.config import DatasetConfig
 from dataset.io import token_seed
 from dataset.library import PrimitiveLibrary, Retrieval, build_library, ego_state_features
-from drivever.parallel import Parallel, map_logs
+from parallel import Parallel, map_logs
 from runtime.contract import N_POSES, POSE_DIM, STATUS_DIM
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from dataset.config import TOKEN_CACHE_FORMAT, DatasetConfig
 from scenes.atomic import read_json, read_npz, read_npz_if_valid, str_array, write_json, write_npz
 from dataset.reader import read_manifest
-from drivever.parallel import Parallel, map_logs
+from parallel import Parallel, map_logs
 from runtime.contract import CAMERA_ORDER
 from runtime.manifest import sha256_file
 

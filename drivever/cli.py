@@ -1,8 +1,7 @@
-"""`drivever` command line: one subcommand per stage, each a `drivever.stage.Command` defined beside its stage.
-
-The parser only turns arguments into the stage's options dataclass; the stage function does the work (and can be
-called from Python with the same dataclass). Every stage module imports its heavy dependencies inside its stage
-function, so building the parser stays fast.
+"""`drivever` command line: one subcommand per stage (stages/<name>.py), its parser generated from the stage's
+options dataclass (stages/flags.py), so a Python caller, the command line and the benchmark's recorded commands
+run the same stage with the same defaults. Stage modules import their heavy dependencies inside `run`, so
+building the parser stays fast.
 """
 from __future__ import annotations
 
@@ -10,20 +9,22 @@ import argparse
 import importlib
 import sys
 
-from drivever.parallel import TasksFailed
+from parallel import TasksFailed
 
-# the modules defining commands (each has COMMANDS: tuple[Command, ...]), in pipeline order
+# stages/<module>.py, each with a STAGE, in the order of `drivever --help`: the pipeline, then the tools
+STAGE_MODULES = ("world", "scene_filter")
+# modules still defining `COMMANDS` in the older form (drivever.stage.Command)
 COMMAND_MODULES = ("scoring.commands", "scenes.commands", "dataset.dataset_commands", "models.commands",
                    "calibration.commands", "evaluation.commands", "browser.commands", "navsim_import.importer")
-# the order of `drivever --help`: the pipeline's stages, then the tools
 ORDER = ("world", "show", "scene-filter", "score", "dataset", "dataset-stats", "train-planner", "plan",
          "cache-tokens", "train", "calibrate", "profile", "verify", "benchmark", "quickstart", "browse",
          "import-navsim-cache", "parity")
 
 
 def commands() -> list:
-    """Every registered Command, in ORDER (unlisted ones last, by name)."""
-    found = [cmd for module in COMMAND_MODULES for cmd in importlib.import_module(module).COMMANDS]
+    """Every subcommand (a Stage, or an older Command), in ORDER (unlisted ones last, by name)."""
+    found = [importlib.import_module(f"stages.{m}").STAGE for m in STAGE_MODULES]
+    found += [cmd for module in COMMAND_MODULES for cmd in importlib.import_module(module).COMMANDS]
     names = [c.name for c in found]
     if len(set(names)) != len(names):
         raise RuntimeError(f"duplicate command names in {names}")
@@ -43,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for cmd in commands():
-        sp = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
+        help_text = getattr(cmd, "summary", None) or cmd.help
+        sp = sub.add_parser(cmd.name, help=help_text, description=help_text)
         cmd.add_arguments(sp)
         sp.set_defaults(func=cmd)
     return p

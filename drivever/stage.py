@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from drivever.parallel import parallel_from_args
+from parallel import parallel_from_args
 
 
 def options_from_args(cls: type, args: argparse.Namespace) -> Any:

@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from drivever.parallel import add_parallel_arguments
+from parallel import add_parallel_arguments
 from drivever.stage import Command, options_from_args
 from evaluation.run_layout import BENCHMARK_WORKERS, SCALES, SCENE_FILTERS, BenchmarkOptions, QuickstartOptions
 from evaluation.verify_command import COMMAND as VERIFY

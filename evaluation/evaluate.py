@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivever.parallel import Parallel, map_logs
+from parallel import Parallel, map_logs
 from evaluation.scaling import best_of_n, candidate_variants, iterative_refine
 from runtime.contract import BLANK_RGB, CAMERA_ORDER, wrap_heading
 from scoring.config import V2_SUBSCORES

@@ -12,8 +12,8 @@ from dataclasses import asdict
 from functools import partial
 from typing import Callable
 
-from drivever.parallel import Parallel
-from drivever.threads import AUTO
+from parallel import Parallel
+from parallel.threads import AUTO
 from evaluation.run_layout import (BLIND_PLANNERS, PLANNERS, SCALES, TEST_SPLIT, TRAIN_SPLIT, TRAINED_PLANNERS,
                                    UNFILTERED_PLANNERS, BenchmarkOptions, Paths)
 from evaluation.stage_cache import Output, Run, StageRecord, StageSpec, side_by_side
@@ -49,7 +49,7 @@ class _Pipeline:
         self.filter = options.filter  # "all" or "challenging", for both splits
 
     def world(self) -> StageRecord:
-        from scoring.commands import WorldOptions, build_world
+        from stages.world import WorldOptions, run as build_world
         from scenes.world.generate import WORLD_VERSION
 
         scale, P = self.scale, self.P

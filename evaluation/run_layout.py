@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from drivever.parallel import Parallel
+from parallel import Parallel
 from evaluation.evaluate import EvalOptions
 from models.options import MD_RECIPE, PlannerRecipe
 from models.planners.config import PRIOR_KINDS
@@ -19,7 +19,7 @@ PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human"
 # compared on the unfiltered navtest as well when a run uses a scene filter (how much harder the filtered split is)
 UNFILTERED_PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "human")
 TRAIN_SPLIT, TEST_SPLIT = "navtrain", "navtest"
-SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challenging scenes (scoring/scene_filter.py)
+SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challenging scenes (scoring/challenging_rule.py)
 BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages
 DEFAULT_RESULTS = Path("docs/results.md")
 QUICKSTART_DIR = Path("drivever-quickstart")

@@ -212,9 +212,9 @@ def one_after_another(specs: list[StageSpec]) -> list[tuple[dict | None, float]]
 
 
 def side_by_side(specs: list[StageSpec], workers: int) -> list[tuple[dict | None, float]]:
-    """Run the stages' work in up to `workers` local processes at once (drivever.parallel's map; a failed stage is
+    """Run the stages' work in up to `workers` local processes at once (parallel's map; a failed stage is
     retried, then raised after the others finish)."""
-    from drivever.parallel import Parallel, map_logs
+    from parallel import Parallel, map_logs
 
     if len(specs) < 2 or workers < 2:
         return one_after_another(specs)

@@ -9,10 +9,10 @@ import argparse
 import importlib
 from pathlib import Path
 
-from drivever.argtypes import positive_int
-from drivever.parallel import add_parallel_arguments
+from stages.argtypes import positive_int
+from parallel import add_parallel_arguments
 from drivever.stage import Command
-from drivever.threads import add_threads_argument
+from parallel.threads import add_threads_argument
 from models.config import PRESETS
 from models.const import REFINE_TARGETS
 from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions

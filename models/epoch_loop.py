@@ -65,7 +65,7 @@ def run_epochs(task: EpochTask, model: torch.nn.Module, params: list[torch.nn.Pa
     resume: continue from out_dir/last.pt (same config and options required), the schedule at the next step.
     stop_after: at most this many epochs in this call. ctx: every rank passes the full data and takes its share
     of each global batch; rank 0 alone writes files and logs. extra: more checkpoint entries. threads: a
-    drivever.threads.ThreadGovernor, ticked every step (its count is logged per epoch as `threads`).
+    parallel.threads.ThreadGovernor, ticked every step (its count is logged per epoch as `threads`).
     Returns the metric rows of every epoch so far.
     """
     ctx = ctx or DistContext()

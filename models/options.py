@@ -11,8 +11,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import ClassVar
 
-from drivever.parallel import Parallel
-from drivever.threads import AUTO, check_threads
+from parallel import Parallel
+from parallel.threads import AUTO, check_threads
 from models.const import DEFAULT_LOSS_LAMBDA, REFINE_TARGETS
 from models.planners.config import IMITATION_LOSSES, TRAINABLE_KINDS, PlannerConfig
 from scenes.scene_filters import DEFAULT_SPEC
@@ -172,7 +172,7 @@ class TrainPlannerOptions(_TrainingStage):
     resume: bool = False
     stop_after: int | None = None  # run at most this many epochs now
     device: str | None = None  # default: cuda when available
-    threads: int = AUTO  # torch intra-op threads (0 = auto: follow the machine's load, drivever.threads)
+    threads: int = AUTO  # torch intra-op threads (0 = auto: follow the machine's load, parallel.threads)
     quiet: bool = False
 
     def __post_init__(self) -> None:
@@ -243,4 +243,4 @@ class TrainOptions(_TrainingStage):
     resume: bool = False
     stop_after: int | None = None
     device: str | None = None
-    threads: int = AUTO  # torch intra-op threads (0 = auto: follow the machine's load, drivever.threads)
+    threads: int = AUTO  # torch intra-op threads (0 = auto: follow the machine's load, parallel.threads)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drivever.threads import ThreadGovernor, fixed_threads
+from parallel.threads import ThreadGovernor, fixed_threads
 from models.config import PRESETS
 from models.ddp import init_distributed, shutdown
 from models.options import CacheTokensOptions, PlanOptions, TrainOptions, TrainPlannerOptions

@@ -134,7 +134,7 @@ def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike,
     stop_after: run at most this many epochs in this call (a time-limited job), then return; resume later.
     ctx: the data-parallel context (models.ddp); every rank passes the full data and takes its share of each
     global batch of `options.batch_size`; rank 0 alone writes files and logs. extra: more checkpoint entries.
-    threads: a drivever.threads.ThreadGovernor that re-picks torch's thread count during training.
+    threads: a parallel.threads.ThreadGovernor that re-picks torch's thread count during training.
     Returns the metric rows of every epoch so far.
     """
     def step(net, b, ctx):

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivever.parallel import Parallel, map_logs
+from parallel import Parallel, map_logs
 from drivever.stage import Command
 from runtime.manifest import sha256_file
 from scenes.atomic import atomic_write_bytes
@@ -167,7 +167,7 @@ def _import(options: ImportOptions) -> int:
 
 
 def _import_arguments(p: argparse.ArgumentParser) -> None:
-    from drivever.argtypes import positive_int
+    from stages.argtypes import positive_int
 
     p.description = ("Convert official NAVSIM v1.1 metric caches (lzma pickles written by NAVSIM's metric caching) "
                      "into DriveVer's metric cache, without navsim or nuPlan: a restricted unpickler admits only "

@@ -55,7 +55,7 @@ def _val_metrics(path: Path) -> dict:
 
 
 def run_mode(mode: str, dataset: Path, encoder: Path, epochs: int, batch_size: int) -> dict:
-    from drivever.threads import AUTO
+    from parallel.threads import AUTO
     from evaluation.stage_cache import Run, one_after_another, side_by_side
 
     with tempfile.TemporaryDirectory() as d:

@@ -4,7 +4,7 @@ A filter is one JSON file per split and rule, `DATA/scene_filters/SPLIT/RULE.jso
 `drivever scene-filter` (and by `drivever world` for the split it generates). It records the rule and its
 parameters, the kept tokens, and for every scene the numbers the rule used, so a filter can be audited and
 re-derived. This module only reads, writes and resolves the files; the rules themselves live in
-`scoring.scene_filter` (they need the scorer, and scenes/ does not import scoring/).
+`scoring.challenging_rule` (they need the scorer, and scenes/ does not import scoring/).
 
 Every command that reads a split takes `--scene-filter SPEC`:
 - `auto` (the default): the split's `challenging` filter when its file exists, every scene otherwise;

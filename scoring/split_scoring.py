@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivever.parallel import Parallel, map_logs
+from parallel import Parallel, map_logs
 from scenes.atomic import atomic_open, atomic_write_bytes
 from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache, cache_path, load_metric_cache

@@ -111,4 +111,5 @@ def test_score_rejects_unknown_tokens(world, tmp_path, capsys):
 
 def test_parser_defaults():
     args = build_parser().parse_args(["world", "--out", "d", "--split", "s", "--logs", "2"])
-    assert args.image_size == (640, 360) and args.seed == 0 and args.workers == 1
+    o = args.func.parse(args)
+    assert o.image_size == (640, 360) and o.seed == 0 and o.parallel.workers == 1 and o.scene_filter

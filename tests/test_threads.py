@@ -1,10 +1,10 @@
-"""drivever.threads: the torch thread count follows the cores other processes leave idle."""
+"""parallel.threads: the torch thread count follows the cores other processes leave idle."""
 import itertools
 
 import pytest
 import torch
 
-import drivever.threads as th
+import parallel.threads as th
 from drivever.cli import build_parser
 
 

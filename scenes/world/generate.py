@@ -1,6 +1,7 @@
 """Generate a split of the synthetic world: NAVSIM logs, camera images, maps and per-scene metric caches.
 
-    python -m scenes.world.generate --out data/world --split mini --num-logs 50 --seed 0 --workers 2
+The stage `drivever world` (stages/world.py) calls `generate_split` with the scorer's PDM-Closed reference as
+`finalize_cache` and then writes the split's scene filter; without them the caches cannot be scored.
 
 Layout under `out_dir`: `navsim_logs/<split>/<log>.pkl`, `sensor_blobs/<split>/<log>/CAM_*/<token>.jpg`,
 `maps/<map>.json`, `metric_cache/<log>/<token>.npz`. Every log is drawn from its own generator seeded by
@@ -9,18 +10,17 @@ write the same bytes. Log names carry the split and the seed, so different split
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
 import zlib
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from drivever.parallel import Parallel, map_logs
+from parallel import Parallel, map_logs
 from scenes.atomic import atomic_write_bytes
 from scenes.dataclasses import COMMAND_NAMES, SceneFilter, command_index
 from scenes.loader import SceneLoader
@@ -78,6 +78,9 @@ class WorldConfig:
         return WorldConfig(min_frames=15, max_frames=16, traffic_density=0.4, pedestrian_density=0.5)
 
 
+DEFAULT_IMAGE_SIZE = (640, 360)  # (W, H) [px] of each camera: NAVSIM's 1920x1080 / 3
+
+
 def log_name_of(split: str, seed: int, index: int) -> str:
     return f"synth_{split}_s{seed}_{index:05d}"
 
@@ -96,7 +99,7 @@ def _route_mask(rng: np.random.Generator, n: int, config: WorldConfig) -> tuple[
     return [True] * n, "full"
 
 
-def generate_log(out_dir: str | os.PathLike, split: str, seed: int, index: int, image_size=(640, 360),
+def generate_log(out_dir: str | os.PathLike, split: str, seed: int, index: int, image_size=DEFAULT_IMAGE_SIZE,
                  config: WorldConfig = WorldConfig(), finalize_cache: Callable | None = None) -> dict:
     """Simulate, write and cache one log; returns its statistics."""
     out_dir = Path(out_dir)
@@ -203,7 +206,7 @@ def _work(job: tuple) -> dict:
     return stats
 
 
-def generate_split(out_dir: str | os.PathLike, split: str, num_logs: int, seed: int, image_size=(640, 360),
+def generate_split(out_dir: str | os.PathLike, split: str, num_logs: int, seed: int, image_size=DEFAULT_IMAGE_SIZE,
                    workers: int = 1, progress: bool = True, finalize_cache: Callable | None = None,
                    config: WorldConfig | None = None, parallel: Parallel | None = None) -> dict:
     """Write `num_logs` logs of `split` under `out_dir`; returns a summary (per-log stats plus totals).
@@ -273,32 +276,3 @@ def summarize(logs: list[dict], wall_s: float, **info) -> dict:
         "lane_changes": sum(l["lane_changes"] for l in logs),
         "logs": logs,
     }
-
-
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True, help="data root to write into")
-    p.add_argument("--split", default="mini")
-    p.add_argument("--num-logs", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=360)
-    p.add_argument("--tiny", action="store_true", help="short logs, light traffic (WorldConfig.tiny)")
-    p.add_argument("--no-render", action="store_true", help="skip the camera images")
-    p.add_argument("--summary", help="write the summary JSON here (it holds timings: not deterministic)")
-    a = p.parse_args(argv)
-    config = WorldConfig.tiny() if a.tiny else WorldConfig()
-    if a.no_render:
-        config = replace(config, render=False)
-    summary = generate_split(a.out, a.split, a.num_logs, a.seed, (a.width, a.height), a.workers, True,
-                             config=config)
-    brief = {k: v for k, v in summary.items() if k != "logs"}
-    text = json.dumps(brief, indent=2)
-    print(text)
-    if a.summary:
-        Path(a.summary).write_text(json.dumps(summary, indent=2))
-
-
-if __name__ == "__main__":
-    main()

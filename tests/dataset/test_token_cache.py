@@ -70,7 +70,7 @@ def test_bad_encoder_output_is_named(reference_build, fake_root):
 
 def test_worker_processes_write_the_same_tokens(reference_build, fake_root):
     """Logs encoded by two spawned workers (the encoder pickled to them) equal the one-process build."""
-    from drivever.parallel import Parallel
+    from parallel import Parallel
 
     build_token_cache(reference_build, fake_root, "mini", FakeEncoder(), "fake-one", token_shape=SHAPE,
                       progress=False)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from drivever.parallel import Parallel
+from parallel import Parallel
 from evaluation.pipeline import run_benchmark
 from evaluation.run_layout import SCALES, BenchmarkOptions
 from evaluation.stage_cache import Output, Run, tree_sha256

@@ -11,13 +11,14 @@ import sys
 import pytest
 
 from drivever import cli
-from drivever.parallel import (
+from parallel.core import fault_from_env
+from parallel import (
     FAULT_ENV,
     BackendUnavailable,
     Parallel,
     TasksFailed,
     add_parallel_arguments,
-    fault_from_env,
+
     map_logs,
     parallel_from_args,
 )
@@ -136,7 +137,7 @@ def test_unreachable_ray_address(tmp_path, capsys):
 
 def test_fault_exit_in_process_ends_the_driver(tmp_path):
     """With workers = 1 the task runs in the driver: an `exit` fault is an interrupted run (exit code 17)."""
-    code = "from drivever.parallel import map_logs; map_logs(abs, [-1, -2], ['a', 'b'], progress=False); print('x')"
+    code = "from parallel import map_logs; map_logs(abs, [-1, -2], ['a', 'b'], progress=False); print('x')"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                        env=dict(os.environ, **{FAULT_ENV: "b:exit"}))
     assert r.returncode == 17 and "x" not in r.stdout
@@ -153,7 +154,7 @@ _REQUIRED = {"world": ["--out", "x", "--split", "s", "--logs", "1"],
 def test_every_data_stage_takes_the_backend_options(command):
     args = cli.build_parser().parse_args([command] + _REQUIRED[command] + ["--backend", "ray", "--ray-address",
                                                                           "auto", "--workers", "3"])
-    assert parallel_from_args(args) == Parallel(backend="ray", workers=3, ray_address="auto")
+    assert args.func.parse(args).parallel == Parallel(backend="ray", workers=3, ray_address="auto")
 
 
 @pytest.mark.parametrize("workers", [1, 2])

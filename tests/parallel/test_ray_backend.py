@@ -14,7 +14,7 @@ ray = pytest.importorskip("ray")
 
 from _small import LOG_NAMES, SPLIT, dataset_config, digests, make_world  # noqa: E402
 
-from drivever.parallel import FAULT_ENV, Parallel, TasksFailed  # noqa: E402
+from parallel import FAULT_ENV, Parallel, TasksFailed  # noqa: E402
 
 RAY = Parallel(backend="ray", workers=2)
 

@@ -17,7 +17,7 @@ from drivever.cli import main as drivever_main  # noqa: E402
 from scenes.metric_cache import MapPolygon, load_metric_cache, save_metric_cache  # noqa: E402
 from scenes.scene_filters import (FILTER_FORMAT, filter_path, read_scene_filter, resolve_scene_filter,  # noqa: E402
                                   write_scene_filter)
-from scoring.scene_filter import (CV_SOLVES, HUMAN_FAILS, KEPT, UNSCORABLE, ChallengingRule,  # noqa: E402
+from scoring.challenging_rule import (CV_SOLVES, HUMAN_FAILS, KEPT, UNSCORABLE, ChallengingRule,  # noqa: E402
                                   compute_scene_filter, make_rule)
 
 NUM_LOGS = 6

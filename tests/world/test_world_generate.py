@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 from pathlib import Path
 
 import numpy as np
@@ -59,12 +60,15 @@ def test_every_frame_is_valid_navsim(tiny_split):
     root, summary = tiny_split
     logs = sorted((root / "navsim_logs" / "mini").glob("*.pkl"))
     assert len(logs) == 2
+    seen = set()
     for p in logs:
         frames = read_log(p)  # validates every frame
         assert 15 <= len(frames) <= 16
         for i, d in enumerate(frames):
             validate_frame_dict(d)
-            assert len(d["token"]) == 16 and int(d["token"], 16) >= 0
+            assert re.fullmatch(r"[0-9a-f]{16}", d["token"]), d["token"]  # NAVSIM: 16 lowercase hex digits
+            assert d["token"] not in seen  # unique within the split
+            seen.add(d["token"])
             assert d["frame_idx"] == i and d["log_name"] == p.stem
             assert list(d["cams"]) == list(CAMERA_NAMES)
             for name, cam in d["cams"].items():

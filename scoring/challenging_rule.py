@@ -68,7 +68,7 @@ def compute_scene_filter(data_root: str | os.PathLike, split: str, rule: Challen
                          progress: bool = True, parallel=None) -> dict:
     """Score constant velocity and the human (PDMS v1.1) in every scene of the split and apply the rule.
 
-    parallel: a `drivever.parallel.Parallel` backend (default: `workers` local processes)."""
+    parallel: a `parallel.Parallel` backend (default: `workers` local processes)."""
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
     from scoring.split_scoring import score_split

@@ -1,0 +1,95 @@
+"""The local backend: the items in this process (workers = 1) or in spawned worker processes, one item at a time
+each, so that the driver knows which item to run again when a worker dies."""
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+from collections import deque
+from multiprocessing.connection import wait
+
+from parallel.core import Parallel, error_text, run_attempt
+
+def _worker_loop(conn) -> None:
+    """A spawned worker: run (fn, item, key, attempt, fault) messages until None arrives."""
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        try:
+            conn.send(("ok", run_attempt(*msg)))
+        except BaseException as e:  # reported to the driver, which decides on a retry
+            conn.send(("error", error_text(e), traceback.format_exc()))
+
+
+class _Worker:
+    def __init__(self, ctx):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_loop, args=(child,), daemon=True)
+        self.proc.start()
+        child.close()
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+        self.proc.join(timeout=5)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join()
+        self.conn.close()
+
+
+def local_pool(fn, items, keys, parallel: Parallel, fault, record) -> None:
+    ctx = mp.get_context("spawn")
+    queue = deque(range(len(items)))
+    attempts = [0] * len(items)
+    idle: list[_Worker] = []
+    busy: dict[_Worker, int] = {}
+    try:
+        while queue or busy:
+            while queue and len(busy) < min(parallel.workers, len(items)):
+                w = idle.pop() if idle else _Worker(ctx)
+                i = queue.popleft()
+                w.conn.send((fn, items[i], keys[i], attempts[i], fault))
+                busy[w] = i
+            ready = set(wait([w.conn for w in busy] + [w.proc.sentinel for w in busy]))
+            for w in [w for w in busy if w.conn in ready or w.proc.sentinel in ready]:
+                i = busy.pop(w)
+                try:
+                    status, *payload = w.conn.recv()
+                except (EOFError, OSError):
+                    w.proc.join(timeout=5)
+                    status, payload = "died", [f"worker process exited with code {w.proc.exitcode}"]
+                    w.conn.close()
+                else:
+                    idle.append(w)
+                attempts[i] += 1
+                if status == "ok":
+                    record(i, attempts[i], result=payload[0])
+                elif record(i, attempts[i], error=payload[0]):
+                    queue.append(i)
+    finally:
+        for w in idle + list(busy):
+            w.stop()
+
+
+def in_process(fn, items, keys, parallel: Parallel, fault, record) -> None:
+    for i, (item, key) in enumerate(zip(items, keys)):
+        attempt = 0
+        while True:
+            try:
+                result = run_attempt(fn, item, key, attempt, fault)
+            except Exception as e:
+                attempt += 1
+                if record(i, attempt, error=error_text(e)):
+                    continue
+                break
+            record(i, attempt + 1, result=result)
+            break
+
+
+# ---------------------------------------------------------------------------------------------- ray backend

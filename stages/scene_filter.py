@@ -1,0 +1,58 @@
+"""`drivever scene-filter`: a split's challenging scenes, NAVSIM-style (the rule: scoring/challenging_rule.py; the
+filter file and how every split-reading stage resolves `--scene-filter`: scenes/scene_filters.py)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from parallel import Parallel
+from scenes.scene_filters import RULE_NAMES
+from scoring.challenging_rule import ChallengingRule
+from stages.flags import flag
+from stages.parallel_flags import parallel_flags
+from stages.stage import Stage
+
+
+@dataclass(frozen=True)
+class SceneFilterOptions:
+    """Keep a split's challenging scenes (a NAVSIM-style filtered split): writes DATA/scene_filters/SPLIT/RULE.json."""
+
+    data: Path = flag(help="data root with navsim_logs/ and metric_cache/")
+    split: str = flag(help="split name")
+    rule: str = flag("challenging", "challenging: drop scenes constant velocity solves and scenes whose human fails",
+                     choices=RULE_NAMES)
+    cv_max: float = flag(ChallengingRule.cv_max, "drop scenes where constant velocity reaches this PDMS")
+    human_min: float = flag(ChallengingRule.human_min, "drop scenes where the human scores below this PDMS")
+    out: Path | None = flag(None, "filter file (default DATA/scene_filters/SPLIT/RULE.json)")
+    parallel: Parallel = parallel_flags()
+    quiet: bool = flag(False, "no progress bar")
+
+
+def write_filter(data_root: Path, split: str, rule: ChallengingRule, parallel: Parallel, progress: bool,
+                 out: Path | None = None) -> tuple[Path, int]:
+    """Compute, write (default DATA/scene_filters/SPLIT/RULE.json) and print a split's scene filter; (path, kept)."""
+    from scenes.scene_filters import filter_path, write_scene_filter
+    from scoring.challenging_rule import compute_scene_filter, format_keep_table
+
+    document = compute_scene_filter(data_root, split, rule, parallel=parallel, progress=progress)
+    out = write_scene_filter(out or filter_path(data_root, split, rule.name), document)
+    print(format_keep_table(document))
+    return out, len(document["tokens"])
+
+
+def run(options: SceneFilterOptions) -> tuple[Path, int]:
+    """Compute, write and print the filter; (file, kept scenes)."""
+    from scoring.challenging_rule import make_rule
+
+    o = options
+    rule = make_rule(o.rule, cv_max=o.cv_max, human_min=o.human_min)
+    return write_filter(o.data, o.split, rule, o.parallel, not o.quiet, o.out)
+
+
+def main(options: SceneFilterOptions) -> int:
+    out, kept = run(options)
+    print(f"wrote {out}")
+    return 0 if kept else 1
+
+
+STAGE = Stage("scene-filter", SceneFilterOptions, run, main)

@@ -169,10 +169,10 @@ def confusion_html(conf: list[Confusion], label_thr: float, label_src: str, thre
 
 def confidence_plot(data: RunData, label_thr: float, out: Path) -> Path:
     """Histograms of p per planner, split by "needed correcting", with the gate threshold."""
-    from evaluation.figures import _plt, _save
+    from scenes.plotting import pyplot, save_figure
     from evaluation.tables import PLANNER_LABEL
 
-    plt = _plt()
+    plt = pyplot()
     n = len(data.planners)
     fig, axes = plt.subplots(1, n, figsize=(2.6 * n + 0.6, 2.6), sharey=False, squeeze=False)
     bins = np.linspace(0, 1, 21)
@@ -191,4 +191,4 @@ def confidence_plot(data: RunData, label_thr: float, out: Path) -> Path:
     axes[0][0].set_ylabel("scenes", fontsize=8)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)

@@ -16,8 +16,9 @@ from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache
 from scenes.vehicle import PACIFICA
 from scenes.visualize import _FILL, _box
+from scoring.trajectory import NUM_SAMPLES, SAMPLE_INTERVAL_S
 
-SIM_DT_S = 0.1  # the scorer's simulation step
+SIM_DT_S = SAMPLE_INTERVAL_S  # the scorer's simulation step [s]
 EVENT_LABEL = {"collision_step": "first at-fault collision", "offroad_step": "first off-road step (DAC)",
                "ttc_step": "first TTC violation"}
 # objects in colours the trajectories do not use (drivever show draws vehicles blue, here the refined colour)
@@ -28,7 +29,8 @@ TRAJECTORY_STYLE = {"initial": "#d62728", "refined": "#1f4fd6", "human": "#2ca02
 
 @dataclass(frozen=True)
 class PlanLayer:
-    """One planner's trajectories in the ego frame: (8, 3) poses, (41, 2) simulated paths, event steps (-1: none)."""
+    """One planner's trajectories in the ego frame: (8, 3) poses, (NUM_SAMPLES, 2) simulated paths, event steps
+    (-1: none)."""
 
     initial: np.ndarray
     refined: np.ndarray | None  # None when the gate stayed closed (nothing moved)
@@ -148,7 +150,7 @@ def bev_svg(cache: MetricCache, human: np.ndarray, layers: dict[str, PlanLayer],
     for g in np.arange(np.ceil(y0 / 10) * 10, y1 + 1e-6, 10):
         out.append(f'<line x1="{x0:.1f}" y1="{g:.1f}" x2="{x1:.1f}" y2="{g:.1f}" {_GRID}/>')
     obs = cache.observation
-    horizon = min(obs.num_steps, 41)
+    horizon = min(obs.num_steps, NUM_SAMPLES)
     for j in range(obs.num_tracks):
         steps = np.flatnonzero(obs.present[:horizon, j])
         if not len(steps) or steps[0] != 0:

@@ -15,6 +15,7 @@ import numpy as np
 
 from evaluation.evaluate import EVENTS
 from runtime.contract import CAMERA_ORDER
+from scenes.camera_projection import CameraCalibration
 
 PRODUCT_VARIANTS = ("original", "drivever-fp32", "drivever-int8")  # the rows of a scene's sub-score table
 
@@ -29,7 +30,8 @@ class SceneInfo:
     scenario: str
     command: int  # 0..3 = left, straight, right, unknown
     speed: float  # [m/s]
-    cameras: dict  # camera name -> JPEG path
+    cameras: dict  # camera name -> JPEG path (None: no image)
+    calibrations: dict  # camera name -> CameraCalibration of the current frame (None: no image)
     human: np.ndarray  # (8, 3) the logged future in the ego frame
 
 
@@ -98,8 +100,8 @@ def load_run(run_dir: str | os.PathLike, max_scenes: int | None = None) -> RunDa
     _need(run / "data" / "metric_cache", run, "world", "the metric cache")
     _manifest(run, "plan")
     ev_manifest = _manifest(run, "evaluate")
-    planners = list(ev_manifest.get("params", {}).get("planners") or PLANNERS)
     info = ev_manifest.get("info", {})
+    planners = list(info.get("planners") or PLANNERS)
     evals = {}
     for p in planners:
         path = _need(run / "eval" / f"{p}.npz", run, "evaluate", f"the evaluation of planner {p}")
@@ -130,15 +132,18 @@ def load_run(run_dir: str | os.PathLike, max_scenes: int | None = None) -> RunDa
             raise ValueError(f"scene {tok} of the evaluation is not in {run / 'data'}: the world changed after the "
                              f"evaluation; {_stage_hint(run, 'evaluate')}") from None
         frame = scene.current_frame
-        cams = {}
+        cams, calibrations = {}, {}
         for c in CAMERA_ORDER:
-            rel = frame.cameras[c].camera_path
+            cam = frame.cameras[c]
+            rel = cam.camera_path
             cams[c] = _need(blobs / rel, run, "world", f"camera {c} of scene {tok}") if rel is not None else None
+            calibrations[c] = CameraCalibration.from_camera(cam) if rel is not None else None
         log_name = scene.metadata.log_name
         _need(cache_path(run / "data", log_name, tok), run, "world", f"the metric cache of scene {tok}")
         ego = frame.ego_status
         scenes.append(SceneInfo(i, tok, log_name, scenarios.get(log_name, "unknown"), int(ego.command),
-                                float(np.hypot(*ego.ego_velocity)), cams, scene.get_future_trajectory().poses))
+                                float(np.hypot(*ego.ego_velocity)), cams, calibrations,
+                                scene.get_future_trajectory().poses))
     threshold = float(info.get("threshold", math.nan))
     alpha = float(info.get("alpha", math.nan))
     return RunData(run, TEST_SPLIT, planners, evals, scenes, threshold, alpha, scale, bool(info.get("int8", False)))

@@ -22,7 +22,8 @@ from typing import Callable
 import numpy as np
 
 from browser import aggregates as agg
-from browser.bev import EVENT_LABEL, PlanLayer, bev_svg
+from browser.bev import EVENT_LABEL, TRAJECTORY_STYLE, PlanLayer, bev_svg
+from browser.camera_overlay import OVERLAY_TRAJECTORIES, camera_overlay_svg
 from browser.rows import (REFINED_VARIANT, SCORE_KEYS, SUBSCORE_KEYS, VALUE_KEYS, event_steps, scene_page_name,
                           sim_path, table_rows, values)
 from browser.run_data import PRODUCT_VARIANTS, RunData, load_run
@@ -54,21 +55,24 @@ def _pct(x: float) -> str:
     return f"{v:.0f}" if abs(v - round(v)) < 1e-6 else f"{v:.1f}"
 
 
-def copy_camera(src: Path, dst: Path, max_width: int = MAX_CAMERA_WIDTH) -> None:
-    """Copy a camera JPEG, downscaled (INTER_AREA, quality 85) when it is wider than max_width."""
+def copy_camera(src: Path, dst: Path, max_width: int = MAX_CAMERA_WIDTH) -> tuple[int, int]:
+    """Copy a camera JPEG, downscaled (INTER_AREA, quality 85) when it is wider than max_width; returns the source
+    image's (width, height), the pixel grid its calibration refers to."""
     import cv2
 
     img = cv2.imread(str(src), cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError(f"camera image {src} could not be decoded as a JPEG")
+    size = (int(img.shape[1]), int(img.shape[0]))
     dst.parent.mkdir(parents=True, exist_ok=True)
     if img.shape[1] <= max_width:
         shutil.copyfile(src, dst)
-        return
+        return size
     h = max(1, round(img.shape[0] * max_width / img.shape[1]))
     small = cv2.resize(img, (max_width, h), interpolation=cv2.INTER_AREA)
     if not cv2.imwrite(str(dst), small, [cv2.IMWRITE_JPEG_QUALITY, 85]):
         raise OSError(f"could not write {dst}")
+    return size
 
 
 # ------------------------------------------------------------------------------------------------ scene pages
@@ -141,8 +145,20 @@ def _subscore_table(data: RunData, i: int) -> str:
             f"the scorer's 10 Hz simulation of that trajectory.</p>")
 
 
-def scene_page(data: RunData, k: int, svg: str, cam_files: dict[str, str | None]) -> str:
+def _overlay_toggles() -> str:
+    """One check box per trajectory drawn on the cameras (browser/static/scene.js shows or hides them)."""
+    boxes = "".join(f'<label><input type="checkbox" class="overlay-toggle" data-traj="{t}" checked>'
+                    f'<i style="background:{TRAJECTORY_STYLE[t]}"></i>{t}</label>' for t in OVERLAY_TRAJECTORIES)
+    return (f'<div class="overlay-toggles" id="overlay-toggles" title="projected onto the ground plane with the '
+            f'log\'s camera calibration; markers as in the bird\'s-eye view">on the cameras: {boxes}</div>')
+
+
+def scene_page(data: RunData, k: int, svg: str, cam_files: dict[str, str | None],
+               overlays: dict[str, str] | None = None) -> str:
+    """The page of scene k: cameras (with `overlays`, camera name -> overlay SVG), BEV `svg`, sub-score table."""
     from evaluation.tables import PLANNER_LABEL
+
+    overlays = overlays or {}
 
     sc = data.scenes[k]
     prev_link = (f'<a href="{scene_page_name(data.scenes[k - 1].index, data.scenes[k - 1].token)}">&larr; previous</a>'
@@ -150,7 +166,8 @@ def scene_page(data: RunData, k: int, svg: str, cam_files: dict[str, str | None]
     next_link = (f'<a href="{scene_page_name(data.scenes[k + 1].index, data.scenes[k + 1].token)}">next &rarr;</a>'
                  if k + 1 < len(data.scenes) else "<span></span>")
     cams = "".join(
-        f'<figure class="cam"><img src="../{escape(f)}" alt="{c}"><figcaption>{c}</figcaption></figure>'
+        f'<figure class="cam" data-camera="{c}"><div class="frame"><img src="../{escape(f)}" alt="{c}">'
+        f'{overlays.get(c, "")}</div><figcaption>{c}</figcaption></figure>'
         if f else f'<figure class="cam missing"><div>no image</div><figcaption>{c}</figcaption></figure>'
         for c, f in cam_files.items())
     tabs = "".join(f'<a class="tab" data-planner="{escape(p)}" href="#{escape(p)}">'
@@ -169,7 +186,8 @@ def scene_page(data: RunData, k: int, svg: str, cam_files: dict[str, str | None]
             f'scenario <b>{escape(sc.scenario)}</b> &middot; command <b>{COMMAND_NAMES[sc.command]}</b> &middot; '
             f'speed <b>{sc.speed:.1f} m/s</b> &middot; gate p<sub>th</sub> {data.threshold:g}, '
             f'&alpha; {data.alpha:g}</p><nav class="tabs">{tabs}</nav>'
-            f'<div class="scene"><div class="cams">{cams}</div><div class="bevbox">{svg}{legend}</div></div>'
+            f'<div class="scene"><div class="camsbox">{_overlay_toggles()}<div class="cams">{cams}</div></div>'
+            f'<div class="bevbox">{svg}{legend}</div></div>'
             f'<h2>Sub-scores before / after</h2>{_subscore_table(data, sc.index)}')
     return _page(f"DriveVer scene {sc.token}", body, "../assets/style.css", ["../assets/scene.js"],
                  f' data-default="{escape(data.planners[0])}"')
@@ -308,17 +326,21 @@ class _SceneJob:
     human: np.ndarray  # (8, 3)
     layers: dict  # planner -> PlanLayer
     labels: dict
-    cameras: tuple  # ((source JPEG, destination), ...)
+    cameras: tuple  # ((camera name, source JPEG, destination, CameraCalibration or None), ...)
 
 
-def _render_scene(job: _SceneJob) -> str:
-    """The scene's BEV SVG (returned) and its camera copies (written): the per-scene work worth a process."""
+def _render_scene(job: _SceneJob) -> tuple[str, dict[str, str]]:
+    """The scene's BEV SVG and camera overlay SVGs (returned) and its camera copies (written): the per-scene work
+    worth a process."""
     from scenes.metric_cache import cache_path, load_metric_cache
 
     cache = load_metric_cache(cache_path(job.data_root, job.log_name, job.token))
-    for src, dst in job.cameras:
-        copy_camera(Path(src), Path(dst))
-    return bev_svg(cache, job.human, job.layers, job.labels)
+    overlays = {}
+    for name, src, dst, calibration in job.cameras:
+        width, height = copy_camera(Path(src), Path(dst))
+        if calibration is not None:
+            overlays[name] = camera_overlay_svg(calibration, width, height, job.human, job.layers, job.labels)
+    return bev_svg(cache, job.human, job.layers, job.labels), overlays
 
 
 def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> None:
@@ -330,11 +352,13 @@ def _write_scenes(data: RunData, site: Path, progress: bool, workers: int) -> No
     cam_files = [{c: (f"cams/{n}/{c}.jpg" if src is not None else None) for c, src in sc.cameras.items()}
                  for n, sc in zip(names, data.scenes)]
     jobs = [_SceneJob(str(data.data_root), sc.log_name, sc.token, sc.human, _layers(data, sc.index), PLANNER_LABEL,
-                      tuple((str(src), str(site / cams[c])) for c, src in sc.cameras.items() if src is not None))
+                      tuple((c, str(src), str(site / cams[c]), sc.calibrations.get(c))
+                            for c, src in sc.cameras.items() if src is not None))
             for sc, cams in zip(data.scenes, cam_files)]
 
-    def page(k: int, svg: str) -> None:
-        _write(site / "scenes" / f"{names[k]}.html", scene_page(data, k, svg, cam_files[k]))
+    def page(k: int, result: tuple[str, dict[str, str]]) -> None:
+        svg, overlays = result
+        _write(site / "scenes" / f"{names[k]}.html", scene_page(data, k, svg, cam_files[k], overlays))
 
     map_logs(_render_scene, jobs, names, Parallel(workers=workers), desc="browse", unit="scene", progress=progress,
              on_result=page)

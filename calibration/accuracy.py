@@ -16,24 +16,6 @@ MIN_GATE_AGREEMENT = 0.99
 MIN_DIRECTION_COSINE = 0.99
 
 
-def session(path, threads: int | None, arena: bool = True):
-    """A CPU ONNX Runtime session of one graph file, threads and spinning as the Verifier's.
-
-    `arena` False: activations are freed when a call ends (`runtime.verifier.memory_options`), for the large
-    graphs calibration runs and then keeps while it opens the next session."""
-    import onnxruntime as ort
-
-    from runtime.verifier import memory_options
-
-    so = ort.SessionOptions()
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # as the Verifier (runtime/verifier.py)
-    if threads:
-        so.intra_op_num_threads = threads
-    if not arena:
-        memory_options(so)
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-
-
 def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "int8", reference: str = "fp32",
                        n_candidates: int = 16, threads: int | None = 2, metric: str = "pdms-v1.1",
                        score: bool = True) -> dict[str, Any]:

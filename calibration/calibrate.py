@@ -14,6 +14,7 @@ import os
 import shutil
 import tempfile
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
@@ -21,9 +22,11 @@ from typing import Any, Callable
 import numpy as np
 
 from calibration.accuracy import compare_precisions, markdown as accuracy_markdown
+from calibration.choices import HEAD_CHOICES
 from calibration.data import load_samples, pick_tokens, split_scene_tokens, split_tokens
 from calibration.quantize import QuantConfig, preprocess, quantize_graph
 from calibration.reader import EncoderReader, HeadsReader, encode_all, scene_kv_all
+from calibration.staged_copy import staged_copy
 from runtime.contract import GRAPH_NAMES, HEAD_GRAPHS, SCENE_KV_GRAPH, TRAJECTORY
 from scenes.atomic import atomic_write_bytes
 
@@ -47,12 +50,51 @@ class Rung:
     heads: QuantConfig | None
 
 
-def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", samples: int = 32,
-              per_channel: bool = False, eval_split: str | None = None, eval_samples: int = 64,
-              n_candidates: int = 16, heads: str = "auto", threads: int = 2, seed: int = 0,
-              report: str | os.PathLike | None = None, debug_layers: bool = False,
-              scene_filter: str | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+def calibrate(onnx_dir, data_root, split: str, *, out: str | os.PathLike | None, method: str, samples: int,
+              per_channel: bool, eval_split: str | None, eval_samples: int, candidates: int, heads: str,
+              threads: int, seed: int, report: str | os.PathLike | None, debug_layers: bool,
+              scene_filter: str | None, log: Callable[[str], None]) -> dict[str, Any]:
     """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown).
+
+    `out` None: the INT8 graphs go into `onnx_dir`; else into a copy of it written to `out`, which appears whole
+    or not at all (calibration/staged_copy.py). `report` None: OUT_OR_ONNX_DIR/calibration_report.json. The
+    parameters are `drivever calibrate`'s (stages/calibrate.py, where their defaults are).
+    """
+    from runtime.manifest import read_manifest
+
+    onnx_dir = Path(onnx_dir)
+    read_manifest(onnx_dir)  # a bad onnx_dir fails before anything is copied
+    if heads not in HEAD_CHOICES:
+        raise ValueError(f"heads {heads!r} is not one of {HEAD_CHOICES}")
+    target = onnx_dir if out is None else Path(out)
+    report = Path(report) if report is not None else target / "calibration_report.json"
+    inside = _relative_to(report, target)  # a report inside the calibrated folder is written with it
+    with (nullcontext(onnx_dir) if out is None else staged_copy(onnx_dir, target)) as folder:
+        result = quantize_and_check(folder, target, data_root, split, method=method, samples=samples,
+                                    per_channel=per_channel, eval_split=eval_split, eval_samples=eval_samples,
+                                    candidates=candidates, heads=heads, threads=threads, seed=seed,
+                                    debug_layers=debug_layers, scene_filter=scene_filter, log=log)
+        if inside is not None:
+            write_report(result, folder / inside)
+    if inside is None:
+        write_report(result, report)
+    log(f"wrote {report} and {report.with_suffix('.md')}")
+    return result
+
+
+def _relative_to(path: Path, folder: Path) -> Path | None:
+    """`path` relative to `folder` when it lies inside it, else None."""
+    try:
+        return path.resolve().relative_to(folder.resolve())
+    except ValueError:
+        return None
+
+
+def quantize_and_check(onnx_dir: Path, shown: Path, data_root, split: str, *, method: str, samples: int,
+                       per_channel: bool, eval_split: str | None, eval_samples: int, candidates: int, heads: str,
+                       threads: int, seed: int, debug_layers: bool, scene_filter: str | None,
+                       log: Callable[[str], None]) -> dict[str, Any]:
+    """The calibration of the onnx_dir `onnx_dir` (named `shown` in the report): its report, not yet written.
 
     Steps: pick the calibration and held-out scenes, quantize on demand (`Quantizer`), decide whether INT8 heads
     pay (`heads_pay`), climb the fallback ladder (`fallback_ladder`, `climb`) and register the accepted rung.
@@ -60,10 +102,7 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
     from runtime.manifest import read_manifest
     from runtime.preprocess import Preprocessing
 
-    onnx_dir = Path(onnx_dir)
     m = read_manifest(onnx_dir)
-    if heads not in ("auto", "int8", "fp32"):
-        raise ValueError(f"heads {heads!r} is not auto, int8 or fp32")
     t_start = time.perf_counter()
     calib_tok, eval_tok, eval_split = pick_scenes(data_root, split, samples, eval_split, eval_samples, seed,
                                                   scene_filter)
@@ -79,7 +118,7 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
         enc_reader = EncoderReader(calib, pre)
         tokens_fp32 = encode_all(m.graph_path("fp32", "encoder"), enc_reader, threads)
         kv = scene_kv_all(m.graph_path("fp32", SCENE_KV_GRAPH), tokens_fp32, threads) if m.scene_kv_shape else None
-        heads_reader = HeadsReader(calib, tokens_fp32, n_candidates, seed, scene_kv=kv)
+        heads_reader = HeadsReader(calib, tokens_fp32, candidates, seed, scene_kv=kv)
         q = Quantizer(m, work, enc_reader, heads_reader, log)
         head_timing = None
         use_int8_heads = heads == "int8"
@@ -87,14 +126,14 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
             head_timing = heads_pay(m, q, base, threads, log)
             use_int8_heads = all(t["pays"] for t in head_timing.values())
         rungs = fallback_ladder(base, use_int8_heads)
-        tried, chosen, debug = climb(rungs, base, q, held, onnx_dir, m, n_candidates, threads, work, log)
+        tried, chosen, debug = climb(rungs, base, q, held, onnx_dir, m, candidates, threads, work, log)
         if debug_layers and debug is None:
             debug = q.debug(base)
         result: dict[str, Any] = {
-            "onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "data": str(data_root),
+            "onnx_dir": str(shown), "profile": m.raw.get("profile"), "data": str(data_root),
             "calibration_split": split, "calibration_scenes": len(calib), "evaluation_split": eval_split,
             "evaluation_scenes": len(held), "method": method, "per_channel": per_channel,
-            "n_candidates_calibration": n_candidates, "threads": threads,
+            "n_candidates_calibration": candidates, "threads": threads,
             "heads_timing": head_timing, "tried": tried, "layer_debug": debug,
             "quantization": {f"{g}/{c.name}": {k: v for k, v in info.items() if k != "path"}
                              for (g, c), info in q.cache.items() if c is not None},
@@ -103,14 +142,11 @@ def calibrate(onnx_dir, data_root, split: str, *, method: str = "minmax", sample
             result["accepted"] = None
             log("no INT8 configuration passed; the manifest is unchanged")
         else:
-            result["accepted"] = register(onnx_dir, m, chosen, tried[-1]["metrics"], split, len(calib), n_candidates)
-            log(f"wrote INT8 graphs ({chosen[0].label}) and listed them in {onnx_dir / 'manifest.json'}")
+            result["accepted"] = register(onnx_dir, m, chosen, tried[-1]["metrics"], split, len(calib), candidates)
+            log(f"wrote INT8 graphs ({chosen[0].label}) and listed them in {shown / 'manifest.json'}")
         result["seconds"] = round(time.perf_counter() - t_start, 1)
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    report = Path(report) if report is not None else onnx_dir / "calibration_report.json"
-    write_report(result, report)
-    log(f"wrote {report} and {report.with_suffix('.md')}")
     return result
 
 
@@ -259,10 +295,10 @@ def register(onnx_dir: Path, m, chosen, metrics: dict, split: str, n_scenes: int
 
 def _time_head(fp32: Path, int8: Path, feed: dict, threads, rounds: int = 30) -> dict[str, Any]:
     """Interleaved p50 of FP32 vs INT8 at N = 1 and N = 64; INT8 pays if faster at 64 and not slower at 1."""
-    from calibration.accuracy import session
     from calibration.data import fixed_candidates
+    from runtime.session import inference_session, session_options
 
-    sess = {"fp32": session(fp32, threads), "int8": session(int8, threads)}
+    sess = {k: inference_session(path, session_options(threads)) for k, path in (("fp32", fp32), ("int8", int8))}
     res = {"fp32_ms": [], "int8_ms": []}
     for n in (1, 64):
         f = {**feed, TRAJECTORY: fixed_candidates(feed[TRAJECTORY], n)}

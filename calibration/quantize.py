@@ -20,10 +20,10 @@ from typing import Any
 
 import onnx
 
+from calibration.choices import METHODS
 from calibration.streaming import STREAMING_METHODS, stream_ranges, write_cache
 
 QUANT_OPS = ("MatMul", "Gemm")
-METHODS = ("minmax", "percentile", "entropy")
 SMALL_K = 32  # weight MatMuls with at most this many input features are "first layers" (embeddings of 3..24 numbers, LoRA-B)
 
 

@@ -42,17 +42,17 @@ class EncoderReader(CalibrationDataReader):
 
 def encode_all(path, reader: EncoderReader, threads: int | None) -> list[np.ndarray]:
     """Scene tokens (S, D) of every sample of `reader` from the encoder graph file `path` (one session)."""
-    from calibration.accuracy import session
+    from runtime.session import inference_session, session_options
 
-    sess = session(path, threads, arena=False)
+    sess = inference_session(path, session_options(threads, memory_arena=False))
     return [sess.run(None, reader.feed(i))[0][0] for i in range(len(reader))]
 
 
 def scene_kv_all(path, tokens: list[np.ndarray], threads: int | None) -> list[np.ndarray]:
     """Each scene's shared K/V from the scene_kv graph file `path` (shared-K/V onnx_dirs)."""
-    from calibration.accuracy import session
+    from runtime.session import inference_session, session_options
 
-    sess = session(path, threads, arena=False)
+    sess = inference_session(path, session_options(threads, memory_arena=False))
     return [sess.run(None, {SCENE_TOKENS: np.ascontiguousarray(t.reshape(1, *t.shape[-2:]), np.float32)})[0]
             for t in tokens]
 

@@ -43,9 +43,7 @@ def calibrated_tensors(model: onnx.ModelProto, op_types, exclude) -> list[str]:
 
 
 def _session(model: onnx.ModelProto, tensors: list[str], threads: int | None):
-    import onnxruntime as ort
-
-    from runtime.verifier import memory_options
+    from runtime.session import inference_session, session_options
 
     m = onnx.ModelProto()
     m.CopyFrom(model)
@@ -53,15 +51,12 @@ def _session(model: onnx.ModelProto, tensors: list[str], threads: int | None):
     for t in tensors:
         if t not in have:
             m.graph.output.append(onnx.helper.make_empty_tensor_value_info(t))
-    so = ort.SessionOptions()
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL  # the tensors keep their names
-    memory_options(so)  # one sample's activations at a time, freed after each run
-    if threads:
-        so.intra_op_num_threads = threads
+    # no optimisation: the tensors keep their names; no arena: one sample's activations at a time, freed after each run
+    so = session_options(threads, memory_arena=False, optimization="none")
     with tempfile.TemporaryDirectory() as tmp:  # a file, so models above 2 GB of protobuf still load
         path = Path(tmp) / "augmented.onnx"
         onnx.save(m, str(path))
-        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        return inference_session(path, so)
 
 
 class StreamingStats:

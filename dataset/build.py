@@ -138,7 +138,7 @@ def _shard_jobs(data_root, split: str, out: Path, todo: list[str], config: Datas
 
 
 def build_dataset(data_root: str | os.PathLike, split: str, out: str | os.PathLike,
-                  config: DatasetConfig = DatasetConfig(), *, library: str | os.PathLike | None = None,
+                  config: DatasetConfig, *, library: str | os.PathLike | None = None,
                   workers: int = 1, shard: tuple[int, int] | str = (0, 1), scores_csv=None, candidates=None,
                   human_scores_csv=None, human_threshold: float | None = None, progress: bool = True,
                   on_shard_done: Callable[[dict], None] | None = None,
@@ -205,7 +205,7 @@ def build_dataset(data_root: str | os.PathLike, split: str, out: str | os.PathLi
     return result
 
 
-def export_candidates(data_root, split: str, out_file, config: DatasetConfig = DatasetConfig(), *,
+def export_candidates(data_root, split: str, out_file, config: DatasetConfig, *,
                       library=None, workers: int = 1, progress: bool = True,
                       parallel: Parallel | None = None) -> Path:
     """Write each scene's retrieved candidates (+ its human, last) for an external scorer (`drivever score`).

@@ -33,7 +33,7 @@ def split_logs(data_root: str | os.PathLike, split: str) -> list[str]:
 
 
 def read_log_scenes(data_root: str | os.PathLike, split: str, log_name: str,
-                    config: DatasetConfig = DatasetConfig()) -> dict[str, np.ndarray]:
+                    config: DatasetConfig) -> dict[str, np.ndarray]:
     """Per-scene inputs of one log: tokens, command, ego_status (vx, vy, ax, ay), state features, human."""
     from scenes.loader import SceneLoader
 

@@ -1,7 +1,9 @@
 """Scene-token cache: the frozen encoder's (T, D) tokens of every dataset scene, computed once, float16.
 
 `DS/token_cache/<encoder checksum>/<log>.npz` holds `tokens` (S,) and `scene_tokens` (S, T, D) float16;
-`index.json` beside them records the checksum, the camera order, the token shape and every file's sha256.
+`index.json` beside them records the checksum, the camera order, the token shape and every file's sha256, and,
+when the caller gives it, where the encoder's pretrained weights came from (`encoder_weights`: file name,
+sha256, layout, as `models.pretrained.EncoderWeights.to_dict()` writes it; informational, the checksum keys).
 (T, D) come from the encoder's config (`token_shape`: DrivoR's (64, 256), the tiny model's (64, 128)). The
 builder takes any encoder callable (dict camera name -> RGB uint8 (H, W, 3) image) -> (T, D), so it does not
 care whether the encoder is the torch model or an ONNX session. A log whose file is already complete is
@@ -99,12 +101,17 @@ def _encode_log(job: _LogJob) -> int:
 def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLike, split: str,
                       encoder: Callable[[dict], np.ndarray], encoder_checksum: str, *,
                       token_shape: tuple[int, int], cameras: tuple[str, ...] = CAMERA_ORDER, progress: bool = True,
-                      parallel: Parallel | None = None) -> dict:
+                      parallel: Parallel | None = None, encoder_weights: dict | None = None) -> dict:
     """Encode every scene of the dataset once (skipping logs already cached); returns a summary.
 
     token_shape: (tokens, width) the encoder returns per scene (`token_shape(encoder config)`).
     parallel: the backend (default: this process); with other processes the encoder must pickle.
+    encoder_weights: provenance of the encoder's pretrained weights, recorded in index.json (None: keep what an
+    earlier build of this cache recorded, if anything).
     """
+    if encoder_weights is not None and not isinstance(encoder_weights, dict):
+        raise ValueError(f"encoder_weights must be a dict (EncoderWeights.to_dict()), got "
+                         f"{type(encoder_weights).__name__}")
     token_shape = tuple(int(v) for v in token_shape)
     if len(token_shape) != 2 or min(token_shape) < 1:
         raise ValueError(f"token_shape must be (tokens, width) >= 1, got {token_shape}")
@@ -129,9 +136,13 @@ def build_token_cache(dataset_dir: str | os.PathLike, data_root: str | os.PathLi
     map_logs(_encode_log, jobs, list(todo), parallel or Parallel(), desc="token cache", unit="scene",
              weights=[len(ts) for ts in todo.values()], progress=progress)
     files = {lg: sha256_file(d / f"{lg}.npz") for lg in by_log}
-    write_json(index_path, {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum,
-                            "cameras": list(cameras), "shape": list(token_shape), "dtype": "float16",
-                            "scenes": sum(len(ts) for ts in by_log.values()), "files": files})
+    record = {"format": TOKEN_CACHE_FORMAT, "encoder_checksum": encoder_checksum, "cameras": list(cameras),
+              "shape": list(token_shape), "dtype": "float16", "scenes": sum(len(ts) for ts in by_log.values()),
+              "files": files}
+    weights = encoder_weights if encoder_weights is not None else (index or {}).get("encoder_weights")
+    if weights is not None:  # absent otherwise, so an index without provenance keeps its bytes
+        record["encoder_weights"] = weights
+    write_json(index_path, record)
     return {"dir": str(d), "logs": len(by_log), "logs_encoded": len(todo),
             "scenes_encoded": sum(len(ts) for ts in todo.values()),
             "scenes": sum(len(ts) for ts in by_log.values())}
@@ -149,6 +160,7 @@ class TokenCache:
         if "shape" not in index:
             raise ValueError(f"{d / 'index.json'} has no token shape; rebuild the cache with cache-tokens")
         self.shape = tuple(index["shape"])  # per scene: (tokens, width)
+        self.encoder_weights = index.get("encoder_weights")  # provenance of the pretrained weights, or None
         self._rows: dict[str, tuple[int, int]] = {}
         self._arrays = []
         for lg in sorted(index["files"]):

@@ -12,19 +12,17 @@ import sys
 from parallel import TasksFailed
 
 # stages/<module>.py, each with a STAGE, in the order of `drivever --help`: the pipeline, then the tools
-STAGE_MODULES = ("world", "scene_filter")
-# modules still defining `COMMANDS` in the older form (drivever.stage.Command)
-COMMAND_MODULES = ("scoring.commands", "scenes.commands", "dataset.dataset_commands", "models.commands",
-                   "calibration.commands", "evaluation.commands", "browser.commands", "navsim_import.importer")
-ORDER = ("world", "show", "scene-filter", "score", "dataset", "dataset-stats", "train-planner", "plan",
-         "cache-tokens", "train", "calibrate", "profile", "verify", "benchmark", "quickstart", "browse",
-         "import-navsim-cache", "parity")
+STAGE_MODULES = ("world", "show", "scene_filter", "score", "dataset", "dataset_stats", "anchors", "train_planner",
+                 "plan", "cache_tokens", "train", "export", "import_navsim_cache", "parity", "calibrate", "profile",
+                 "evaluate", "verify", "benchmark", "quickstart", "browse")
+ORDER = ("world", "show", "scene-filter", "score", "dataset", "dataset-stats", "anchors", "train-planner", "plan",
+         "cache-tokens", "train", "export", "calibrate", "profile", "evaluate", "verify", "benchmark", "quickstart",
+         "browse", "import-navsim-cache", "parity")
 
 
 def commands() -> list:
-    """Every subcommand (a Stage, or an older Command), in ORDER (unlisted ones last, by name)."""
+    """Every stage, in ORDER (unlisted ones last, by name)."""
     found = [importlib.import_module(f"stages.{m}").STAGE for m in STAGE_MODULES]
-    found += [cmd for module in COMMAND_MODULES for cmd in importlib.import_module(module).COMMANDS]
     names = [c.name for c in found]
     if len(set(names)) != len(names):
         raise RuntimeError(f"duplicate command names in {names}")
@@ -37,15 +35,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="DriveVer: a test-time verifier for end-to-end driving planners. Stages: build a synthetic "
         "NAVSIM-format world (world, show), pick its challenging scenes (scene-filter), score trajectories with "
         "NAVSIM's PDM score (score), build the verification dataset (dataset, dataset-stats), train and run base "
-        "planners (train-planner, plan), cache scene tokens and train DriveVer (cache-tokens, train), calibrate and "
-        "profile its ONNX graphs (calibrate, profile), verify plans (verify), run the whole benchmark (benchmark, "
-        "quickstart) and browse it (browse); import real NAVSIM metric caches (import-navsim-cache) and check the "
-        "scorer against official NAVSIM results (parity).",
+        "planners (train-planner, plan), cache scene tokens and train DriveVer (cache-tokens, train), export it to "
+        "ONNX (export), calibrate and profile its ONNX graphs (calibrate, profile), verify plans (verify), run the "
+        "whole benchmark (benchmark, quickstart) and browse it (browse); import real NAVSIM metric caches "
+        "(import-navsim-cache) and check the scorer against official NAVSIM results (parity).",
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for cmd in commands():
-        help_text = getattr(cmd, "summary", None) or cmd.help
-        sp = sub.add_parser(cmd.name, help=help_text, description=help_text)
+        sp = sub.add_parser(cmd.name, help=cmd.summary, description=cmd.summary)
         cmd.add_arguments(sp)
         sp.set_defaults(func=cmd)
     return p

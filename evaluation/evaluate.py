@@ -10,24 +10,27 @@ from __future__ import annotations
 import math
 import os
 from collections import defaultdict
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from parallel import Parallel, map_logs
 from evaluation.scaling import best_of_n, candidate_variants, iterative_refine
+from parallel import Parallel, map_logs
 from runtime.contract import BLANK_RGB, CAMERA_ORDER, wrap_heading
-from scoring.config import V2_SUBSCORES
+from runtime.verifier import STAGES as VERIFIER_STAGES
 from scenes.loader import scene_inputs
+from scenes.world.generate import DEFAULT_IMAGE_SIZE
+from scoring.config import V2_SUBSCORES
+from scoring.simulation import NUM_SIMULATION_STEPS
 
 PDMS_SUBSCORES = ("NC", "DAC", "TTC", "C", "EP")  # the v1.1 table's columns (DDC has no weight in v1.1's PDMS)
 EPDMS_SUBSCORES = V2_SUBSCORES
 METRICS = {"pdms": ("pdms-v1.1", PDMS_SUBSCORES), "epdms": ("epdms-v2", EPDMS_SUBSCORES)}
-LATENCY_STAGES = ("preprocess", "encoder", "confidence", "refinement", "total")
+LATENCY_STAGES = VERIFIER_STAGES  # the runtime's per-stage timings
 EVENTS = ("collision_step", "offroad_step", "ttc_step")  # first PDMS (v1.1) event steps per variant, -1 if none
 PATH_VARIANTS = ("original", "drivever-fp32", "drivever-int8")  # variants whose simulated path is stored
-SIM_STEPS = 41  # simulated states per trajectory: t0 + 0.1 k s, k = 0..40
+SIM_STEPS = NUM_SIMULATION_STEPS + 1  # simulated states per trajectory: t0 + 0.1 k s, k = 0..40
 
 
 @dataclass(frozen=True)
@@ -59,8 +62,9 @@ def variant_names(options: EvalOptions, int8: bool) -> list[str]:
 
 
 
-def blank_images(size_hw=(360, 640)) -> dict:
-    img = np.empty((*size_hw, 3), np.uint8)
+def blank_images(size_wh: tuple[int, int] = DEFAULT_IMAGE_SIZE) -> dict:
+    """Mean-grey cameras (zeros after normalisation) at the world's image size: the no-images ablation."""
+    img = np.empty((size_wh[1], size_wh[0], 3), np.uint8)
     img[:] = BLANK_RGB
     return {c: img for c in CAMERA_ORDER}
 
@@ -352,56 +356,48 @@ def load_planner_eval(path) -> dict:
     return out
 
 
-@dataclass(frozen=True)
-class EvaluateOptions:
-    """Every planner's plans on a test split through every verifier variant, scored with PDMS and EPDMS."""
+def read_planner_plans(plans_dir, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(tokens (S,), trajectories (S, 8, 3)) of one planner's plans file PLANS_DIR/<name>.npz (its first candidate)."""
+    from scenes.plans import read_plans
 
-    data: Path
-    split: str
-    plans: Path  # folder of <planner>.npz plans files
-    planners: tuple[str, ...]
-    direction: Path  # onnx_dir of the direction (product) verifier; its INT8 graphs when the manifest lists them
-    residual: Path | None  # onnx_dir of the residual (L1) verifier, or None
-    out: Path  # gets <planner>.npz per planner
-    evaluation: EvalOptions = EvalOptions()
-    scene_filter: str = "all"  # a --scene-filter spec (scenes/scene_filters.py) for the split
-    parallel: Parallel = field(default_factory=Parallel)
-    progress: bool = False
+    plans = read_plans(Path(plans_dir) / f"{name}.npz")
+    return plans.tokens, plans.trajectories[:, 0]
 
 
-def evaluate(options: EvaluateOptions) -> dict:
-    """Every planner x every variant: writes out/<planner>.npz, returns a summary.
+def evaluate(*, data: Path, split: str, plans: Path, planners: tuple[str, ...], direction: Path,
+             residual: Path | None, out: Path, evaluation: EvalOptions, scene_filter: str, parallel: Parallel,
+             progress: bool) -> dict:
+    """Every planner x every variant: writes out/<planner>.npz, returns a summary (the stage: stages/evaluate.py).
 
-    The verifier runs in this process; the scoring runs on `options.parallel`.
+    The verifier runs in this process; the scoring runs on `parallel`.
     """
     import time
 
-    from evaluation.planners import read_planner_plans
     from scenes.dataclasses import SceneFilter
     from scenes.loader import SceneLoader
     from scenes.scene_filters import resolve_scene_filter
 
-    out_dir, progress, opts = Path(options.out), options.progress, options.evaluation
+    out_dir, opts = Path(out), evaluation
     out_dir.mkdir(parents=True, exist_ok=True)
-    kept = resolve_scene_filter(options.data, options.split, options.scene_filter).tokens
-    loader = SceneLoader(options.data, options.split, SceneFilter(frame_interval=1, tokens=kept))
-    vs = VerifierSet(options.direction, options.residual if opts.ablations else None, opts)
+    kept = resolve_scene_filter(data, split, scene_filter).tokens
+    loader = SceneLoader(data, split, SceneFilter(frame_interval=1, tokens=kept))
+    vs = VerifierSet(direction, residual if opts.ablations else None, opts)
     t0 = time.perf_counter()
     tokens = list(loader.tokens)
     encoded = encode_scenes(vs, loader, tokens, progress, opts.ablations)
-    info = {"scenes": len(tokens), "scene_filter": options.scene_filter, "int8": vs.int8 is not None, "seconds": {"encode": time.perf_counter() - t0},
-            "threshold": vs.threshold, "alpha": vs.alpha, "threads": opts.threads,
-            "residual_shares_encoder": vs.residual_shares_encoder}
-    for name in options.planners:
-        ptok, plans = read_planner_plans(options.plans, name)
+    info = {"planners": list(planners), "scenes": len(tokens), "scene_filter": scene_filter, "int8": vs.int8 is not None,
+            "seconds": {"encode": time.perf_counter() - t0}, "threshold": vs.threshold, "alpha": vs.alpha,
+            "threads": opts.threads, "residual_shares_encoder": vs.residual_shares_encoder}
+    for name in planners:
+        ptok, planned = read_planner_plans(plans, name)
         if list(map(str, ptok)) != tokens:
-            raise ValueError(f"plans of {name} do not cover the scenes of {options.split} in loader order")
+            raise ValueError(f"plans of {name} do not cover the scenes of {split} in loader order")
         t1 = time.perf_counter()
-        variants = run_variants(vs, loader, tokens, plans, opts, encoded, progress, desc=f"verify {name}")
+        variants = run_variants(vs, loader, tokens, planned, opts, encoded, progress, desc=f"verify {name}")
         variants["path_variants"] = [n for n in PATH_VARIANTS if n in variants["names"]]
         t2 = time.perf_counter()
-        scores = score_variants(options.data, loader, tokens, variants["trajectories"], options.parallel.workers,
-                                progress, desc=f"score {name}", parallel=options.parallel,
+        scores = score_variants(data, loader, tokens, variants["trajectories"], parallel.workers,
+                                progress, desc=f"score {name}", parallel=parallel,
                                 path_columns=tuple(variants["names"].index(n) for n in variants["path_variants"]))
         t3 = time.perf_counter()
         save_planner_eval(out_dir / f"{name}.npz", variants, scores)

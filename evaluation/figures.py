@@ -6,33 +6,17 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.tables import PLANNER_LABEL
-from scenes.atomic import atomic_savefig
+from scenes.plotting import pyplot, save_figure
 
 _COLOURS = {"constant-velocity": "#7f7f7f", "ego-mlp": "#1f77b4", "mini-drivor": "#2ca02c",
             "pdm-closed": "#9467bd", "human": "#d62728"}
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, out: Path, dpi: int = 90) -> Path:
-    try:
-        return atomic_savefig(fig, out, dpi=dpi)
-    finally:
-        _plt().close(fig)
 
 
 def sweep_plot(out, thresholds, threshold_ci: dict, alphas, alpha_ci: dict, default_threshold: float,
                default_alpha: float) -> Path:
     """PDMS gain [points] versus the gate threshold (left) and the step alpha (right), one line per planner,
     95% bootstrap intervals as error bars."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     for ax, xs, ci, label, default in ((axes[0], thresholds, threshold_ci, "gate threshold p_th", default_threshold),
                                        (axes[1], alphas, alpha_ci, "step alpha", default_alpha)):
@@ -52,7 +36,7 @@ def sweep_plot(out, thresholds, threshold_ci: dict, alphas, alpha_ci: dict, defa
     axes[0].legend(fontsize=8)
     fig.suptitle("DriveVer: PDMS gain versus gate threshold and step (navtest, 95% paired bootstrap CI)", fontsize=10)
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def qualitative_figure(out, data_root, split: str, token: str, initial: np.ndarray, refined: np.ndarray,
@@ -63,7 +47,7 @@ def qualitative_figure(out, data_root, split: str, token: str, initial: np.ndarr
     from scenes.metric_cache import cache_path, load_metric_cache
     from scenes.visualize import draw_bev
 
-    plt = _plt()
+    plt = pyplot()
     loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1))
     scene = loader.get_scene(token, camera_names=("CAM_F0",))
     cache = load_metric_cache(cache_path(data_root, scene.metadata.log_name, token))
@@ -80,4 +64,4 @@ def qualitative_figure(out, data_root, split: str, token: str, initial: np.ndarr
              trajectories={"initial": (initial, "r-o"), "refined": (refined, "b-o"), "human": (human, "g-o")})
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, out)
+    return save_figure(fig, out)

@@ -97,59 +97,35 @@ def _scene_counts(records, world: dict) -> tuple[str, dict, list[str]]:
     return scene_filter, kept, counts
 
 
-def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=None, command_line=None,
-                 wall_s_before_report: float = 0.0, started: float | None = None,
-                 log: Callable[[str], None] = print) -> dict:
-    """Tables and figures into P.report/, every number into P.report/report.json, the document into `results`."""
-    from evaluation.run_layout import PLANNERS, TEST_SPLIT
+def _qualitative(evals: list[PlannerEval], P, k: int, fig_dir: Path) -> tuple[list[Path], list[str]]:
+    """Up to k BEV + camera figures of refined scenes (the refinement branch alone when the gate never opened)."""
+    from evaluation.run_layout import TEST_SPLIT
 
-    opts = scale.evaluation
-    evals = load_evals(P.eval, PLANNERS, scale.bootstrap, scale.seed)
-    fig_dir = P.report / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-
-    t1 = tables.main_table(evals, "pdms")
-    t2 = tables.main_table(evals, "epdms")
-    gate = tables.gate_table(evals)
-    target = tables.target_table(evals)
-    thr = tables.sweep_table(evals, "thr", opts.thresholds, "p_th")
-    alpha = tables.sweep_table(evals, "alpha", opts.alphas, "α")
-    images = tables.image_table(evals)
-    scaling = tables.scaling_table(evals, opts.max_steps)
-    latency = tables.latency_table(evals)
-
-    thr_fig = figures.sweep_plot(fig_dir / "gain_vs_threshold.png", opts.thresholds,
-                                 tables.sweep_intervals(evals, "thr", opts.thresholds), opts.alphas,
-                                 tables.sweep_intervals(evals, "alpha", opts.alphas), eval_info.get("threshold", 0.75),
-                                 eval_info.get("alpha", 0.5))
-    figs = [thr_fig]
-    qual_lines = []
-    shown, qual_variant = pick_qualitative(evals, scale.figure_scenes), "drivever-fp32"
+    figs, lines = [], []
+    shown, variant = pick_qualitative(evals, k), "drivever-fp32"
     if not shown:  # the gate stayed closed on every scene: show what the refinement branch would do
-        shown, qual_variant = pick_qualitative(evals, scale.figure_scenes, "no-confidence"), "no-confidence"
-    for n, (pe, i, d) in enumerate(shown):
-        col = pe.col
-        tok = pe.ev["tokens"][i]
+        shown, variant = pick_qualitative(evals, k, "no-confidence"), "no-confidence"
+    for n, (pe, i, _) in enumerate(shown):
+        col, tok = pe.col, pe.ev["tokens"][i]
         before = pe.ev["scores"]["pdms/score"][i, col["original"]]
-        after = pe.ev["scores"]["pdms/score"][i, col[qual_variant]]
+        after = pe.ev["scores"]["pdms/score"][i, col[variant]]
         title = (f"{PLANNER_LABEL.get(pe.name, pe.name)} on {TEST_SPLIT} / {tok}: p = {pe.ev['p_fp32'][i]:.2f}, "
                  f"PDMS {100 * before:.1f} -> {100 * after:.1f}"
-                 + (" (gate closed everywhere: refined without the gate)" if qual_variant != "drivever-fp32" else ""))
+                 + (" (gate closed everywhere: refined without the gate)" if variant != "drivever-fp32" else ""))
         f = figures.qualitative_figure(fig_dir / f"qualitative_{n}.png", P.data, TEST_SPLIT, tok,
-                                       pe.ev["trajectories"][i, col["original"]],
-                                       pe.ev["trajectories"][i, col[qual_variant]], title)
+                                       pe.ev["trajectories"][i, col["original"]], pe.ev["trajectories"][i, col[variant]],
+                                       title)
         figs.append(f)
-        qual_lines.append(f"![{title}](FIG:{f.name})\n\n_{title}_ (red: initial, blue: refined, green: human)")
+        lines.append(f"![{title}](FIG:{f.name})\n\n_{title}_ (red: initial, blue: refined, green: human)")
+    return figs, lines
 
-    train_metrics = {t: _last_metrics(P.work / f"train-{t}") for t in ("direction", "residual")}
+
+def _setup_section(P, scale, counts: list[str], calib_info: dict, eval_info: dict, train_metrics: dict) -> str:
     ds_manifest = _read(P.dataset / "manifest.json")
-    world = {s: _read(P.data / f"world_summary_{s}.json") for s in ("navtrain", "navtest")}
-
-    int8_note = ("INT8 rows: calibrated by `calibration.calibrate` on navtrain "
+    int8_note = ("INT8 rows: calibrated by `drivever calibrate` on navtrain "
                  f"({calib_info.get('configuration', '')})." if calib_info.get("int8") else
                  f"INT8 rows are left out: {calib_info.get('note', 'no INT8 graphs')}.")
-    scene_filter, kept, counts = _scene_counts(records, world)
-    setup = "\n".join([
+    return "\n".join([
         "- splits (disjoint logs, different seeds): " + "; ".join(counts),
         f"- verification dataset (navtrain): {_dig(ds_manifest, 'counts')}, label threshold "
         f"{_dig(ds_manifest, 'thresholds', 'human_pdms', 'value')}",
@@ -157,58 +133,99 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
             f"{t}: " + ", ".join(f"{k[4:]} {v:.3f}" for k, v in m.items() if k.startswith("val_") and math.isfinite(v))
             for t, m in train_metrics.items() if m),
         f"- verifier: threshold {eval_info.get('threshold')}, alpha {eval_info.get('alpha')}, ONNX Runtime CPU, "
-        f"{opts.threads} thread(s) per graph; images read from the split's JPEGs (the product path)",
+        f"{scale.evaluation.threads} thread(s) per graph; images read from the split's JPEGs (the product path)",
         f"- bootstrap: {scale.bootstrap} paired resamples of the scenes, percentile 95% interval, seed {scale.seed}",
         f"- {int8_note}",
     ])
-    sections = [
-        ("Setup", setup),
-        ("Table 1: PDMS (NAVSIM v1.1) on navtest", t1 + "\n\nValues in %; Δ in points with the 95% paired "
-         "bootstrap interval over scenes; `refined` = share of scenes where the gate opened."),
-        ("Table 2: EPDMS (NAVSIM v2) on navtest", t2),
-    ]
-    if scene_filter != "all":
-        filters = _filter_files(P, scene_filter)
-        if filters:
-            sections.append(("Scenes the filter keeps, per scenario", tables.scene_filter_table(filters) + (
-                f"\n\nFrom `DATA/scene_filters/SPLIT/{scene_filter}.json` (written by the world stage): a scene is "
-                "kept when constant velocity's PDMS is below the rule's cv_max and the human's is at least its "
-                "human_min; the PDMS columns are the means over the kept scenes.")))
-            scenario_of = {tok: s["scenario"] for tok, s in filters.get(TEST_SPLIT, {}).get("scenes", {}).items()}
-            if scenario_of:
-                sections.append(("PDMS per scenario", tables.scenario_table(evals, scenario_of) + (
-                    "\n\nEach planner's mean PDMS (%) on the kept navtest scenes of a scenario, and in brackets "
-                    "DriveVer's mean ΔPDMS (FP32, points) there; `scenes` counts the scenes scored. No intervals: "
-                    "several scenarios have few scenes.")))
-    unfiltered = _unfiltered(P, scale) if scene_filter != "all" else None
+
+
+def _filter_sections(P, evals: list[PlannerEval], scene_filter: str, kept: dict,
+                     unfiltered: tuple[str, dict] | None) -> list[tuple[str, str]]:
+    """A filtered run's keep table, per-scenario PDMS and Table 1 on the unfiltered navtest."""
+    from evaluation.run_layout import TEST_SPLIT
+
+    out = []
+    filters = _filter_files(P, scene_filter)
+    if filters:
+        out.append(("Scenes the filter keeps, per scenario", tables.scene_filter_table(filters) + (
+            f"\n\nFrom `DATA/scene_filters/SPLIT/{scene_filter}.json` (written by the world stage): a scene is "
+            "kept when constant velocity's PDMS is below the rule's cv_max and the human's is at least its "
+            "human_min; the PDMS columns are the means over the kept scenes.")))
+        scenario_of = {tok: s["scenario"] for tok, s in filters.get(TEST_SPLIT, {}).get("scenes", {}).items()}
+        if scenario_of:
+            out.append(("PDMS per scenario", tables.scenario_table(evals, scenario_of) + (
+                "\n\nEach planner's mean PDMS (%) on the kept navtest scenes of a scenario, and in brackets "
+                "DriveVer's mean ΔPDMS (FP32, points) there; `scenes` counts the scenes scored. No intervals: "
+                "several scenarios have few scenes.")))
     if unfiltered is not None:
         n_all = next(iter(unfiltered[1].values()))["scenes"]
-        sections.append((
-            "Table 1 on the unfiltered navtest (every scene)", unfiltered[0] + f"\n\nThe same planners and "
-            f"verifier on all {n_all} navtest scenes, of which the {scene_filter} filter keeps {kept['navtest']} (the "
-            "tables above): how much easier the unfiltered split is. DriveVer at the manifest's threshold and alpha; "
-            "scenes that cannot be scored are excluded."))
-    sections += [
+        out.append(("Table 1 on the unfiltered navtest (every scene)", unfiltered[0] + f"\n\nThe same planners and "
+                    f"verifier on all {n_all} navtest scenes, of which the {scene_filter} filter keeps "
+                    f"{kept['navtest']} (the tables above): how much easier the unfiltered split is. DriveVer at the "
+                    "manifest's threshold and alpha; scenes that cannot be scored are excluded."))
+    return out
+
+
+def _result_sections(evals: list[PlannerEval], opts, qual_lines: list[str]) -> list[tuple[str, str]]:
+    """The findings, the ablations, test-time scaling, latency and the qualitative figures."""
+    thr = tables.sweep_table(evals, "thr", opts.thresholds, "p_th")
+    alpha = tables.sweep_table(evals, "alpha", opts.alphas, "α")
+    return [
         ("Findings (computed)", _findings(evals)),
         ("Planners compared: does the planner see?", tables.planner_table(evals) + "\n\nEach planner's own plans "
          "(no verifier) on the same scenes; `mini-drivor, blank cameras` is the same checkpoint fed mean-grey "
          "cameras with the same ego status and command. Δ in points, 95% paired bootstrap interval."),
-        ("Ablation: the confidence gate", gate + "\n\n`no gate` refines every trajectory (threshold 0)."),
-        ("Ablation: direction (cosine) vs. residual (L1) target", target + "\n\nThe residual model is a second "
-         "DriveVer trained with `--target residual` on the same dataset and token cache; it is gated the same way."),
+        ("Ablation: the confidence gate", tables.gate_table(evals) + "\n\n`no gate` refines every trajectory "
+         "(threshold 0)."),
+        ("Ablation: direction (cosine) vs. residual (L1) target", tables.target_table(evals) + "\n\nThe residual "
+         "model is a second DriveVer trained with `--target residual` on the same dataset and token cache; it is "
+         "gated the same way."),
         ("Ablation: threshold and step sweeps (ΔPDMS)", thr + "\n\n" + alpha +
          "\n\n![PDMS gain versus threshold](FIG:gain_vs_threshold.png)"),
-        ("Ablation: without images", images + "\n\nBlank cameras are mean-grey images (zeros after normalisation); "
-         "the same trajectories, ego status and command."),
-        ("Test-time scaling", scaling + f"\n\nIterative: re-verify the refined trajectory up to K steps, stopping "
-         f"when the gate closes. Best-of-N (N = {opts.best_of}): the planner's trajectory plus N - 1 re-timed / "
-         "bent variants of it (`evaluation.scaling.VARIANT_GRID`); the confidence head keeps the lowest p, which is "
-         "then verified as usual. `oracle of N` picks the candidate with the best true PDMS (an upper bound for any "
-         "selector). Heads ms: confidence + refinement calls per scene (mean), on top of one encoder run."),
-        ("Latency (per scene, one candidate)", latency + "\n\nMedian (p90) over every planner's scenes; the "
-         "refinement column counts only scenes where the gate opened. Other jobs may have shared the CPU."),
+        ("Ablation: without images", tables.image_table(evals) + "\n\nBlank cameras are mean-grey images (zeros "
+         "after normalisation); the same trajectories, ego status and command."),
+        ("Test-time scaling", tables.scaling_table(evals, opts.max_steps) + f"\n\nIterative: re-verify the refined "
+         f"trajectory up to K steps, stopping when the gate closes. Best-of-N (N = {opts.best_of}): the planner's "
+         "trajectory plus N - 1 re-timed / bent variants of it (`evaluation.scaling.VARIANT_GRID`); the confidence "
+         "head keeps the lowest p, which is then verified as usual. `oracle of N` picks the candidate with the best "
+         "true PDMS (an upper bound for any selector). Heads ms: confidence + refinement calls per scene (mean), on "
+         "top of one encoder run."),
+        ("Latency (per scene, one candidate)", tables.latency_table(evals) + "\n\nMedian (p90) over every "
+         "planner's scenes; the refinement column counts only scenes where the gate opened. Other jobs may have "
+         "shared the CPU."),
         ("Qualitative examples", "\n\n".join(qual_lines) if qual_lines else "No scene was refined."),
     ]
+
+
+def build_report(P, scale, records, calib_info: dict, eval_info: dict, *, results, command_line: list[str],
+                 started: float, log: Callable[[str], None] = print) -> dict:
+    """Tables and figures into P.report/, every number into P.report/report.json, the document into `results`
+    (default P.report/results.md); returns the printed summaries and the numbers."""
+    from evaluation.run_layout import PLANNERS
+
+    opts = scale.evaluation
+    evals = load_evals(P.eval, PLANNERS, scale.bootstrap, scale.seed)
+    fig_dir = P.report / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    thr_fig = figures.sweep_plot(fig_dir / "gain_vs_threshold.png", opts.thresholds,
+                                 tables.sweep_intervals(evals, "thr", opts.thresholds), opts.alphas,
+                                 tables.sweep_intervals(evals, "alpha", opts.alphas), eval_info.get("threshold", 0.75),
+                                 eval_info.get("alpha", 0.5))
+    qual_figs, qual_lines = _qualitative(evals, P, scale.figure_scenes, fig_dir)
+
+    train_metrics = {t: _last_metrics(P.work / f"train-{t}") for t in ("direction", "residual")}
+    world = {s: _read(P.data / f"world_summary_{s}.json") for s in ("navtrain", "navtest")}
+    scene_filter, kept, counts = _scene_counts(records, world)
+    sections = [
+        ("Setup", _setup_section(P, scale, counts, calib_info, eval_info, train_metrics)),
+        ("Table 1: PDMS (NAVSIM v1.1) on navtest", tables.main_table(evals, "pdms") + "\n\nValues in %; Δ in points "
+         "with the 95% paired bootstrap interval over scenes; `refined` = share of scenes where the gate opened."),
+        ("Table 2: EPDMS (NAVSIM v2) on navtest", tables.main_table(evals, "epdms")),
+    ]
+    unfiltered = _unfiltered(P, scale) if scene_filter != "all" else None
+    if scene_filter != "all":
+        sections += _filter_sections(P, evals, scene_filter, kept, unfiltered)
+    sections += _result_sections(evals, opts, qual_lines)
     notes = []
     if eval_info.get("scoring_failures") and any(eval_info["scoring_failures"].values()):
         notes.append(f"scenes that could not be scored (excluded): {eval_info['scoring_failures']}")
@@ -218,28 +235,26 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, results=N
                      f"(scene filter {scene_filter}: {kept['navtrain']} / {kept['navtest']})")
     params = dict(scale.to_dict(), scene_filter=scene_filter)  # the filter this run used, not the scale's default
     report = {
-        "scale": params, "scene_filter": scene_filter, "scenes": kept, "evaluation_info": eval_info, "calibration": calib_info,
-        "train_metrics": train_metrics,
+        "scale": params, "scene_filter": scene_filter, "scenes": kept, "evaluation_info": eval_info,
+        "calibration": calib_info, "train_metrics": train_metrics,
         "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped, "group": r.group,
                     "group_seconds": r.group_seconds} for r in records],
         "planners": {pe.name: _numbers(pe, opts) for pe in evals},
         "unfiltered": None if unfiltered is None else unfiltered[1],
     }
     atomic_write_bytes(P.report / "report.json", json.dumps(report, indent=1, sort_keys=True, default=str).encode())
-    summary = tables.summary_text(evals)
-    lat_lines = _latency_lines(evals)
     results = Path(results) if results is not None else P.report / "results.md"
-    wall = (time.perf_counter() - started) if started is not None else wall_s_before_report
-    write_results(results, title=f"DriveVer benchmark ({scale.name} scale)",
-                  command_line=command_line or ["drivever", "benchmark", "--out", str(P.root), "--scale", scale.name],
+    wall = time.perf_counter() - started
+    write_results(results, title=f"DriveVer benchmark ({scale.name} scale)", command_line=command_line,
                   seeds={"navtrain world": scale.train_seed, "navtest world": scale.test_seed,
                          "dataset / training / bootstrap": scale.seed},
-                  scale=params, records=records, sections=sections, figures=figs, wall_s=wall, notes=notes)
+                  scale=params, records=records, sections=sections, figures=[thr_fig, *qual_figs], wall_s=wall,
+                  notes=notes, run_dir=P.root)
     log(f"wrote {results}")
     scenes_text = "; ".join(counts) + (f" — evaluated on the {eval_info.get('scenes')} navtest scenes the "
                                        f"{scene_filter} filter keeps" if scene_filter != "all" else "")
-    return {"summary_text": summary, "latency_text": lat_lines, "results": str(results), "numbers": report,
-            "scenes_text": scenes_text}
+    return {"summary_text": tables.summary_text(evals), "latency_text": _latency_lines(evals),
+            "results": str(results), "numbers": report, "scenes_text": scenes_text, "wall_s": wall}
 
 
 def _filter_files(P, scene_filter: str) -> dict[str, dict]:

@@ -91,25 +91,31 @@ def total_seconds(records) -> float:
 
 def stage_table(records) -> str:
     """Wall time per stage: when the outputs were made, and what this invocation spent on it (side-by-side stages
-    say so; the total counts their group's wall time once)."""
-    lines = ["| stage | wall time (when made) | this run | command |", "|---|---:|---|---|"]
+    say so; the total counts their group's wall time once). The commands are listed in full by `command_list`."""
+    lines = ["| stage | wall time (when made) | this run | commands |", "|---|---:|---|---|"]
     for r in records:
-        cmd = " ".join(r.command) if r.command else ""
-        if len(cmd) > 160:
-            cmd = cmd[:157] + "..."
-        cmd = cmd.replace("|", "\\|")  # a pipe would end the table cell, even inside backticks
         now = f"reused ({r.seconds_now:.1f} s check)" if r.skipped else "ran"
         if r.group is not None:
             now += f"; side by side in {r.group} ({_fmt_s(r.group_seconds)} together)"
-        lines.append(f"| {r.name} | {_fmt_s(r.seconds)} | {now} | `{cmd}` |" if cmd else
-                     f"| {r.name} | {_fmt_s(r.seconds)} | {now} | |")
+        names = sorted({c[1] for c in r.commands if len(c) > 1})
+        what = f"{len(r.commands)} x " if len(r.commands) > 1 else ""
+        lines.append(f"| {r.name} | {_fmt_s(r.seconds)} | {now} | {what}{', '.join(f'`{n}`' for n in names)} |")
     lines.append(f"| **all stages** | **{_fmt_s(total_seconds(records))}** | | |")
     return "\n".join(lines)
 
 
+def command_list(records, run_dir: str) -> str:
+    """Every command the stages ran, in order, as a shell script run inside the run folder."""
+    out = ["```bash", f"cd {shlex.quote(str(run_dir))}"]
+    for r in records:
+        out.append(f"# {r.name}")
+        out += [" ".join(shlex.quote(a) for a in c) for c in r.commands]
+    return "\n".join(out + ["```"])
+
+
 def write_results(path: str | os.PathLike, *, title: str, command_line: list[str], seeds: dict, scale: dict,
                   records, sections: list[tuple[str, str]], figures: list[Path] = (), wall_s: float,
-                  notes: list[str] = (), machine: dict | None = None) -> Path:
+                  notes: list[str] = (), machine: dict | None = None, run_dir: str | os.PathLike = "RUN_DIR") -> Path:
     """Write the results document atomically; returns its path.
 
     Args:
@@ -138,6 +144,9 @@ def write_results(path: str | os.PathLike, *, title: str, command_line: list[str
         out.append(f"> {n}")
         out.append("")
     out += ["## Wall time per stage", "", stage_table(records), ""]
+    out += ["## The stages' commands", "", "What each stage ran, generated from the options it ran with (paths relative "
+            "to the run folder). Run one by one, they redo the run: each command writes what its stage wrote.", "",
+            command_list(records, run_dir), ""]
     out += ["## Parameters of this scale", "", "| parameter | value |", "|---|---|"]
     out += [f"| {k} | `{_json(v)}` |" for k, v in sorted(scale.items())] + [""]
     rel = fig_dir.name

@@ -1,14 +1,13 @@
 """A benchmark run's fixed parts: the planners and splits it compares, its scales, and its folder layout.
 
-Shared by the pipeline that writes a run (evaluation/pipeline.py), the report and the scene browser that read
+Shared by the benchmark stage that writes a run (stages/benchmark.py), the report and the scene browser that read
 it, so none of them imports another for these names.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from parallel import Parallel
 from evaluation.evaluate import EvalOptions
 from models.options import MD_RECIPE, PlannerRecipe
 from models.planners.config import PRIOR_KINDS
@@ -21,8 +20,6 @@ UNFILTERED_PLANNERS = ("constant-velocity", "ego-mlp", "mini-drivor", "human")
 TRAIN_SPLIT, TEST_SPLIT = "navtrain", "navtest"
 SCENE_FILTERS = ("all", "challenging")  # every scene, or NAVSIM-style challenging scenes (scoring/challenging_rule.py)
 BENCHMARK_WORKERS = 2  # default processes of the world, dataset and scoring stages
-DEFAULT_RESULTS = Path("docs/results.md")
-QUICKSTART_DIR = Path("drivever-quickstart")
 # how each trained planner trains besides its epochs (mini-drivor: the recipe chosen on held-out navtrain, MD_RECIPE)
 PLANNER_RECIPES = (("ego-mlp", PlannerRecipe()), ("mini-drivor", MD_RECIPE))
 
@@ -123,37 +120,3 @@ class Paths:
 
     def verifier(self, target: str) -> Path:
         return self.verifiers / f"{target}.pt"
-
-
-@dataclass(frozen=True)
-class BenchmarkOptions:
-    """One benchmark run: its folder, its scale, where per-log work runs, and what it writes besides RUN_DIR."""
-
-    out: Path
-    scale: str = "full"  # a key of SCALES
-    parallel: Parallel = field(default_factory=lambda: Parallel(workers=BENCHMARK_WORKERS))
-    results: Path | None = DEFAULT_RESULTS  # the results document; None: RUN_DIR/report/results.md
-    scene_filter: str | None = None  # one of SCENE_FILTERS; None: the scale's
-    progress: bool = False  # progress bars for every stage
-    browser: bool = True  # write the scene browser RUN_DIR/browser
-    command_line: tuple[str, ...] = ()  # recorded in the results document
-
-    def __post_init__(self) -> None:
-        if self.scale not in SCALES:
-            raise ValueError(f"scale {self.scale!r} is not one of {sorted(SCALES)}")
-        if self.scene_filter is not None and self.scene_filter not in SCENE_FILTERS:
-            raise ValueError(f"scene_filter {self.scene_filter!r} is not one of {SCENE_FILTERS}")
-
-    @property
-    def filter(self) -> str:
-        """The scene filter this run uses (the option, else the scale's)."""
-        return self.scene_filter or SCALES[self.scale].scene_filter
-
-
-@dataclass(frozen=True)
-class QuickstartOptions(BenchmarkOptions):
-    """The benchmark at the quickstart scale, in ./drivever-quickstart, its document inside the run folder."""
-
-    out: Path = QUICKSTART_DIR
-    scale: str = "quickstart"
-    results: Path | None = None  # RUN_DIR/report/results.md

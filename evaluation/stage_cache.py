@@ -20,7 +20,7 @@ from typing import Callable
 from runtime.manifest import sha256_file
 from scenes.atomic import atomic_open
 
-STAGE_FORMAT = "drivever-benchmark-stage/1"
+STAGE_FORMAT = "drivever-benchmark-stage/2"  # 2: the commands each stage ran, runnable inside the run folder
 
 
 _HASH_MEMO: dict[tuple, str] = {}
@@ -65,7 +65,7 @@ class StageRecord:
     skipped: bool
     seconds: float  # wall time of the run that produced the outputs
     seconds_now: float  # wall time spent on it in this invocation (checks only, when skipped)
-    command: list[str] = field(default_factory=list)
+    commands: list[list[str]] = field(default_factory=list)  # what it ran, `drivever ...` inside the run folder
     info: dict = field(default_factory=dict)
     group: str | None = None  # stages that ran side by side (Run.stage_group) share a group ...
     group_seconds: float | None = None  # ... and its wall time, counted once in a run's total
@@ -115,9 +115,9 @@ class Run:
         return {self.rel(o.path): tree_sha256(o.path, o.exclude) for o in items}
 
     def stage(self, name: str, params: dict, inputs: list[Output], outputs: list[Output],
-              fn: Callable[[], dict | None], command: list[str] | None = None) -> StageRecord:
+              fn: Callable[[], dict | None], commands: list[list[str]] | None = None) -> StageRecord:
         """Run `fn` unless the stage's manifest matches; `fn` writes `outputs` and may return info for the record."""
-        return self.stage_group(None, [StageSpec(name, params, inputs, outputs, fn, command)], one_after_another)[0]
+        return self.stage_group(None, [StageSpec(name, params, inputs, outputs, fn, commands)], one_after_another)[0]
 
     def stage_group(self, group: str | None, specs: list["StageSpec"],
                     run_pending: Callable[[list["StageSpec"]], list[tuple[dict | None, float]]]) -> list[StageRecord]:
@@ -150,7 +150,7 @@ class Run:
         if (old is not None and old.get("format") == STAGE_FORMAT and old.get("params") == params
                 and old.get("inputs") == ins and old.get("outputs") == self.checksums(spec.outputs)):
             rec = StageRecord(spec.name, True, float(old.get("seconds", 0.0)), time.perf_counter() - t0,
-                              old.get("command", []), old.get("info", {}), old.get("group"),
+                              old.get("commands", []), old.get("info", {}), old.get("group"),
                               old.get("group_seconds"))
             self.log(f"[{spec.name}] up to date (made in {rec.seconds:.1f} s), skipped")
             return rec
@@ -166,7 +166,7 @@ class Run:
         write_json(attempt_path, key)
         if manifest_path.exists():
             manifest_path.unlink()
-        self.log(f"[{spec.name}] running" + (f": {' '.join(spec.command)}" if spec.command else ""))
+        self.log(f"[{spec.name}] running" + "".join(f"\n  {' '.join(c)}" for c in spec.commands or []))
 
     def _finish(self, spec: "StageSpec", params: dict, ins: dict, info: dict | None, seconds: float, t0: float,
                 group: str | None, group_s: float) -> StageRecord:
@@ -177,10 +177,10 @@ class Run:
         group_seconds = group_s if group else None
         write_json(self.stages_dir / f"{spec.name}.json",
                    {"format": STAGE_FORMAT, "stage": spec.name, "params": params, "inputs": ins, "outputs": outs,
-                    "seconds": seconds, "command": spec.command or [], "info": info or {}, "group": group,
+                    "seconds": seconds, "commands": spec.commands or [], "info": info or {}, "group": group,
                     "group_seconds": group_seconds, "finished_unix": time.time()})
         (self.stages_dir / f"{spec.name}.attempt.json").unlink(missing_ok=True)
-        rec = StageRecord(spec.name, False, seconds, time.perf_counter() - t0, spec.command or [], info or {},
+        rec = StageRecord(spec.name, False, seconds, time.perf_counter() - t0, spec.commands or [], info or {},
                           group, group_seconds)
         self.log(f"[{spec.name}] done in {seconds:.1f} s" + (f" (beside the rest of {group})" if group else ""))
         return rec
@@ -196,7 +196,7 @@ class StageSpec:
     inputs: list[Output]
     outputs: list[Output]
     fn: Callable[[], dict | None]
-    command: list[str] | None = None
+    commands: list[list[str]] | None = None
 
 
 def timed(fn: Callable[[], dict | None]) -> tuple[dict | None, float]:

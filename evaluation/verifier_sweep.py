@@ -3,7 +3,7 @@ training logs, train each verifier variant on it, and verify the base planners' 
 
     python -m evaluation.verifier_sweep --data RUN/data --planners SWEEP --out DIR [--variants direction,residual]
 
-SWEEP is a `models.planners.recipe_sweep` folder: its `filters/challenging.json` (the training logs' challenging
+SWEEP is an `evaluation.recipe_sweep` folder: its `filters/challenging.json` (the training logs' challenging
 scenes, with the held-out logs named in its rule), and the planners trained on the training logs only
 (`--ego ego30 --md md30-ego30` by default). Those planners plan the held-out logs' challenging scenes (constant
 velocity, PDM-Closed and the human beside them); their frozen mini-drivor encoder is the verifiers' (as in the
@@ -48,14 +48,31 @@ def _heldout_filter(base: dict, held: set[str], path: Path) -> Path:
                                                    "verifier sweep: a training log"))
 
 
+def _plan(data: Path, checkpoints: dict, out: Path, scene_filter: Path) -> None:
+    """PLANS/<planner>.npz of every planner on the held-out scenes (the benchmark's `drivever plan` stage)."""
+    from models.planners.plan import plan_split
+    from scenes.plans import write_plans
+    from scenes.scene_filters import resolve_scene_filter
+
+    kept = resolve_scene_filter(data, SPLIT, str(scene_filter)).tokens
+    for name in PLANNERS:
+        tokens, traj = plan_split(checkpoints.get(name, name), data, SPLIT, batch_size=16, frame_interval=1,
+                                  device="cpu", scene_tokens=kept, blank_cameras=False, progress=False)
+        write_plans(out / f"{name}.npz", tokens, traj)
+
+
 def sweep(data: Path, planners: Path, out: Path, names: list[str], ego: str, md: str) -> dict:
-    from dataset.dataset_commands import DatasetOptions, build_dataset
+    from dataclasses import replace
+
+    from dataset.build import build_dataset
+    from dataset.config import DatasetConfig
     from evaluation.bootstrap import paired_bootstrap
-    from evaluation.evaluate import EvalOptions, EvaluateOptions, evaluate, load_planner_eval
-    from evaluation.planners import plan_all
-    from export.to_onnx import ExportOptions, export_onnx
-    from models.options import CacheTokensOptions, TrainOptions
-    from models.stages import cache_tokens, train_verifier
+    from evaluation.evaluate import EvalOptions, evaluate, load_planner_eval
+    from export.onnx_export import export_onnx
+    from models.options import VerifierTrainOptions
+    from models.token_encoder import cache_tokens
+    from models.verifier_training import train_verifier
+    from parallel import Parallel
     from scenes.atomic import write_json
     from scenes.scene_filters import filter_path, read_scene_filter
 
@@ -69,15 +86,16 @@ def sweep(data: Path, planners: Path, out: Path, names: list[str], ego: str, md:
     def dataset(n_perturbed: int) -> Path:
         ds = out / ("dataset" if not n_perturbed else f"dataset-p{n_perturbed}")
         if not (ds / "manifest.json").is_file():
-            build_dataset(DatasetOptions(data=data, split=SPLIT, out=ds, scene_filter=str(train_filter),
-                                         n_perturbed=n_perturbed, quiet=True))
-        cache_tokens(CacheTokensOptions(data=data, split=SPLIT, encoder=encoder, out=ds, quiet=True))
+            build_dataset(data, SPLIT, ds, replace(DatasetConfig(), n_perturbed=n_perturbed,
+                                                   scene_filter_file=str(train_filter.resolve())), progress=False)
+        cache_tokens(data=data, split=SPLIT, encoder=encoder, out=ds, device="cpu", threads=0, parallel=Parallel(),
+                     progress=False)
         return ds
 
     plans = out / "plans"
     if not (plans / "human.npz").is_file():
-        plan_all(data, SPLIT, {"ego-mlp": planners / f"{ego}.pt", "mini-drivor": encoder}, plans,
-                 scene_filter=str(held))
+        plans.mkdir(parents=True, exist_ok=True)
+        _plan(data, {"ego-mlp": planners / f"{ego}.pt", "mini-drivor": encoder}, plans, held)
     result = {"held_out_scenes": len(read_scene_filter(held)["tokens"]), "train_scenes": len(tf["tokens"]),
               "planners": {"ego-mlp": ego, "mini-drivor": md}, "variants": {}}
     ev = EvalOptions(thresholds=(0.5, 0.75, 0.9, 0.95), alphas=(0.25, 0.5, 1.0), max_steps=1, best_of=1)
@@ -86,14 +104,14 @@ def sweep(data: Path, planners: Path, out: Path, names: list[str], ego: str, md:
         v = VARIANTS[name]
         ckpt, onnx_dir, ev_dir = out / f"{name}.pt", out / "onnx" / name, out / "eval" / name
         if not ckpt.is_file():
-            train_verifier(TrainOptions(dataset=dataset(v.n_perturbed), out=ckpt, encoder=encoder, target=v.target,
-                                        epochs=v.epochs, lam=v.lam, seed=0, run_dir=out / f"{name}.run",
-                                        device="cpu"))
+            train_verifier(dataset=dataset(v.n_perturbed), out=ckpt, config="tiny", encoder=encoder, target=v.target,
+                           loop=VerifierTrainOptions(epochs=v.epochs, lam=v.lam, seed=0), val_fraction=0.1,
+                           run_dir=out / f"{name}.run", resume=False, stop_after=None, device="cpu", threads=0)
         if not (onnx_dir / "manifest.json").is_file():
-            export_onnx(ExportOptions(checkpoint=ckpt, out=onnx_dir))
+            export_onnx(ckpt, onnx_dir)
         if not all((ev_dir / f"{p}.npz").is_file() for p in PLANNERS):
-            evaluate(EvaluateOptions(data=data, split=SPLIT, plans=plans, planners=PLANNERS, direction=onnx_dir,
-                                     residual=None, out=ev_dir, evaluation=ev, scene_filter=str(held)))
+            evaluate(data=data, split=SPLIT, plans=plans, planners=PLANNERS, direction=onnx_dir, residual=None,
+                     out=ev_dir, evaluation=ev, scene_filter=str(held), parallel=Parallel(), progress=False)
         rows = {}
         for p in PLANNERS:
             e = load_planner_eval(ev_dir / f"{p}.npz")
@@ -145,7 +163,7 @@ def main(argv=None) -> int:
         raise ValueError(f"unknown variants {unknown}; known {sorted(VARIANTS)}")
     for f in (a.planners / "filters" / "challenging.json", a.planners / f"{a.ego}.pt", a.planners / f"{a.md}.pt"):
         if not f.is_file():
-            raise FileNotFoundError(f"{f} not found: run python -m models.planners.recipe_sweep --out {a.planners} "
+            raise FileNotFoundError(f"{f} not found: run python -m evaluation.recipe_sweep --out {a.planners} "
                                     f"--variants {a.ego},{a.md} first")
     for line in format_table(sweep(a.data, a.planners, a.out, names, a.ego, a.md)):
         print(line)

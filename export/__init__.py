@@ -1,4 +1,2 @@
-"""Torch checkpoint -> onnx_dir (three ONNX graphs + manifest.json); see export/to_onnx.py."""
-from export.onnx_export import PROFILES, export_model, export_onnx
-
-__all__ = ["PROFILES", "export_model", "export_onnx"]
+"""Torch checkpoint -> onnx_dir (three ONNX graphs + manifest.json): export/onnx_export.py, run by `drivever export`
+(stages/export.py); the profiles it checks against: export/profiles.py."""

@@ -12,7 +12,7 @@ import math
 import os
 import platform
 import warnings
-from dataclasses import dataclass, fields, replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -22,8 +22,10 @@ import onnxruntime as ort
 import torch
 import torch.nn.functional as F
 
+from export.profiles import DEFAULT_REALTIME_BUDGET_MS, EDGE_IMAGE_SIZE, PROFILES, Profile  # noqa: F401 (re-exported)
 from models.checkpoint import load_checkpoint
 from models.config import PRESETS, ModelConfig
+from models.trajectory_encoder import command_one_hot
 from models.verifier import ConfidenceGraph, DriveVer, EncoderGraph, RefinementGraph, parameter_breakdown
 from runtime.contract import (
     COMMAND,
@@ -63,28 +65,6 @@ PARITY_N = (1, 7, 64)  # candidate counts compared against torch
 PARITY_ATOL = 1e-4  # max abs difference allowed on every output (FP32)
 FILES = {g: f"{g}.onnx" for g in GRAPH_NAMES + (SCENE_KV_GRAPH,)}
 _ARCH_FREE = ("image_size", "dropout", "refine_target", "layerscale_init")  # may differ from the preset
-
-# Edge image size (H, W), chosen by measurement (perf/edge_sweep.py, README "Edge profile"): the largest size whose
-# INT8 end-to-end p50 for one candidate on 2 threads met the 80 ms budget on the project's 2-core VM: 7 x 12 patches
-# per camera (aspect 1.71, as the paper's 672x1148). 112x196 measured ~99 ms, 336x574 ~2 s.
-EDGE_IMAGE_SIZE = (98, 168)
-DEFAULT_REALTIME_BUDGET_MS = 80.0  # end-to-end latency target per scene (one candidate, 2 CPU cores), in the manifest
-
-
-@dataclass(frozen=True)
-class Profile:
-    """An export profile: the architecture preset the checkpoint must follow, plus an image-size override."""
-
-    preset: str  # key of models.config.PRESETS
-    image_size: tuple[int, int] | None  # (H, W) [px]; None keeps the checkpoint's
-
-
-PROFILES = {
-    "paper": Profile("paper", None),
-    "edge": Profile("paper", EDGE_IMAGE_SIZE),
-    "tiny": Profile("tiny", None),
-}
-
 
 def matching_profile(cfg: ModelConfig) -> str:
     """The name of the profile whose preset and image size this config has, else "custom"."""
@@ -279,7 +259,7 @@ def example_inputs(cfg: ModelConfig, graph: str, n: int = EXAMPLE_N, b: int = EX
     tokens = torch.randn(1, cfg.n_scene_tokens, cfg.d_model, generator=g)
     traj = torch.randn(n, N_POSES, POSE_DIM, generator=g) * torch.tensor([10.0, 3.0, 0.3])
     status = torch.randn(1, STATUS_DIM, generator=g) * torch.tensor([5.0, 0.5, 1.0, 1.0])
-    command = F.one_hot(torch.randint(0, N_COMMANDS, (1,), generator=g), N_COMMANDS).float()
+    command = command_one_hot(torch.randint(0, N_COMMANDS, (1,), generator=g))
     return tokens, traj, status, command
 
 
@@ -377,10 +357,10 @@ def check_parity(model: DriveVer, out_dir: Path, images: np.ndarray | None = Non
     """Max abs difference ONNX Runtime vs torch for every output; raises ValueError above atol.
 
     With `shared_kv` the heads run on scene_kv.onnx's output and are compared with the torch heads on the tokens."""
+    from runtime.session import inference_session
+
     cfg = model.cfg
-    so = ort.SessionOptions()
-    sess = {g: ort.InferenceSession(str(out_dir / FILES[g]), so, providers=["CPUExecutionProvider"])
-            for g in graph_names(_contract(cfg, shared_kv))}
+    sess = {g: inference_session(out_dir / FILES[g]) for g in graph_names(_contract(cfg, shared_kv))}
     diffs: dict[str, float] = {}
     tokens = None
     if check_encoder:

@@ -1,7 +1,7 @@
 """Data-parallel training through `torchrun`: one process per device, gloo on CPU, nccl on GPU.
 
 The same training code runs alone (no torchrun: world size 1, nothing is initialised) or under
-`torchrun --nproc_per_node N [--nnodes M ...] -m models.train ...` (or `-m drivever.cli train ...`).
+`torchrun --nproc_per_node N [--nnodes M ...] -m drivever.cli train ...` (or `train-planner`).
 
 How a data-parallel step stays equal to a single-process step on the same global batch:
 - every rank draws the epoch's order from the same generator (seed + epoch), as `DistributedSampler` does, and

@@ -1,32 +1,26 @@
-"""Train DriveVer's heads on cached scene tokens: one process, AdamW + cosine schedule, atomic resumable checkpoints.
-
-Data: an .npz (or a torch file of tensors) with
+"""Train DriveVer's heads on cached scene tokens: AdamW + cosine schedule, atomic resumable checkpoints, alone or
+data-parallel (models.ddp). `TrainData` holds, per scene,
   scene_tokens (S, 64, d) float, candidates (S, K, 8, 3), ego_status (S, 4), command (S,) int 0..3,
   p_gt (S, K) in {0, 1}, target (S, K, 8, 3) (u_gt for "direction", tau_gt - tau for "residual"),
   target_mask (S, K) bool (false where the target is undefined); optional valid (S, K) bool (padding).
-The encoder stays frozen; the tokens must come from the same encoder weights as the model's (pass --init).
+The encoder stays frozen; the tokens must come from the model's encoder weights (models/verifier_training.py reads
+them from a verification dataset's token cache: `drivever train`).
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 from dataclasses import dataclass, fields
-from pathlib import Path
 
-import numpy as np
 import torch
 
 from models.checkpoint import load_checkpoint, save_checkpoint
-from models.config import PRESETS
 from models.const import DEFAULT_THRESHOLD, N_POSES, POSE_DIM, STATUS_DIM
-from models.ddp import DistContext, init_distributed, shutdown, unwrap
+from models.ddp import DistContext, unwrap
 from models.epoch_loop import EpochTask, run_epochs, to_device
 from models.losses import LossTerms, verifier_loss
 from models.options import VerifierTrainOptions
 from models.verifier import DriveVer
-
-DATA_KEYS = ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target", "target_mask")
 
 
 @dataclass
@@ -58,22 +52,6 @@ class TrainData:
     def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         return {k: None if v is None else v[idx] for k, v in out.items()}
-
-
-def load_train_data(path: str | os.PathLike) -> TrainData:
-    """Read the arrays named in DATA_KEYS (+ optional `valid`); a missing one is a ValueError naming it."""
-    path = Path(path)
-    if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            raw = {k: torch.from_numpy(z[k]) for k in z.files}
-    else:
-        raw = torch.load(path, map_location="cpu", weights_only=True)
-    missing = [k for k in DATA_KEYS if k not in raw]
-    if missing:
-        raise ValueError(f"{path}: missing arrays {missing}; expected {list(DATA_KEYS)} (+ optional 'valid')")
-    f32 = ("scene_tokens", "candidates", "ego_status", "p_gt", "target")
-    return TrainData(**{k: raw[k].float() if k in f32 else raw[k] for k in DATA_KEYS},
-                     valid=raw["valid"].bool() if "valid" in raw else None)
 
 
 def _loss(model: torch.nn.Module, b: dict, lam: float, ctx: DistContext | None = None):
@@ -147,31 +125,3 @@ def train(model: DriveVer, data: TrainData, out_dir: str | os.PathLike,
     params = [p for p in model.parameters() if p.requires_grad]
     return run_epochs(task, model, params, data, out_dir, options, resume=resume, stop_after=stop_after, log=log,
                       ctx=ctx, extra=extra, threads=threads)
-
-
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="training arrays (.npz or torch file), see the module docstring")
-    ap.add_argument("--val", help="validation arrays, same format")
-    ap.add_argument("--out", required=True, help="output folder: last.pt, metrics.csv")
-    src = ap.add_mutually_exclusive_group(required=True)
-    src.add_argument("--init", help="a DriveVer checkpoint whose encoder produced the tokens")
-    src.add_argument("--preset", choices=sorted(PRESETS), help="a fresh model (random encoder: tests only)")
-    ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    ap.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cuda when available")
-    for f in fields(VerifierTrainOptions):
-        ap.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    a = ap.parse_args(argv)
-    ctx = init_distributed(a.device)  # torchrun: one process per device; alone: world size 1
-    try:
-        torch.manual_seed(a.seed)
-        model = load_checkpoint(a.init).model if a.init else DriveVer(PRESETS[a.preset]())
-        options = VerifierTrainOptions(**{f.name: getattr(a, f.name) for f in fields(VerifierTrainOptions)})
-        train(model, load_train_data(a.data), a.out, options, load_train_data(a.val) if a.val else None, a.resume,
-              ctx=ctx, log=print if ctx.is_main else (lambda s: None))
-    finally:
-        shutdown(ctx)
-
-
-if __name__ == "__main__":
-    main()

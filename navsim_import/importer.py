@@ -1,4 +1,5 @@
-"""`drivever import-navsim-cache`: official NAVSIM v1.1 metric caches -> DriveVer metric caches, resumable.
+"""Official NAVSIM v1.1 metric caches -> DriveVer metric caches, resumable (`drivever import-navsim-cache`:
+stages/import_navsim_cache.py).
 
 Walks the cache the way NAVSIM lays it out (fixture README ``navsim-cache-v1.1``, "How navsim lays a cache
 out"): the paths listed in ``metadata/*.csv`` (re-rooted: their last four components
@@ -10,25 +11,18 @@ the reason.
 """
 from __future__ import annotations
 
-import argparse
 import csv
-import json
 import os
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
-
 from parallel import Parallel, map_logs
-from drivever.stage import Command
 from runtime.manifest import sha256_file
-from scenes.atomic import atomic_write_bytes
 from scenes.metric_cache import cache_path, load_metric_cache, save_metric_cache
 
 CACHE_FILE_NAME = "metric_cache.pkl"
-SUMMARY_NAME = "navsim_import_summary.json"
 
 
 @dataclass(frozen=True)
@@ -107,26 +101,30 @@ def _import_job(args: tuple[str, str, str, bool]) -> FileResult:
     return import_file(Path(source), Path(cache_dir), Path(out_root), overwrite)
 
 
-def import_navsim_cache(cache_dir: str | os.PathLike, out_root: str | os.PathLike, workers: int = 1,
+def import_navsim_cache(cache_dir: str | os.PathLike, out_root: str | os.PathLike, parallel: Parallel | None = None,
                         progress: bool = True, overwrite: bool = False) -> list[FileResult]:
-    """Import every cache file of `cache_dir` into `out_root`; one FileResult per file, sorted by source."""
+    """Import every cache file of `cache_dir` into `out_root`; one FileResult per file, sorted by source.
+
+    parallel: the backend (default: one local process); the files written do not depend on it."""
     cache_dir, out_root = Path(cache_dir), Path(out_root)
     files, results = find_cache_files(cache_dir)
     if not files and not results:
         raise FileNotFoundError(f"no NAVSIM metric cache files (*/*/*/{CACHE_FILE_NAME}, metadata/*.csv) "
                                 f"in {cache_dir}")
     jobs = [(str(f), str(cache_dir), str(out_root), overwrite) for f in files]
-    results += map_logs(_import_job, jobs, [j[0] for j in jobs], Parallel(workers=workers),
+    results += map_logs(_import_job, jobs, [j[0] for j in jobs], parallel or Parallel(),
                         desc="import NAVSIM metric cache", unit="file", progress=progress)
     return sorted(results, key=lambda r: r.source)
 
 
 def summarise(results: list[FileResult]) -> dict:
+    """Counts per status and every file's result (JSON-able)."""
     counts = {s: sum(r.status == s for r in results) for s in ("imported", "skipped", "failed")}
     return {"files": len(results), **counts, "results": [asdict(r) for r in results]}
 
 
 def format_summary(summary: dict, seconds: float) -> str:
+    """The counts, each skip reason and every failure, one line each."""
     lines = [f"{summary['files']} cache files: {summary['imported']} imported, {summary['skipped']} skipped, "
              f"{summary['failed']} failed ({seconds:.1f} s)"]
     skipped = Counter(r["reason"] for r in summary["results"] if r["status"] == "skipped")
@@ -134,55 +132,3 @@ def format_summary(summary: dict, seconds: float) -> str:
     lines += [f"  failed: {r['source']}: {r['reason']}" for r in summary["results"] if r["status"] == "failed"]
     return "\n".join(lines)
 
-
-@dataclass(frozen=True)
-class ImportOptions:
-    """Official NAVSIM v1.1 metric caches -> DriveVer metric caches under `out` (resumable)."""
-
-    cache: Path
-    out: Path
-    workers: int = 1
-    overwrite: bool = False  # convert again even where the output is up to date
-    quiet: bool = False
-
-
-def import_command(options: ImportOptions) -> dict:
-    """Import, write OUT/navsim_import_summary.json and return the summary (counts, per-file results, seconds)."""
-    t = time.perf_counter()
-    results = import_navsim_cache(options.cache, options.out, options.workers, not options.quiet, options.overwrite)
-    summary = summarise(results)
-    summary["seconds"] = time.perf_counter() - t
-    atomic_write_bytes(Path(options.out) / SUMMARY_NAME, json.dumps(summary, indent=1).encode())
-    return summary
-
-
-def _import(options: ImportOptions) -> int:
-    summary = import_command(options)
-    print(format_summary(summary, summary["seconds"]))
-    imported = [r["seconds"] for r in summary["results"] if r["status"] == "imported"]
-    if imported:
-        print(f"median {1e3 * float(np.median(imported)):.1f} ms per imported file")
-    print(f"wrote {Path(options.out) / SUMMARY_NAME}")
-    return 1 if summary["failed"] else 0
-
-
-def _import_arguments(p: argparse.ArgumentParser) -> None:
-    from stages.argtypes import positive_int
-
-    p.description = ("Convert official NAVSIM v1.1 metric caches (lzma pickles written by NAVSIM's metric caching) "
-                     "into DriveVer's metric cache, without navsim or nuPlan: a restricted unpickler admits only "
-                     "the classes a cache holds. Afterwards `drivever score / dataset` work on the data root "
-                     "(put the NAVSIM logs under DATA_DIR/navsim_logs/<split>). Re-running skips finished files.")
-    p.add_argument("--cache", required=True, type=Path,
-                   help="NAVSIM metric cache folder (holds metadata/ and <log>/unknown/<token>/metric_cache.pkl)")
-    p.add_argument("--out", required=True, type=Path, help="DriveVer data root; gets metric_cache/<log>/<token>.npz")
-    p.add_argument("--workers", type=positive_int, default=ImportOptions.workers,
-                   help=f"parallel processes (default {ImportOptions.workers})")
-    p.add_argument("--overwrite", action="store_true", help="convert again even where the output is up to date")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-COMMANDS = (
-    Command("import-navsim-cache", "convert official NAVSIM v1.1 metric caches into DriveVer's metric cache (no "
-            "navsim / nuPlan needed)", _import_arguments, ImportOptions, _import),
-)

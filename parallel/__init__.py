@@ -9,8 +9,12 @@ result here is only a small summary and the backend never changes what is writte
   OpenMP threads, which a forked child would deadlock on). The driver hands each worker one item at a time, so
   when a worker dies it knows which item to run again.
 - `ray`: one Ray task per item (`max_retries`, exceptions retried too) on the cluster at `address`
-  (`auto`: the running cluster; none: a Ray instance on this machine with `workers` CPUs). Ray is imported only
-  here and only for this backend (the optional `cluster` extra).
+  (`auto`: the running cluster; none: a Ray instance on this machine with `workers` CPUs, listening on 127.0.0.1
+  only, its dashboard off unless `ray_dashboard`). Ray is imported only here and only for this backend (the
+  optional `cluster` extra).
+
+Whatever stops the driver (Ctrl-C, SIGTERM, SIGKILL), the local workers end with it and remove the temp file of
+the write they were in (parallel/lifetime.py); Ray ends the tasks of a driver that is gone.
 
 A ValueError or FileNotFoundError (bad input) is raised as it is, without retries. Any other failed attempt
 (exception or a dead worker) is retried up to `max_retries` times; the driver then prints a
@@ -22,8 +26,8 @@ key raise `InjectedFault` or end its process (`os._exit`). With local workers = 
 itself, so `exit` simulates an interrupted run.
 """
 from parallel.core import (BACKENDS, FAULT_ENV, FAULT_EXIT_CODE, BackendUnavailable, InjectedFault, Outcome, Parallel,
-                           TasksFailed, add_parallel_arguments, parallel_from_args)
+                           TasksFailed)
 from parallel.mapping import map_logs
 
 __all__ = ["BACKENDS", "FAULT_ENV", "FAULT_EXIT_CODE", "BackendUnavailable", "InjectedFault", "Outcome", "Parallel",
-           "TasksFailed", "map_logs", "add_parallel_arguments", "parallel_from_args"]
+           "TasksFailed", "map_logs"]

@@ -5,7 +5,6 @@ Shared by the local and the Ray backend (parallel/local.py, parallel/ray_backend
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from dataclasses import dataclass, field
@@ -19,12 +18,14 @@ CLUSTER_EXTRA = 'pip install -e ".[cluster]"'
 
 @dataclass(frozen=True)
 class Parallel:
-    """Where the per-log work runs (the `--backend`, `--workers`, `--ray-address`, `--max-retries` options)."""
+    """Where the per-log work runs (the `--backend`, `--workers`, `--ray-address`, `--max-retries`,
+    `--ray-dashboard` options)."""
 
     backend: str = "local"
     workers: int = 1  # local: processes; ray without an address: CPUs of the Ray instance started here
     ray_address: str | None = None  # ray: "auto", "HOST:PORT" or "ray://HOST:PORT"; None starts one here
     max_retries: int = 2  # extra attempts of an item after a failed one
+    ray_dashboard: bool = False  # the Ray instance started here also serves its dashboard (on 127.0.0.1)
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -35,6 +36,10 @@ class Parallel:
             raise ValueError(f"max_retries must be an integer >= 0, got {self.max_retries!r}")
         if self.ray_address is not None and self.backend != "ray":
             raise ValueError(f"a Ray address ({self.ray_address!r}) needs backend 'ray', got {self.backend!r}")
+        if self.ray_dashboard and (self.backend != "ray" or self.ray_address is not None):
+            raise ValueError("ray_dashboard is for the Ray instance started here (backend 'ray', no ray_address; a "
+                             f"cluster's dashboard is its head's `ray start --include-dashboard`), got backend "
+                             f"{self.backend!r}, ray_address {self.ray_address!r}")
 
 
 class InjectedFault(RuntimeError):
@@ -118,39 +123,3 @@ def run_attempt(fn: Callable, item: Any, key: str, attempt: int, fault: tuple[st
 
 def error_text(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}"
-
-
-# ---------------------------------------------------------------------------------------------- local backend
-
-
-
-
-def add_parallel_arguments(p: argparse.ArgumentParser, workers_default: int = 1) -> argparse.ArgumentParser:
-    """--workers, --backend, --ray-address, --max-retries: the same four options on every data stage."""
-    g = p.add_argument_group("parallel execution (one task per log)")
-    g.add_argument("--workers", type=_positive_int, default=workers_default,
-                   help=f"local: worker processes; ray without --ray-address: CPUs of the Ray instance started "
-                        f"here (default {workers_default})")
-    g.add_argument("--backend", choices=BACKENDS, default="local",
-                   help="local: processes on this machine (default); ray: Ray tasks (needs the cluster extra)")
-    g.add_argument("--ray-address", default=None, metavar="ADDR",
-                   help="with --backend ray: the cluster's head, HOST:PORT or 'auto' (the cluster running here; "
-                        "default: start a single-machine Ray instance)")
-    g.add_argument("--max-retries", type=int, default=Parallel.max_retries,
-                   help=f"extra attempts of a log whose task failed or whose worker died (default "
-                        f"{Parallel.max_retries})")
-    return p
-
-
-def parallel_from_args(args: argparse.Namespace) -> Parallel:
-    """The Parallel of parsed `add_parallel_arguments` options (ValueError on a bad combination)."""
-    return Parallel(backend=args.backend, workers=args.workers, ray_address=args.ray_address,
-                    max_retries=args.max_retries)
-
-
-
-def _positive_int(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return v

@@ -1,16 +1,23 @@
 """The local backend: the items in this process (workers = 1) or in spawned worker processes, one item at a time
-each, so that the driver knows which item to run again when a worker dies."""
+each, so that the driver knows which item to run again when a worker dies. The workers end with the driver,
+whatever ends it (parallel/lifetime.py); they are not daemonic, so a worker may run a map of its own."""
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import traceback
 from collections import deque
 from multiprocessing.connection import wait
 
 from parallel.core import Parallel, error_text, run_attempt
+from parallel.lifetime import exit_with_parent
 
-def _worker_loop(conn) -> None:
-    """A spawned worker: run (fn, item, key, attempt, fault) messages until None arrives."""
+STOP_WAIT_S = 5.0  # how long a stopped worker may take to exit before it is terminated
+
+
+def _worker_loop(conn, parent_pid: int) -> None:
+    """A spawned worker: run (fn, item, key, attempt, fault) messages until None arrives or the driver is gone."""
+    exit_with_parent(parent_pid)
     while True:
         try:
             msg = conn.recv()
@@ -20,25 +27,29 @@ def _worker_loop(conn) -> None:
             return
         try:
             conn.send(("ok", run_attempt(*msg)))
-        except BaseException as e:  # reported to the driver, which decides on a retry
+        except Exception as e:  # reported to the driver, which decides on a retry; SystemExit ends the worker
             conn.send(("error", error_text(e), traceback.format_exc()))
 
 
 class _Worker:
     def __init__(self, ctx):
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker_loop, args=(child,), daemon=True)
+        self.proc = ctx.Process(target=_worker_loop, args=(child, os.getpid()))
         self.proc.start()
         child.close()
 
-    def stop(self) -> None:
-        try:
-            self.conn.send(None)
-        except (OSError, BrokenPipeError):
-            pass
-        self.proc.join(timeout=5)
-        if self.proc.is_alive():
+    def stop(self, now: bool = False) -> None:
+        """Ask the worker to exit after its item (`now`: SIGTERM at once, which ends the item), then reap it."""
+        if now:
             self.proc.terminate()
+        else:
+            try:
+                self.conn.send(None)
+            except (OSError, BrokenPipeError):
+                pass
+        self.proc.join(timeout=STOP_WAIT_S)
+        if self.proc.is_alive():
+            self.proc.kill()
             self.proc.join()
         self.conn.close()
 
@@ -72,6 +83,11 @@ def local_pool(fn, items, keys, parallel: Parallel, fault, record) -> None:
                     record(i, attempts[i], result=payload[0])
                 elif record(i, attempts[i], error=payload[0]):
                     queue.append(i)
+    except BaseException:  # interrupted (Ctrl-C, SIGTERM) or bad input: the items in flight end now
+        for w in list(busy):
+            w.stop(now=True)
+        busy.clear()
+        raise
     finally:
         for w in idle + list(busy):
             w.stop()
@@ -91,5 +107,3 @@ def in_process(fn, items, keys, parallel: Parallel, fault, record) -> None:
             record(i, attempt + 1, result=result)
             break
 
-
-# ---------------------------------------------------------------------------------------------- ray backend

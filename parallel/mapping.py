@@ -7,8 +7,10 @@ import time
 from typing import Any, Callable, Sequence
 
 from parallel.core import InputError, Outcome, Parallel, TasksFailed, fault_from_env
+from parallel.lifetime import sigterm_as_exit
 from parallel.local import in_process, local_pool
 from parallel.ray_backend import ray_map
+
 
 def map_logs(fn: Callable[[Any], Any], items: Sequence, keys: Sequence[str], parallel: Parallel = Parallel(), *,
              desc: str = "logs", unit: str = "log", weights: Sequence[int] | None = None, progress: bool = True,
@@ -58,12 +60,14 @@ def map_logs(fn: Callable[[Any], Any], items: Sequence, keys: Sequence[str], par
     try:
         if not items:
             pass
-        elif parallel.backend == "ray":
+        elif parallel.backend == "ray":  # Ray handles SIGTERM in the driver itself (it ends the job's tasks)
             ray_map(fn, items, keys, parallel, fault, record)
-        elif parallel.workers > 1 and len(items) > 1:
-            local_pool(fn, items, keys, parallel, fault, record)
         else:
-            in_process(fn, items, keys, parallel, fault, record)
+            with sigterm_as_exit():  # SIGTERM unwinds like Ctrl-C: workers stopped, temp files removed
+                if parallel.workers > 1 and len(items) > 1:
+                    local_pool(fn, items, keys, parallel, fault, record)
+                else:
+                    in_process(fn, items, keys, parallel, fault, record)
     finally:
         bar.close()
     outcome.seconds = time.perf_counter() - t0
@@ -72,6 +76,3 @@ def map_logs(fn: Callable[[Any], Any], items: Sequence, keys: Sequence[str], par
     if progress or outcome.retried:
         print(outcome.summary_text(), file=sys.stderr)
     return outcome.results
-
-
-# ---------------------------------------------------------------------------------------------- command line

@@ -1,13 +1,37 @@
 """The Ray backend: one Ray task per item on a cluster, or on a Ray instance started here (the `cluster` extra;
-Ray is imported only when this backend runs)."""
+Ray is imported only when this backend runs).
+
+A Ray instance started here (no `ray_address`) listens on 127.0.0.1 only: every port Ray opens (GCS, raylet,
+object manager, workers, agents, metrics, the dashboard when asked for) binds to the node's address, and Ray's
+single-machine mode (`RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`, its default on macOS and Windows) makes that address
+127.0.0.1 on Linux too. Ray reads that variable once, when it is imported, so it is set before the import; a
+process that imported Ray earlier without it gets BackendUnavailable instead of a Ray listening on the network.
+Without it Ray binds to all interfaces even when given `_node_ip_address="127.0.0.1"` (it swaps a loopback
+address for the machine's own). Its processes end with the driver (Ray's own fate sharing), and so do the tasks
+of a driver connected to a cluster (Ray ends a job's workers when its driver goes).
+"""
 from __future__ import annotations
 
+import ipaddress
+import os
 import socket
+import sys
 
 from parallel.core import CLUSTER_EXTRA, BackendUnavailable, Parallel, error_text, run_attempt
 
-def import_ray():
-    """The `ray` module, or BackendUnavailable naming the extra to install."""
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": Ray's single-machine mode, node address 127.0.0.1
+
+
+def import_ray(local: bool = False):
+    """The `ray` module, or BackendUnavailable naming the extra to install. `local`: for a Ray instance started
+    here, so Ray's single-machine mode is set before Ray is imported."""
+    if local:
+        if "ray" in sys.modules and os.environ.get(LOCAL_ONLY_ENV) != "0":
+            raise BackendUnavailable(f"Ray was imported before this run could set {LOCAL_ONLY_ENV}=0, so a Ray "
+                                     "instance started here would listen on every network interface; set it in "
+                                     "the environment (or import ray after this run starts), or pass the address "
+                                     "of a running cluster")
+        os.environ[LOCAL_ONLY_ENV] = "0"  # Ray's own processes inherit it
     try:
         import ray
     except ImportError as e:
@@ -32,23 +56,36 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
                                  f"`ray start --head --port {port}` or pass the head node's address") from None
 
 
-def _ray_connect(ray, parallel: Parallel) -> None:
-    """Connect to the cluster, or start a Ray instance here, unless this process is connected already. The
-    connection stays open for the next map of the same command (a dataset build maps twice) and is closed by
-    Ray's own exit handler."""
+def connect(parallel: Parallel):
+    """The `ray` module connected to the cluster at `parallel.ray_address`, or to a Ray instance started here
+    (loopback only), unless this process is connected already. The connection stays open for the next map of the
+    same command (a dataset build maps twice) and is closed by Ray's own exit handler."""
     import logging
 
-    if ray.is_initialized():
-        return
-    kwargs = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():  # the caller's own connection, whatever it is
+        return ray
+    ray = import_ray(local=parallel.ray_address is None)
+    kwargs = dict(logging_level=logging.WARNING, log_to_driver=True)
     if parallel.ray_address is None:
-        ray.init(address="local", num_cpus=parallel.workers, **kwargs)
-        return
+        context = ray.init(address="local", num_cpus=parallel.workers, include_dashboard=parallel.ray_dashboard,
+                           dashboard_host="127.0.0.1", **kwargs)
+        node_ip = ray.util.get_node_ip_address()
+        if not ipaddress.ip_address(node_ip).is_loopback:
+            ray.shutdown()
+            raise BackendUnavailable(f"the Ray instance started here took the node address {node_ip}, not "
+                                     f"127.0.0.1, so it would listen on the network ({LOCAL_ONLY_ENV}=0 did not "
+                                     f"take effect); stopped it")
+        if parallel.ray_dashboard:
+            print(f"Ray dashboard: http://{context.dashboard_url} (this machine only; its token: "
+                  f"`ray get-auth-token`)", file=sys.stderr)
+        return ray
     check_reachable(parallel.ray_address)
     try:
-        ray.init(address=parallel.ray_address, **kwargs)
+        ray.init(address=parallel.ray_address, include_dashboard=False, **kwargs)
     except ConnectionError as e:
         raise BackendUnavailable(f"cannot connect to the Ray cluster at {parallel.ray_address}: {e}") from None
+    return ray
 
 
 def _ray_attempt(fn, item, key, counter, fault):
@@ -83,8 +120,7 @@ class _AttemptCounter:
 
 
 def ray_map(fn, items, keys, parallel: Parallel, fault, record) -> None:
-    ray = import_ray()
-    _ray_connect(ray, parallel)
+    ray = connect(parallel)
     counter = ray.remote(num_cpus=0)(_AttemptCounter).remote()
     try:
         pending: list = []
@@ -115,6 +151,3 @@ def ray_map(fn, items, keys, parallel: Parallel, fault, record) -> None:
         for ref in pending:  # only left when the driver stops early (bad input, interrupt)
             ray.cancel(ref)
         ray.kill(counter)
-
-
-# ---------------------------------------------------------------------------------------------- the map

@@ -15,7 +15,6 @@ shared out among the local workers (`fixed_threads`).
 """
 from __future__ import annotations
 
-import argparse
 import os
 import time
 from pathlib import Path
@@ -26,25 +25,10 @@ SAMPLE_S = 0.25  # the first measurement's window
 RECHECK_S = 5.0  # re-pick at most this often during training
 
 
-def add_threads_argument(p: argparse.ArgumentParser, default: int = AUTO, training: bool = True) -> None:
-    auto = (f"auto: one per core that other processes leave idle, re-checked every {RECHECK_S:g} s (the last bits "
-            "of the model then depend on the load; fix N to reproduce a checkpoint)" if training else
-            "one per core, shared among the local workers")
-    p.add_argument("--threads", type=_threads, default=default,
-                   help=f"torch intra-op threads; 0 = {auto} (default {default})")
-
-
 def fixed_threads(threads: int, workers: int = 1, cores: int | None = None) -> int:
     """`threads`, or for 0 one thread per core shared among `workers` processes (>= 1)."""
     check_threads(threads)
     return threads or max(1, (cores or os.cpu_count() or 1) // max(1, workers))
-
-
-def _threads(text: str) -> int:
-    v = int(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"threads must be >= 0 (0 = auto), got {text}")
-    return v
 
 
 def check_threads(threads: int) -> None:

@@ -9,7 +9,7 @@ split, the docs/onnx-notes.md recipe) and times, interleaved: preprocessing of f
 that size (runtime.preprocess: reduced decode, the cameras on `--threads` threads), the FP32 and INT8 encoder,
 and end to end INT8 with the gate open (preprocess -> INT8 encoder -> INT8 confidence + refinement for one
 candidate, the worst case, in one call). The JPEGs are the probe scene's (the split must have 1920x1080 images:
-`drivever world --image-size 1920x1080`), or with --noise-jpegs `calibration.stages.synthetic_jpegs` textured
+`drivever world --image-size 1920x1080`), or with --noise-jpegs `profiling.synthetic_inputs.synthetic_jpegs` textured
 noise (~750 kB each, the pessimistic decode case). The chosen size is the largest whose end-to-end INT8 p50 fits
 the budget. Not a test: pytest does not collect it.
 """
@@ -38,12 +38,9 @@ def _sizes(text):
 
 
 def _session(path, threads=2):
-    import onnxruntime as ort
+    from runtime.session import inference_session, session_options
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # as the Verifier
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    return inference_session(path, session_options(threads))  # as the Verifier
 
 
 def interleaved(fns: dict, rounds: int, warmup: int = 2, max_seconds: float = 60.0) -> dict:
@@ -83,12 +80,12 @@ def main(argv=None) -> int:
     from calibration.data import load_samples, pick_tokens, split_scene_tokens
     from calibration.quantize import QuantConfig, quantize_graph
     from calibration.reader import EncoderReader, HeadsReader, encode_all, head_feeds
-    from calibration.stages import candidates
+    from profiling.synthetic_inputs import candidates
     from export.onnx_export import export_graph, fold_layerscale, fold_lora
     from runtime.contract import HEAD_GRAPHS, IMAGE_MEAN, IMAGE_STD, IMAGES
     from runtime.preprocess import Preprocessing
 
-    from calibration.roofline import matmul_peak
+    from profiling.roofline import matmul_peak
 
     work = Path(tempfile.mkdtemp(prefix="edge_sweep."))
     peak_before = matmul_peak("int8", args.threads, seconds=1.0)
@@ -99,7 +96,7 @@ def main(argv=None) -> int:
                                                                     args.samples + 1))
     probe, calib = samples[0], samples[1:]
     if args.noise_jpegs:
-        from calibration.stages import synthetic_jpegs
+        from profiling.synthetic_inputs import synthetic_jpegs
 
         jpegs = synthetic_jpegs(work / "jpegs", SOURCE_HW[::-1])
     else:
@@ -154,7 +151,7 @@ def main(argv=None) -> int:
         heads_int8 = heads["confidence_int8"]["p50"] + heads["refinement_int8"]["p50"]
         est = t["preprocess"]["p50"] + t["encoder_int8"]["p50"] + heads_int8
         e2e = t["e2e_int8"]["p50"]
-        from calibration.roofline import encoder_macs
+        from profiling.roofline import encoder_macs
 
         row = {"size": [h, w], "patches_per_camera": (h // 14) * (w // 14),
                "encoder_gmacs": encoder_macs(replace(m.cfg).to_dict()) / 1e9,

@@ -8,7 +8,7 @@ decode at the reduction `runtime.preprocess.reduction_factor` picks (and a full 
 resize to the model input (INTER_AREA and INTER_LINEAR), normalise + HWC -> CHW. Then the whole
 `Preprocessing.__call__` of this checkout ("new") against `runtime/preprocess.py` as it is at `--old-rev`
 ("old", loaded from git into its own module), interleaved round by round; medians and the new / old ratio.
-The JPEGs are `calibration.stages.synthetic_jpegs` (textured noise, quality 90: ~750 kB at 1920x1080, larger
+The JPEGs are `profiling.synthetic_inputs.synthetic_jpegs` (textured noise, quality 90: ~750 kB at 1920x1080, larger
 files than camera frames, so decode times are on the pessimistic side: Huffman decoding, which no DCT reduction
 skips, scales with the compressed bytes), or with --data/--split the first scene's four camera JPEGs of a
 `drivever world` split (rendered, ~90 kB at 1920x1080). Not a test: pytest does not collect it.
@@ -121,7 +121,8 @@ def main(argv=None) -> int:
 
     from dataclasses import replace
 
-    from calibration.stages import synthetic_jpegs
+    from profiling.cpu import cpu_description
+    from profiling.synthetic_inputs import synthetic_jpegs
     from runtime.contract import CAMERA_ORDER, IMAGE_MEAN, IMAGE_STD
     from runtime.preprocess import Preprocessing
 
@@ -147,7 +148,7 @@ def main(argv=None) -> int:
            "ratio_new_over_old_p50": whole["new"]["p50"] / whole["old"]["p50"],
            "max_abs_diff_new_vs_old": float(diff.max()),
            "vs_full_decode_inter_area_grey_levels": accuracy, "load_average": list(os.getloadavg()),
-           "cpu": _cpu_name()}
+           "cpu": cpu_description().model}
     for k, v in {**st, **whole}.items():
         print(f"{k:>22}: p50 {v['p50']:7.2f} ms  p90 {v['p90']:7.2f} ms  ({v['rounds']} rounds)")
     print(f"new / old p50 = {out['ratio_new_over_old_p50']:.3f}; max |new - old| = {out['max_abs_diff_new_vs_old']:.3g}"
@@ -159,16 +160,6 @@ def main(argv=None) -> int:
     if args.out:
         args.out.write_text(json.dumps(out, indent=1))
     return 0
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
 
-    from calibration.stages import COMMAND, EGO, GATE_OPEN, candidates, synthetic_jpegs
+    from profiling.synthetic_inputs import COMMAND, EGO, GATE_OPEN, candidates, synthetic_jpegs
     from runtime import Verifier
     from runtime.contract import CAMERA_ORDER
 

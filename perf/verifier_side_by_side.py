@@ -31,18 +31,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 TARGETS = ("direction", "residual")
 
 
+def _train(options) -> None:
+    """One DriveVer training (module level: the side-by-side runner pickles it)."""
+    from stages.train import run
+
+    run(options)
+
+
 def _specs(dataset: Path, encoder: Path, work: Path, epochs: int, batch_size: int, threads: int):
-    from evaluation.pipeline import _call
     from evaluation.stage_cache import Output, StageSpec
-    from models.options import TrainOptions
-    from models.stages import train_verifier
+    from models.options import VerifierTrainOptions
+    from stages.train import TrainOptions
 
     specs = []
     for target in TARGETS:
-        opts = TrainOptions(dataset=dataset, out=work / f"{target}.pt", encoder=encoder, target=target, epochs=epochs,
-                            batch_size=batch_size, run_dir=work / f"train-{target}", device="cpu", threads=threads)
-        specs.append(StageSpec(f"train-{target}", {}, [Output(dataset)], [Output(opts.out)],
-                               partial(_call, train_verifier, opts)))
+        opts = TrainOptions(dataset=dataset, out=work / f"{target}.pt", encoder=encoder, target=target,
+                            loop=VerifierTrainOptions(epochs=epochs, batch_size=batch_size),
+                            run_dir=work / f"train-{target}", device="cpu", threads=threads)
+        specs.append(StageSpec(f"train-{target}", {}, [Output(dataset)], [Output(opts.out)], partial(_train, opts)))
     return specs
 
 

@@ -2,8 +2,9 @@
 
 Everything that must agree on both sides of the ONNX boundary lives here once: the tensor names of the three
 graphs, the trajectory/status/command layout, the camera order, the image normalisation, the gate defaults, the
-refinement targets and the heading convention. Sizes that depend on the model (image size, scene-token count and
-width) are not constants: they come from the model config (training side) or the manifest (runtime side).
+refinement targets, the heading convention and the latency stages a refine call times. Sizes that depend on the
+model (image size, scene-token count and width) are not constants: they come from the model config (training side)
+or the manifest (runtime side).
 """
 from __future__ import annotations
 
@@ -39,6 +40,9 @@ COMMAND = "command"  # head input (1, N_COMMANDS) one-hot
 CONFIDENCE = "confidence"  # confidence output (N,) in [0, 1]
 DIRECTION = "direction"  # refinement output (N, N_POSES, POSE_DIM)
 HEAD_INPUTS = (SCENE_TOKENS, TRAJECTORY, EGO_STATUS, COMMAND)  # in graph input order
+
+# the Verifier's latency stages: the keys of `RefineResult.timings` [ms], in the order they run
+STAGES = ("preprocess", "encoder", "confidence", "refinement", "total")
 
 # optional shared scene K/V (manifest key "scene_kv"; absent in older onnx_dirs, whose heads take SCENE_TOKENS):
 # a fourth graph projects the scene tokens into every decoder layer's cross-attention keys and values of both

@@ -12,8 +12,8 @@ from typing import Mapping, Sequence
 import numpy as np
 import onnxruntime as ort
 
-from runtime.contract import (COMMAND, EGO_STATUS, IMAGES, SCENE_KV, SCENE_KV_GRAPH, SCENE_TOKENS, TRAJECTORY,
-                              wrap_heading)
+from runtime.contract import (COMMAND, EGO_STATUS, IMAGES, SCENE_KV, SCENE_KV_GRAPH, SCENE_TOKENS, STAGES,
+                              TRAJECTORY, wrap_heading)
 from runtime.manifest import (
     Manifest,
     check_alpha,
@@ -23,6 +23,7 @@ from runtime.manifest import (
     verify_files,
 )
 from runtime.preprocess import ImageLike, Preprocessing
+from runtime.session import inference_session, session_options
 
 # Per-candidate status values of a RefineResult.
 PASSED = "passed"  # p <= threshold: returned unchanged
@@ -31,7 +32,6 @@ NONFINITE_CONFIDENCE = "non-finite confidence"  # the gate's output was NaN/inf:
 NONFINITE_REFINEMENT = "non-finite refinement"  # the refinement output (or the moved poses) was NaN/inf: unchanged
 STATUSES = (PASSED, REFINED, NONFINITE_CONFIDENCE, NONFINITE_REFINEMENT)
 
-STAGES = ("preprocess", "encoder", "confidence", "refinement", "total")
 _GPU_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider")
 _WARNED_UNTRAINED: set[str] = set()  # onnx_dirs already warned about in this process
 _WARN_LOCK = threading.Lock()
@@ -103,14 +103,6 @@ def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
     return providers
 
 
-def memory_options(so: ort.SessionOptions) -> None:
-    """No CPU arena and no memory pattern (whose one block per call would hold the whole peak again): each run's
-    activations go back to the OS when the run ends. An arena keeps its largest run, one per session (~7.5 GB for
-    the paper encoder)."""
-    so.enable_cpu_mem_arena = False
-    so.enable_mem_pattern = False
-
-
 class Verifier:
     """DriveVer's ONNX graphs, run by ONNX Runtime; thread-safe (sessions are created once and shared).
 
@@ -162,19 +154,11 @@ class Verifier:
         self.preprocessing = Preprocessing.from_manifest(m, source_hw, pre_threads)
         self.providers = resolve_providers(providers)
         verify_files(m, precision)
-        so = ort.SessionOptions()
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        so.inter_op_num_threads = 1
-        so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
-        if threads is not None:
-            so.intra_op_num_threads = threads
-        if not memory_arena:
-            memory_options(so)
+        so = session_options(threads, spinning=spinning, memory_arena=memory_arena)
         self.shared_scene_kv = m.scene_kv_shape is not None
         self._sessions: dict[str, ort.InferenceSession] = {}
         for g in m.graph_names:
-            sess = ort.InferenceSession(str(m.graph_path(precision, g)), sess_options=so, providers=self.providers)
+            sess = inference_session(m.graph_path(precision, g), so, self.providers)
             check_session_signature(m, precision, g, sess)
             self._sessions[g] = sess
         self._out = {g: [o.name for o in self._sessions[g].get_outputs()] for g in m.graph_names}

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import shutil
-import tempfile
 import zipfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,14 +18,23 @@ from typing import IO, Iterator
 import numpy as np
 
 
+_CREATE = os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0)  # mkstemp's
+
+
+def _temp_name(path: Path) -> str:
+    """A new temp file's name beside `path`, chosen before the file is made (64 random bits), so that a signal
+    arriving right after its creation (a stopped worker's SystemExit) still knows what to remove."""
+    return str(path.parent / f"{path.name}.{secrets.token_hex(8)}.tmp")
+
+
 @contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "wb", **kwargs) -> Iterator[IO]:
     """Open a temp file beside `path`; on a clean exit it replaces `path`, on an error it is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    tmp = _temp_name(path)
     try:
-        with os.fdopen(fd, mode, **kwargs) as f:
+        with os.fdopen(os.open(tmp, _CREATE, 0o600), mode, **kwargs) as f:
             yield f
         os.replace(tmp, path)
     except BaseException:
@@ -40,9 +49,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     replaces `path`, on an error it is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
+    tmp = _temp_name(path)
     try:
+        os.close(os.open(tmp, _CREATE, 0o600))
         yield Path(tmp)
         os.replace(tmp, path)
     except BaseException:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.contract import N_POSES, POSE_DIM
 from scenes.atomic import read_npz, str_array, write_npz
 from scenes.vehicle import STATE_DIM
 
@@ -198,7 +199,7 @@ class MetricCache:
             object.__setattr__(self, "pdm_closed_trajectory", p)
         if self.human_trajectory is not None:
             h = np.asarray(self.human_trajectory, dtype=np.float64)
-            _shape("human_trajectory", h, (8, 3))
+            _shape("human_trajectory", h, (N_POSES, POSE_DIM))
             _finite("human_trajectory", h)
             object.__setattr__(self, "human_trajectory", h)
 

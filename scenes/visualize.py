@@ -1,4 +1,5 @@
-"""`drivever show`: the four camera images of a scene beside a bird's-eye view of its metric cache."""
+"""`drivever show`: the four camera images of a scene beside a bird's-eye view of its metric cache, the trajectories
+drawn in both (on the cameras projected from the ground plane with the log's calibration)."""
 from __future__ import annotations
 
 import os
@@ -7,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from scenes.atomic import atomic_savefig
+from scenes.camera_projection import CameraCalibration, ground_points, project_polyline, visible_points
 from scenes.dataclasses import RENDERED_CAMERAS, SceneFilter, global_to_local
 from scenes.loader import SceneLoader
 from scenes.metric_cache import AGENT_TYPES, MetricCache, cache_path, load_metric_cache
@@ -61,8 +63,28 @@ def draw_bev(ax, cache: MetricCache, radius: float = 50.0, trajectories: dict | 
     ax.set_ylabel("x forward [m]")
 
 
+def draw_camera_trajectories(ax, calibration: CameraCalibration, width: int, height: int,
+                             trajectories: dict) -> None:
+    """`draw_bev`'s trajectories (name -> (ego-frame poses, matplotlib format)) on a camera image drawn with
+    `imshow` (pixel centres at integers), from the ego (0, 0) along the ground; parts behind the camera or outside
+    the width x height image are left out."""
+    import matplotlib.patheffects as pe
+
+    halo = [pe.Stroke(linewidth=3.5, foreground="black", alpha=0.5), pe.Normal()]
+    for local, style in trajectories.values():
+        ground = ground_points(np.vstack([[0.0, 0.0], np.asarray(local)[:, :2]]))
+        for piece in project_polyline(calibration, ground, width, height):  # the line of `style`, no markers
+            ax.plot(piece[:, 0], piece[:, 1], style, lw=2, zorder=6, path_effects=halo)[0].set_marker("None")
+        uv, seen = visible_points(calibration, ground[1:], width, height)
+        if seen.any():  # the markers of `style` at the poses, no line
+            ax.plot(uv[seen, 0], uv[seen, 1], style, ms=4, mec="black", mew=0.5, zorder=7)[0].set_linestyle("None")
+    ax.set_xlim(-0.5, width - 0.5)
+    ax.set_ylim(height - 0.5, -0.5)
+
+
 def show_scene(data_root: str | os.PathLike, split: str, token: str | None, out: str | os.PathLike) -> Path:
-    """Write a PNG with the four cameras and the bird's-eye view (map, objects, human / PDM-Closed)."""
+    """Write a PNG with the four cameras and the bird's-eye view (map, objects), the human and PDM-Closed
+    trajectories drawn in both."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -81,7 +103,10 @@ def show_scene(data_root: str | os.PathLike, split: str, token: str | None, out:
     grid = fig.add_gridspec(2, 3, width_ratios=[1, 1, 1.05])
     for i, name in enumerate(RENDERED_CAMERAS):
         ax = fig.add_subplot(grid[i // 2, i % 2])
-        ax.imshow(scene.current_frame.cameras[name].image)
+        camera = scene.current_frame.cameras[name]
+        ax.imshow(camera.image)
+        height, width = camera.image.shape[:2]
+        draw_camera_trajectories(ax, CameraCalibration.from_camera(camera), width, height, trajectories)
         ax.set_title(name, fontsize=9)
         ax.axis("off")
     draw_bev(fig.add_subplot(grid[:, 2]), cache, trajectories=trajectories)

@@ -4,7 +4,7 @@
 compares every quantity the golden READMEs list, at their tolerances: discrete outcomes exactly, EP / scores
 1e-6, progress 1e-6 (v2: 1e-5), states / corners / distances 1e-6, comfort extremes 1e-5, interpolated
 simulator inputs 1e-9. ``use_golden_states=True`` scores the official simulated states instead, which checks
-the metrics alone.
+the metrics alone. The command is `drivever parity` (stages/parity.py).
 """
 from __future__ import annotations
 
@@ -76,11 +76,13 @@ class ParityReport:
             f"mode: {self.mode} ({'official simulated states' if self.mode == 'golden-states' else 'our simulator'})",
         ]
 
-    def to_markdown(self, command: str | None = None) -> str:
-        """The report as Markdown; `command` (the command line that produced it) is recorded at the top."""
+    def to_markdown(self, command: str | None = None, revision: str | None = None) -> str:
+        """The report as Markdown; `command` (the command line that produced it) and the code `revision` are
+        recorded at the top."""
         lines = ["# PDM score parity with the official NAVSIM results", ""]
         if command:
-            lines += [f"Produced by `{command}` (run from the repository root).", ""]
+            lines += [f"Produced by `{command}` (run from the repository root)"
+                      + (f" at code revision `{revision}`." if revision else "."), ""]
         lines += [f"- {h}" for h in self._header()]
         for metric, stats in self.sets.items():
             lines += ["", f"## {metric}: {NAVSIM_VERSIONS[self.metrics.get(metric, metric)]}", "",
@@ -421,20 +423,3 @@ def run_cache_parity(cache_dir: str | Path, plans: str | Path, official_csvs, re
     report.candidates.setdefault(CACHE_SET, 0)
     return report
 
-
-def main() -> None:
-    """``python -m scoring.parity DIR [DIR ...] [--golden-states] [--markdown]``."""
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dirs", nargs="+")
-    ap.add_argument("--golden-states", action="store_true", help="score the official simulated states")
-    ap.add_argument("--markdown", action="store_true")
-    a = ap.parse_args()
-    rep = run_parity(*a.dirs, use_golden_states=a.golden_states)
-    print(rep.to_markdown() if a.markdown else rep.to_text())
-    raise SystemExit(0 if rep.ok else 1)
-
-
-if __name__ == "__main__":
-    main()

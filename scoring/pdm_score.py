@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from runtime.contract import N_POSES, POSE_DIM
 from scenes.metric_cache import MetricCache
 from scenes.vehicle import STATE_DIM
 from scoring import metrics as M
@@ -200,6 +201,126 @@ def _row(values: dict[str, np.ndarray], i: int) -> dict[str, float]:
     return {k: float(v[i]) for k, v in values.items()}
 
 
+@dataclass(frozen=True, eq=False)
+class _Pairs:
+    """Every proposal evaluated once (row 0 the reference, rows 1..N the candidates, then the v2 human) and the
+    EP of each [reference, candidate] pair (ref 2.9 / 3.1): what the v1.1 and v2 aggregations share."""
+
+    proposals: ProposalMetrics
+    multiplier: np.ndarray  # (P,) product of the multiplicative metrics of every proposal
+    subscores: dict[str, np.ndarray]  # (P,) pair-independent sub-scores of every proposal
+    ep: np.ndarray  # (N,) each candidate's EP in its pair
+    reference_ep: np.ndarray  # (N,) the reference's EP in each pair
+    best_progress_m: np.ndarray  # (N,) pair maximum of progress * multipliers
+    normalised: np.ndarray  # (N,) bool: that maximum exceeds the progress threshold
+
+    @property
+    def candidates(self) -> np.ndarray:
+        """Rows of the candidates among the proposals."""
+        return np.arange(1, len(self.ep) + 1)
+
+    def candidate_subscores(self) -> dict[str, np.ndarray]:
+        return {k: v[self.candidates] for k, v in self.subscores.items()}
+
+
+def _checked_states(cache: MetricCache, cfg: ScorerConfig, reference_states, candidate_states, human_states,
+                    previous_states) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(reference, candidates, human or None) as float64, after checking shapes and what the metric needs."""
+    ref = np.asarray(reference_states, dtype=np.float64)
+    cand = np.asarray(candidate_states, dtype=np.float64)
+    if ref.shape != (cfg.num_states, STATE_DIM):
+        raise ScoringError(f"reference states have shape {ref.shape}, expected ({cfg.num_states}, {STATE_DIM})")
+    if cand.ndim != 3 or len(cand) == 0:
+        raise ScoringError(
+            f"candidate states have shape {cand.shape}, expected (N >= 1, {cfg.num_states}, {STATE_DIM})")
+    if not cfg.is_v2 and previous_states is not None:
+        raise ValueError("previous_states (extended comfort) only exist in epdms-v2")
+    use_human = cfg.is_v2 and cfg.human_penalty_filter and cache.scene_type == "original"
+    if use_human and human_states is None:
+        raise ScoringError(f"scene {cache.token!r} is original but has no simulated human trajectory for the filter")
+    human = np.asarray(human_states, dtype=np.float64) if use_human else None
+    return ref, cand, human
+
+
+def _evaluate_pairs(scene: PreparedScene, ref: np.ndarray, cand: np.ndarray, human: np.ndarray | None,
+                    detailed: bool) -> _Pairs:
+    """Evaluate [reference, candidates..., human] in one pass, then EP per [reference, candidate] pair."""
+    cfg = scene.config
+    props = [ref[None], cand] + ([human[None]] if human is not None else [])
+    pm = evaluate_proposals(scene, np.concatenate(props, axis=0), detailed=detailed)
+    mult = pm.multiplier(cfg)
+    n = len(cand)
+    idx = np.arange(1, n + 1)
+    pair_p = np.stack([np.full(n, pm.progress_m[0]), pm.progress_m[idx]], axis=1)
+    pair_m = np.stack([np.full(n, mult[0]), mult[idx]], axis=1)
+    ep_pair, best, normalised = M.pair_ep(pair_p, pair_m, cfg.progress_distance_threshold, masked=cfg.ep_masked)
+    return _Pairs(pm, mult, pm.subscores(cfg), ep_pair[:, 1], ep_pair[:, 0], best, normalised)
+
+
+def _v1_result(pairs: _Pairs, cfg: ScorerConfig, common: dict) -> ScoreResult:
+    """PDMS (v1.1) of each candidate and of the reference in its pair: NC * DAC * the weighted mean of EP, TTC, C
+    (and DDC, weight 0) (ref 2.11)."""
+    sub, ref_sub, ep, ref_ep = pairs.candidate_subscores(), _row(pairs.subscores, 0), pairs.ep, pairs.reference_ep
+    score = M.v1_score(sub["NC"], sub["DAC"], ep, sub["TTC"], sub["C"], sub["DDC"], cfg)
+    ref_score = M.v1_score(ref_sub["NC"], ref_sub["DAC"], ref_ep, ref_sub["TTC"], ref_sub["C"], ref_sub["DDC"], cfg)
+    subscores = {"NC": sub["NC"], "DAC": sub["DAC"], "DDC": sub["DDC"], "TTC": sub["TTC"], "EP": ep, "C": sub["C"]}
+    return ScoreResult(score=score, subscores=subscores, multiplicative_prod=pairs.multiplier[pairs.candidates],
+                       reference_score=ref_score, **common)
+
+
+def _extended_comfort(cand: np.ndarray, previous_states, previous_gap_s: float, cfg: ScorerConfig) -> np.ndarray:
+    """v2 EC of each candidate against the previous frame's (N,) plans; NaN without a previous frame."""
+    if previous_states is None:
+        return np.full(len(cand), np.nan)
+    prev = np.asarray(previous_states, dtype=np.float64)
+    if prev.shape not in (cand.shape, cand.shape[1:]):
+        raise ScoringError(f"previous_states have shape {prev.shape}, expected {cand.shape} or {cand.shape[1:]}")
+    prev = np.broadcast_to(prev, cand.shape)
+    if not np.all(np.isfinite(prev)):
+        raise ScoringError("previous_states contain non-finite values")
+    return M.extended_comfort(cand, prev, previous_gap_s, cfg.dt_s, cfg.extended_comfort)
+
+
+def _human_subscores(pairs: _Pairs, cfg: ScorerConfig) -> dict[str, float]:
+    """The v2 human's sub-scores (last proposal), EP in its own pair, HC = 1 (it is scored without a past: v2
+    README, "HC"; ref 3.3)."""
+    pm, h = pairs.proposals, len(pairs.proposals.nc) - 1
+    h_ep = M.pair_ep(np.array([pm.progress_m[h]]), np.array([pairs.multiplier[h]]), cfg.progress_distance_threshold,
+                     masked=cfg.ep_masked)[0][0]
+    human_sub = _row(pairs.subscores, h)
+    human_sub["EP"] = float(h_ep)
+    human_sub["HC"] = 1.0
+    return human_sub
+
+
+def _v2_result(pairs: _Pairs, cfg: ScorerConfig, ec: np.ndarray, use_human: bool, scene: PreparedScene,
+               keep_states: bool, common: dict) -> ScoreResult:
+    """EPDMS (v2): the human filter (original scenes), then the aggregation with EC (ref 3.2-3.4)."""
+    sub, ref_sub, ep, n = pairs.candidate_subscores(), _row(pairs.subscores, 0), pairs.ep, len(pairs.ep)
+    before = {"NC": sub["NC"], "DAC": sub["DAC"], "DDC": sub["DDC"], "TLC": sub["TLC"], "EP": ep,
+              "TTC": sub["TTC"], "LK": sub["LK"], "HC": sub["HC"]}
+    human_sub = None
+    overridden: tuple[tuple[str, ...], ...] = tuple(() for _ in range(n))
+    after = before
+    if use_human:
+        human_sub = _human_subscores(pairs, cfg)
+        after, overridden = M.human_filter(before, human_sub, V2_FILTERED)
+    prod = M.v2_multiplier(after["NC"], after["DAC"], after["DDC"], after["TLC"])
+    score, without_ec = M.v2_score(prod, after["EP"], after["TTC"], after["LK"], after["HC"], ec, cfg)
+    _, ref_score = M.v2_score(pairs.multiplier[0], pairs.reference_ep, ref_sub["TTC"], ref_sub["LK"], ref_sub["HC"],
+                              np.full(n, np.nan), cfg)
+    subscores = dict(after)
+    subscores["EC"] = ec
+    pm = pairs.proposals
+    return ScoreResult(
+        score=score, subscores=subscores, multiplicative_prod=prod, reference_score=ref_score,
+        lane_keeping_fail_step=pm.lane_keeping.first_fail_step[pairs.candidates], score_without_ec=without_ec,
+        subscores_before_filter=before, overridden=overridden, human_subscores=human_sub,
+        removed_tokens=scene.removed_tokens,
+        human_states=pm.states[-1] if (keep_states and use_human) else None, **common,
+    )
+
+
 def score_simulated(cache: MetricCache, reference_states: np.ndarray, candidate_states: np.ndarray,
                     metric: str = "pdms-v1.1", human_states: np.ndarray | None = None,
                     previous_states: np.ndarray | None = None, previous_gap_s: float = 0.5,
@@ -215,86 +336,21 @@ def score_simulated(cache: MetricCache, reference_states: np.ndarray, candidate_
         raise ValueError(f"metric {metric!r} is not one of {METRICS}")
     cfg = config_for(metric)
     scene = scene if scene is not None else prepare_scene(cache, cfg)
-    ref = np.asarray(reference_states, dtype=np.float64)
-    cand = np.asarray(candidate_states, dtype=np.float64)
-    if ref.shape != (cfg.num_states, STATE_DIM):
-        raise ScoringError(f"reference states have shape {ref.shape}, expected ({cfg.num_states}, {STATE_DIM})")
-    if cand.ndim != 3 or len(cand) == 0:
-        raise ScoringError(
-            f"candidate states have shape {cand.shape}, expected (N >= 1, {cfg.num_states}, {STATE_DIM})")
-    N = len(cand)
-    if not cfg.is_v2 and previous_states is not None:
-        raise ValueError("previous_states (extended comfort) only exist in epdms-v2")
-    use_human = cfg.is_v2 and cfg.human_penalty_filter and cache.scene_type == "original"
-    if use_human and human_states is None:
-        raise ScoringError(f"scene {cache.token!r} is original but has no simulated human trajectory for the filter")
-    props = [ref[None], cand]
-    if use_human:
-        props.append(np.asarray(human_states, dtype=np.float64)[None])
-    pm_all = evaluate_proposals(scene, np.concatenate(props, axis=0), detailed=keep_details)
-    mult = pm_all.multiplier(cfg)
-    sub_all = pm_all.subscores(cfg)
-    idx = np.arange(1, N + 1)
-
-    # EP per [reference, candidate] pair (ref 2.9 / 3.1).
-    pair_p = np.stack([np.full(N, pm_all.progress_m[0]), pm_all.progress_m[idx]], axis=1)
-    pair_m = np.stack([np.full(N, mult[0]), mult[idx]], axis=1)
-    ep_pair, best, normalised = M.pair_ep(pair_p, pair_m, cfg.progress_distance_threshold, masked=cfg.ep_masked)
-    ep, ref_ep = ep_pair[:, 1], ep_pair[:, 0]
-    sub = {k: v[idx] for k, v in sub_all.items()}
-    ref_sub = _row(sub_all, 0)
-
+    ref, cand, human = _checked_states(cache, cfg, reference_states, candidate_states, human_states, previous_states)
+    pairs = _evaluate_pairs(scene, ref, cand, human, keep_details)
+    idx, pm = pairs.candidates, pairs.proposals
     common = dict(
-        metric=metric, progress_m=pm_all.progress_m[idx], ep_max_progress_m=best, ep_normalised=normalised,
-        at_fault_collision_step=pm_all.collision_step[idx], ttc_violation_step=pm_all.ttc_step[idx],
-        reference_subscores=ref_sub, reference_progress_m=float(pm_all.progress_m[0]), reference_ep=ref_ep,
+        metric=metric, progress_m=pm.progress_m[idx], ep_max_progress_m=pairs.best_progress_m,
+        ep_normalised=pairs.normalised, at_fault_collision_step=pm.collision_step[idx],
+        ttc_violation_step=pm.ttc_step[idx], reference_subscores=_row(pairs.subscores, 0),
+        reference_progress_m=float(pm.progress_m[0]), reference_ep=pairs.reference_ep,
         candidate_states=cand if keep_states else None, reference_states=ref if keep_states else None,
-        details=pm_all if keep_details else None,
+        details=pm if keep_details else None,
     )
     if not cfg.is_v2:
-        score = M.v1_score(sub["NC"], sub["DAC"], ep, sub["TTC"], sub["C"], sub["DDC"], cfg)
-        ref_score = M.v1_score(ref_sub["NC"], ref_sub["DAC"], ref_ep, ref_sub["TTC"], ref_sub["C"], ref_sub["DDC"], cfg)
-        subscores = {"NC": sub["NC"], "DAC": sub["DAC"], "DDC": sub["DDC"], "TTC": sub["TTC"], "EP": ep, "C": sub["C"]}
-        return ScoreResult(score=score, subscores=subscores, multiplicative_prod=mult[idx], reference_score=ref_score,
-                           **common)
-
-    # v2: EC, then the human filter, then the aggregation (ref 3.2-3.4).
-    ec = np.full(N, np.nan)
-    if previous_states is not None:
-        prev = np.asarray(previous_states, dtype=np.float64)
-        if prev.shape not in (cand.shape, cand.shape[1:]):
-            raise ScoringError(f"previous_states have shape {prev.shape}, expected {cand.shape} or {cand.shape[1:]}")
-        prev = np.broadcast_to(prev, cand.shape)
-        if not np.all(np.isfinite(prev)):
-            raise ScoringError("previous_states contain non-finite values")
-        ec = M.extended_comfort(cand, prev, previous_gap_s, cfg.dt_s, cfg.extended_comfort)
-    before = {"NC": sub["NC"], "DAC": sub["DAC"], "DDC": sub["DDC"], "TLC": sub["TLC"], "EP": ep,
-              "TTC": sub["TTC"], "LK": sub["LK"], "HC": sub["HC"]}
-    human_sub = None
-    overridden: tuple[tuple[str, ...], ...] = tuple(() for _ in range(N))
-    after = before
-    if use_human:
-        h = len(pm_all.nc) - 1
-        hm = mult[h]
-        h_ep = M.pair_ep(np.array([pm_all.progress_m[h]]), np.array([hm]), cfg.progress_distance_threshold,
-                         masked=cfg.ep_masked)[0][0]
-        human_sub = _row(sub_all, h)
-        human_sub["EP"] = float(h_ep)
-        human_sub["HC"] = 1.0  # the human is scored without a past, so HC = 1 (v2 README, "HC"; ref 3.3)
-        after, overridden = M.human_filter(before, human_sub, V2_FILTERED)
-    prod = M.v2_multiplier(after["NC"], after["DAC"], after["DDC"], after["TLC"])
-    score, without_ec = M.v2_score(prod, after["EP"], after["TTC"], after["LK"], after["HC"], ec, cfg)
-    ref_prod = mult[0]
-    _, ref_score = M.v2_score(ref_prod, ref_ep, ref_sub["TTC"], ref_sub["LK"], ref_sub["HC"], np.full(N, np.nan), cfg)
-    subscores = dict(after)
-    subscores["EC"] = ec
-    return ScoreResult(
-        score=score, subscores=subscores, multiplicative_prod=prod, reference_score=ref_score,
-        lane_keeping_fail_step=pm_all.lane_keeping.first_fail_step[idx], score_without_ec=without_ec,
-        subscores_before_filter=before, overridden=overridden, human_subscores=human_sub,
-        removed_tokens=scene.removed_tokens,
-        human_states=pm_all.states[-1] if (keep_states and use_human) else None, **common,
-    )
+        return _v1_result(pairs, cfg, common)
+    ec = _extended_comfort(cand, previous_states, previous_gap_s, cfg)
+    return _v2_result(pairs, cfg, ec, human is not None, scene, keep_states, common)
 
 
 def score_candidates(cache: MetricCache, candidates_local: np.ndarray, metric: str = "pdms-v1.1",
@@ -312,8 +368,8 @@ def score_candidates(cache: MetricCache, candidates_local: np.ndarray, metric: s
         raise ValueError(f"metric {metric!r} is not one of {METRICS}")
     cfg = config_for(metric)
     cand = np.asarray(candidates_local, dtype=np.float64)
-    if cand.ndim != 3 or cand.shape[1:] != (8, 3) or len(cand) == 0:
-        raise ScoringError(f"candidates have shape {cand.shape}, expected (N >= 1, 8, 3)")
+    if cand.ndim != 3 or cand.shape[1:] != (N_POSES, POSE_DIM) or len(cand) == 0:
+        raise ScoringError(f"candidates have shape {cand.shape}, expected (N >= 1, {N_POSES}, {POSE_DIM})")
     if not np.all(np.isfinite(cand)):
         bad = sorted(set(np.flatnonzero(~np.all(np.isfinite(cand), axis=(1, 2))).tolist()))
         raise ScoringError(f"candidates {bad} contain non-finite poses")

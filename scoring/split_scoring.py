@@ -1,4 +1,5 @@
-"""`drivever score`: score candidates (or a built-in agent) in every scene of a split, write a CSV, summarise.
+"""Score candidates (or a built-in agent) in every scene of a split, write a CSV, summarise (`drivever score`:
+stages/score.py).
 
 Aggregation follows NAVSIM (navsim-reference.md 2.11): the split score is the mean of per-scene scores; a scene
 that cannot be scored becomes a NaN row that is excluded from the mean and counted. For EPDMS, each scene's
@@ -12,7 +13,6 @@ import hashlib
 import json
 import math
 import os
-import shutil
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from parallel import Parallel, map_logs
+from runtime.contract import N_POSES
 from scenes.atomic import atomic_open, atomic_write_bytes
 from scenes.dataclasses import global_to_local
 from scenes.metric_cache import MetricCache, cache_path, load_metric_cache
@@ -34,8 +35,8 @@ METRIC_NAMES = {"pdms": METRIC_V1, "epdms": METRIC_V2}
 def constant_velocity_trajectory(cache: MetricCache) -> np.ndarray:
     """NAVSIM's constant-velocity agent: straight ahead at the current speed, 8 poses at 0.5 s."""
     speed = float(np.hypot(cache.ego_state[StateIndex.VELOCITY_X], cache.ego_state[StateIndex.VELOCITY_Y]))
-    t = 0.5 * np.arange(1, 9)
-    return np.stack([speed * t, np.zeros(8), np.zeros(8)], axis=-1)
+    t = 0.5 * np.arange(1, N_POSES + 1)
+    return np.stack([speed * t, np.zeros(N_POSES), np.zeros(N_POSES)], axis=-1)
 
 
 def agent_trajectory(cache: MetricCache, agent: str) -> np.ndarray:
@@ -241,18 +242,3 @@ def format_summary(summary: dict, metric: str) -> str:
     return (f"{METRIC_NAMES[metric]}: {summary['scenes']} scenes scored, {summary['failed']} failed (excluded)\n"
             f"{head.replace('  score', label.rjust(7))}\n{vals}")
 
-
-def score_split_command(data_root, split, trajectories, metric, out, workers=1, progress=True,
-                        frame_interval=1, parallel: Parallel | None = None, scene_filter: str | None = None) -> int:
-    from scenes.scene_filters import resolve_scene_filter
-
-    resolved = resolve_scene_filter(data_root, split, scene_filter)
-    print(resolved.describe())
-    rows = score_split(data_root, split, str(trajectories), metric, workers, progress, frame_interval, parallel,
-                       scene_tokens=resolved.tokens, resume_dir=parts_dir(out))
-    write_csv(rows, out)
-    shutil.rmtree(parts_dir(out), ignore_errors=True)
-    summary = summarise(rows)
-    print(format_summary(summary, metric))
-    print(f"wrote {out} ({len(rows)} rows)")
-    return 0 if summary["scenes"] > 0 else 1

@@ -24,3 +24,33 @@ def image_size_wh(text: str) -> tuple[int, int]:
     if w < 16 or h < 16:
         raise argparse.ArgumentTypeError(f"image size {text!r} is too small (at least 16x16)")
     return w, h
+
+
+def floats(text: str) -> tuple[float, ...]:
+    """argparse type: comma-separated numbers, e.g. 0.25,0.5,1 (empty: none)."""
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
+
+
+def ints(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated positive integers, e.g. 1,16,64."""
+    try:
+        vals = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
+    if not vals or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected positive integers")
+    return vals
+
+
+def fraction(text: str) -> float:
+    """argparse type: a fraction in [0, 1), e.g. of the logs held out or of the steps warmed up."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1), got {text!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1), got {text}")
+    return v

@@ -39,6 +39,7 @@ class Flag:
     choices: tuple | None = None
     positional: bool = False  # a positional argument instead of a flag
     cli: bool = True  # False: a Python-only field (e.g. a log callable), absent from the command line
+    result: bool = True  # False: the field does not change what the stage writes (progress bars, workers)
 
 
 def flag(default: Any = MISSING, help: str = "", *, factory: Callable[[], Any] | None = None, **kw) -> Any:
@@ -180,6 +181,8 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type) -> argparse.Argume
                 kw["choices"] = f.choices
             if f.metavar is not None:
                 kw["metavar"] = f.metavar
+            elif f.choices is None and len(leaf.path) > 1:  # a nested field: WORKERS, not PARALLEL__WORKERS
+                kw["metavar"] = leaf.path[-1].upper()
         if f.positional:
             parser.add_argument(leaf.dest, **kw)
             continue
@@ -226,13 +229,16 @@ def _value_text(leaf: _Leaf, v: Any) -> list[str]:
     return [str(v)]
 
 
-def to_argv(options: Any, relative_to: Path | None = None) -> list[str]:
+def to_argv(options: Any, relative_to: Path | None = None, results_only: bool = False) -> list[str]:
     """The arguments that rebuild `options`: positionals, then every flag whose value is not its default.
 
-    relative_to: paths under this folder are written relative to it (a run folder's commands run inside it)."""
+    relative_to: paths under this folder are written relative to it (a run folder's commands run inside it).
+    results_only: leave out the flags that do not change what the stage writes (`Flag.result` False)."""
     cls = type(options)
     positional, flags = [], []
     for leaf in leaves(cls):
+        if results_only and not leaf.flag.result:
+            continue
         v = options
         for name in leaf.path:
             v = getattr(v, name)
@@ -255,8 +261,11 @@ def to_argv(options: Any, relative_to: Path | None = None) -> list[str]:
 
 
 def _relative(v: Any, root: Path) -> Any:
+    """Paths under `root` relative to it (a str field holding such a path too, e.g. a planner checkpoint)."""
     if isinstance(v, tuple):
         return tuple(_relative(x, root) for x in v)
+    if isinstance(v, str) and v.startswith(f"{root}/"):
+        return str(_relative(Path(v), root))
     if isinstance(v, Path):
         try:
             return Path(v).relative_to(root) if v.is_absolute() == root.is_absolute() else v

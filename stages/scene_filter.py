@@ -1,5 +1,6 @@
 """`drivever scene-filter`: a split's challenging scenes, NAVSIM-style (the rule: scoring/challenging_rule.py; the
-filter file and how every split-reading stage resolves `--scene-filter`: scenes/scene_filters.py)."""
+filter file and how every split-reading stage resolves `--scene-filter`: scenes/scene_filters.py), or, with
+`--from-navsim FILE.yaml`, the scenes a NAVSIM scene-filter YAML keeps (scenes/navsim_scene_filter.py)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -15,7 +16,10 @@ from stages.stage import Stage
 
 @dataclass(frozen=True)
 class SceneFilterOptions:
-    """Keep a split's challenging scenes (a NAVSIM-style filtered split): writes DATA/scene_filters/SPLIT/RULE.json."""
+    """Keep a split's challenging scenes (a NAVSIM-style filtered split): writes DATA/scene_filters/SPLIT/RULE.json.
+
+    With --from-navsim FILE.yaml: the scenes a NAVSIM scene-filter YAML (navtrain, navtest, ...) keeps of the split,
+    with the logs and tokens it lists that the data lacks counted."""
 
     data: Path = flag(help="data root with navsim_logs/ and metric_cache/")
     split: str = flag(help="split name")
@@ -23,9 +27,15 @@ class SceneFilterOptions:
                      choices=RULE_NAMES)
     cv_max: float = flag(ChallengingRule.cv_max, "drop scenes where constant velocity reaches this PDMS")
     human_min: float = flag(ChallengingRule.human_min, "drop scenes where the human scores below this PDMS")
-    out: Path | None = flag(None, "filter file (default DATA/scene_filters/SPLIT/RULE.json)")
+    out: Path | None = flag(None, "filter file (default DATA/scene_filters/SPLIT/RULE.json, with --from-navsim "
+                                  "DATA/scene_filters/SPLIT/navsim-NAME-SHA8.json)")
+    from_navsim: Path | None = flag(None, "convert this NAVSIM scene-filter YAML (navtrain.yaml, navtest.yaml, ... of "
+                                          "navsim/planning/script/config/common/train_test_split/scene_filter/) into a "
+                                          "filter file of the split instead of computing --rule")
+    require_all: bool = flag(False, "with --from-navsim: refuse a YAML whose logs or tokens are not all in the data "
+                                    "(default: warn with their counts and keep the scenes there are)")
     parallel: Parallel = parallel_flags()
-    quiet: bool = flag(False, "no progress bar")
+    quiet: bool = flag(False, "no progress bar", result=False)
 
 
 def write_filter(data_root: Path, split: str, rule: ChallengingRule, parallel: Parallel, progress: bool,
@@ -40,11 +50,26 @@ def write_filter(data_root: Path, split: str, rule: ChallengingRule, parallel: P
     return out, len(document["tokens"])
 
 
+def write_navsim_filter(data_root: Path, split: str, yaml_path: Path, require_all: bool,
+                        out: Path | None = None) -> tuple[Path, int]:
+    """Apply a NAVSIM scene-filter YAML to the split, write (default: where --scene-filter FILE.yaml puts it) and
+    print the filter; (path, kept)."""
+    from scenes.scene_filters import navsim_filter_document, navsim_filter_path, write_scene_filter
+
+    document = navsim_filter_document(data_root, split, yaml_path, require_complete=require_all)
+    out = write_scene_filter(out or navsim_filter_path(data_root, split, document["rule"]), document)
+    reasons = ", ".join(f"{k} {v}" for k, v in sorted(document["counts"]["total"].items()))
+    print(f"{document['summary']} ({reasons})")
+    return out, len(document["tokens"])
+
+
 def run(options: SceneFilterOptions) -> tuple[Path, int]:
-    """Compute, write and print the filter; (file, kept scenes)."""
+    """Compute (or convert from --from-navsim), write and print the filter; (file, kept scenes)."""
     from scoring.challenging_rule import make_rule
 
     o = options
+    if o.from_navsim is not None:
+        return write_navsim_filter(o.data, o.split, o.from_navsim, o.require_all, o.out)
     rule = make_rule(o.rule, cv_max=o.cv_max, human_min=o.human_min)
     return write_filter(o.data, o.split, rule, o.parallel, not o.quiet, o.out)
 

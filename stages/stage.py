@@ -40,8 +40,9 @@ class Stage:
         self.run(options)
         return 0
 
-    def command_line(self, options: Any, relative_to: Path | None = None) -> list[str]:
-        """`drivever NAME ...` that runs this stage with `options` (paths under `relative_to` relative to it)."""
-        if not isinstance(options, self.options):
+    def command_line(self, options: Any, relative_to: Path | None = None, results_only: bool = False) -> list[str]:
+        """`drivever NAME ...` that runs this stage with `options` (paths under `relative_to` relative to it;
+        `results_only`: without the flags that do not change what it writes, e.g. progress bars and workers)."""
+        if type(options) is not self.options:
             raise TypeError(f"{self.name} takes {self.options.__name__}, got {type(options).__name__}")
-        return ["drivever", self.name, *to_argv(options, relative_to)]
+        return ["drivever", self.name, *to_argv(options, relative_to, results_only)]

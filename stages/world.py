@@ -31,7 +31,7 @@ class WorldOptions:
     scene_filter: bool = flag(True, "write the split's challenging scene filter "
                                     "(DATA/scene_filters/SPLIT/challenging.json)")
     parallel: Parallel = parallel_flags()
-    quiet: bool = flag(False, "no progress bar")
+    quiet: bool = flag(False, "no progress bar", result=False)
 
 
 def run(options: WorldOptions) -> dict:

@@ -77,15 +77,19 @@ def test_help_names_the_defaults():
     assert "--no-write" in text and "--workers" in text and "--log" not in text
 
 
+# stages whose options need one of several optional flags (their own check): the fields that complete them
+ONE_OF = {"export": {"checkpoint": Path("V.pt")}}
+
+
 def _required_filled(stage: Stage):
     """The stage's options with its required fields filled by type (the rest at their defaults)."""
     values = {}
     for leaf in leaves(stage.options):
         if leaf.default is MISSING:
-            values[leaf.path] = leaf.flag.choices[0] if leaf.flag.choices else {
-                Path: Path("p"), str: "s", int: 1, float: 1.0}[leaf.kind]
+            v = leaf.flag.choices[0] if leaf.flag.choices else {Path: Path("p"), str: "s", int: 1, float: 1.0}[leaf.kind]
+            values[leaf.path] = (v,) if leaf.is_tuple else v
     kwargs = {path[0]: v for path, v in values.items()}
-    return stage.options(**kwargs)
+    return stage.options(**kwargs, **ONE_OF.get(stage.name, {}))
 
 
 @pytest.mark.parametrize("module", STAGE_MODULES)

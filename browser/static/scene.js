@@ -1,4 +1,5 @@
-/* DriveVer scene page: show one planner's layer of the bird's-eye view and highlight its rows (from the URL's #planner). */
+/* DriveVer scene page: show one planner's layer of the bird's-eye view and of the camera overlays and highlight its
+   rows (from the URL's #planner); the check boxes show or hide each trajectory on the cameras. */
 (function () {
   "use strict";
   function show() {
@@ -12,6 +13,16 @@
       el.classList.toggle("active", el.getAttribute("data-planner") === want);
     });
   }
+  function overlay(box) {
+    var traj = box.getAttribute("data-traj");
+    document.querySelectorAll('svg.overlay .traj[data-traj="' + traj + '"]').forEach(function (g) {
+      g.style.display = box.checked ? "" : "none";
+    });
+  }
+  document.querySelectorAll("input.overlay-toggle").forEach(function (box) {
+    box.addEventListener("change", function () { overlay(box); });
+    overlay(box);  // a reloaded page keeps the box's state
+  });
   window.addEventListener("hashchange", show);
   show();
 })();

@@ -8,7 +8,8 @@ _EXPORTS = {
     "encoder_checksum": "models.planners.checkpoint", "is_builtin": "models.planners.checkpoint",
     "load_encoder": "models.planners.checkpoint", "load_planner": "models.planners.checkpoint",
     "save_encoder": "models.planners.checkpoint", "save_planner": "models.planners.checkpoint",
-    "PLANNER_KINDS": "models.planners.config", "TRAINABLE_KINDS": "models.planners.config",
+    "PLANNER_KINDS": "models.planners.config", "REFERENCE_AGENTS": "models.planners.config",
+    "TRAINABLE_KINDS": "models.planners.config",
     "PlannerConfig": "models.planners.config", "planner_config": "models.planners.config",
     "PlannerData": "models.planners.data", "load_planner_data": "models.planners.data",
     "normalise": "models.planners.data", "preprocessing": "models.planners.data", "split_by_log": "models.planners.data",
@@ -16,6 +17,7 @@ _EXPORTS = {
     "constant_velocity": "models.planners.nets", "imitation_loss": "models.planners.nets",
     "plan_split": "models.planners.plan",
     "evaluate_planner": "models.planners.train", "fit_planner": "models.planners.train",
+    "train_planner": "models.planners.train",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -8,6 +8,9 @@ from models.config import PRESETS, ModelConfig
 
 PLANNER_KINDS = ("constant-velocity", "ego-mlp", "mini-drivor")
 TRAINABLE_KINDS = ("ego-mlp", "mini-drivor")
+# what `drivever plan` plans besides those: the metric cache's reference agents, the logged human future and the
+# privileged PDM-Closed (scoring.split_scoring.agent_trajectory)
+REFERENCE_AGENTS = ("human", "pdm-closed")
 # mini-drivor's direct ego-status path: "mlp", one hidden layer trained with the rest; "ego-mlp", a trained
 # ego-mlp's network, frozen, so that the image decoder learns only the correction on top of that planner
 PRIOR_KINDS = ("mlp", "ego-mlp")

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from models.config import ModelConfig
-from models.const import IMAGE_MEAN, IMAGE_STD, N_POSES, POSE_DIM
+from models.const import IMAGE_MEAN, IMAGE_STD, N_POSES, POSE_DIM, STATUS_DIM
 from models.planners.config import BEV_CELL, BEV_CHANNELS, BEV_X_RANGE, BEV_Y_RANGE, bev_grid
 
 _BEV_FINE = 0.5  # [m] rasterisation step of the BEV target before averaging to BEV_CELL (cv2 fills edge pixels: <= 0.5 m bias)
@@ -120,10 +120,10 @@ def load_planner_data(data_root: str | os.PathLike, split: str, cfg: ModelConfig
     cams = tuple(cfg.camera_order) if with_images else ()
     resize = _resizer(cfg) if with_images else None
     n = len(tokens)
-    ego = np.zeros((n, 4), np.float32)
+    ego = np.zeros((n, STATUS_DIM), np.float32)
     cmd = np.zeros(n, np.int64)
     target = np.zeros((n, N_POSES, POSE_DIM), np.float32)
-    images = np.zeros((n, 4, 3, *cfg.image_size), np.uint8) if with_images else None
+    images = np.zeros((n, len(cams), 3, *cfg.image_size), np.uint8) if with_images else None
     bev = np.zeros((n, len(BEV_CHANNELS), *bev_grid()), np.float32) if with_bev else None
     logs = []
     for i, t in enumerate(tqdm(tokens, desc=f"load {split}", unit="scene", disable=not progress)):

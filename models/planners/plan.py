@@ -1,4 +1,9 @@
-"""Run a base planner on every scene of a split -> the `.npz` that `drivever score --trajectories` reads."""
+"""Plans of one planner on every (filtered) scene of a split -> the `.npz` that `drivever score --trajectories` reads.
+
+A planner is a checkpoint (ego-mlp or mini-drivor, train-planner's P.pt), the built-in constant-velocity, or one of
+the metric cache's reference agents (`REFERENCE_AGENTS`: the human's logged future and the privileged PDM-Closed,
+as the built-in agents of `drivever score` read them).
+"""
 from __future__ import annotations
 
 import os
@@ -9,31 +14,57 @@ import torch
 
 from models.const import N_POSES, POSE_DIM
 from models.planners.checkpoint import is_builtin, load_planner
+from models.planners.config import REFERENCE_AGENTS
 from models.planners.data import preprocessing, scene_loader
 from models.planners.nets import constant_velocity
 from runtime.contract import BLANK_RGB
 
 
-@torch.no_grad()
-def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: str, batch_size: int = 16,
-               frame_interval: int = 1, device: str = "cpu", max_scenes: int | None = None,
-               progress: bool = True, scene_tokens: tuple[str, ...] | None = None,
-               blank_cameras: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """(tokens (S,), trajectories (S, 1, 8, 3) float32) for a planner checkpoint or "constant-velocity".
+def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: str, *, batch_size: int,
+               frame_interval: int, device: str, scene_tokens: tuple[str, ...] | None, blank_cameras: bool,
+               progress: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(tokens (S,), trajectories (S, 1, 8, 3) float32) of a planner checkpoint, "constant-velocity" or a reference
+    agent on the split's scenes (a window every `frame_interval` frames, only `scene_tokens` if given).
 
     blank_cameras: feed mean-grey images (`runtime.contract.BLANK_RGB`) of the cameras' sizes instead of the
-    cameras, the same ego status and command (does the planner see?)."""
+    cameras, the same ego status and command (does the planner see?); only for a planner with cameras."""
+    loader = scene_loader(data_root, split, frame_interval, scene_tokens)
+    if str(planner) in REFERENCE_AGENTS:
+        if blank_cameras:
+            raise ValueError(f"blank_cameras feeds a camera planner blank images; {planner} has no cameras")
+        return _agent_plans(str(planner), data_root, loader, split)
+    return _model_plans(planner, loader, split, batch_size, device, blank_cameras, progress)
+
+
+def _agent_plans(agent: str, data_root, loader, split: str) -> tuple[np.ndarray, np.ndarray]:
+    from scenes.metric_cache import cache_path, load_metric_cache
+    from scoring.split_scoring import agent_trajectory
+
+    tokens = list(loader.tokens)
+    if not tokens:
+        raise ValueError(f"split {split!r} under {data_root} has no scenes")
+    out = np.zeros((len(tokens), 1, N_POSES, POSE_DIM), np.float32)
+    for i, t in enumerate(tokens):
+        out[i] = agent_trajectory(load_metric_cache(cache_path(data_root, loader.log_name(t), t)), agent)
+    return np.asarray(tokens), out
+
+
+@torch.no_grad()
+def _model_plans(planner, loader, split: str, batch_size: int, device: str, blank_cameras: bool,
+                 progress: bool) -> tuple[np.ndarray, np.ndarray]:
     from tqdm import tqdm
 
     builtin = is_builtin(str(planner))
-    model = None if builtin else load_planner(planner).model.to(device)
     if not builtin and not Path(planner).is_file():
-        raise FileNotFoundError(f"planner checkpoint not found: {planner}")
-    loader = scene_loader(data_root, split, frame_interval, scene_tokens)
-    tokens = loader.tokens[:max_scenes] if max_scenes else loader.tokens
-    if not tokens:
-        raise ValueError(f"split {split!r} under {data_root} has no scenes")
+        raise FileNotFoundError(f"planner checkpoint not found: {planner} (or a built-in: constant-velocity, "
+                                f"{', '.join(REFERENCE_AGENTS)})")
+    model = None if builtin else load_planner(planner).model.to(device)
     images_needed = model is not None and model.uses_images
+    if blank_cameras and not images_needed:
+        raise ValueError(f"blank_cameras feeds a camera planner blank images; {planner} has no cameras")
+    tokens = loader.tokens
+    if not tokens:
+        raise ValueError(f"split {split!r} under {loader.data_root} has no scenes")
     pre = preprocessing(model.pc.model) if images_needed else None
     cams = tuple(model.pc.model.camera_order) if images_needed else ()
     out = np.zeros((len(tokens), 1, N_POSES, POSE_DIM), np.float32)

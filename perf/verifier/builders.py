@@ -50,7 +50,7 @@ def synthetic_samples(camera_order, n: int, size=(640, 360), out_dir=None):
     import numpy as np
 
     from calibration.data import SceneSample
-    from calibration.stages import candidates, synthetic_jpegs
+    from profiling.synthetic_inputs import candidates, synthetic_jpegs
 
     out_dir = Path(out_dir or tempfile.mkdtemp(prefix="drivever-jpegs."))
     out = []
@@ -88,7 +88,7 @@ def quantize_dir(onnx_dir, samples, cfg=None, heads: bool = True, n_candidates: 
 
 def code_hash() -> str:
     h = hashlib.sha256()
-    for d in ("models", "export", "calibration", "runtime"):
+    for d in ("models", "export", "calibration", "profiling", "runtime"):
         for p in sorted((ROOT / d).glob("*.py")):
             h.update(p.read_bytes())
     h.update(Path(__file__).read_bytes())

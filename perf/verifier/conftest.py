@@ -61,7 +61,8 @@ _RUNNERS: dict = {}
 @pytest.fixture(scope="session")
 def runner(onnx_dirs):
     """runner(profile, backend, threads) -> an OrtStages / TorchStages (built once per session)."""
-    from calibration.stages import OrtStages, TorchStages, synthetic_jpegs
+    from profiling.stage_timers import OrtStages, TorchStages
+    from profiling.synthetic_inputs import synthetic_jpegs
 
     def get(profile: str, backend: str, threads: int):
         key = (profile, backend, threads)
@@ -88,6 +89,6 @@ def runner(onnx_dirs):
 @pytest.fixture(scope="session")
 def peaks():
     """Measured matmul peaks [GMAC/s] per (dtype, threads), for the roofline fields of the graph benchmarks."""
-    from calibration.roofline import matmul_peak
+    from profiling.roofline import matmul_peak
 
     return {(d, t): matmul_peak(d, t, seconds=0.3)["gmacs_per_s"] for d in ("fp32", "int8") for t in THREADS}

@@ -8,17 +8,11 @@ from conftest import THREADS
 @pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("dtype", ["fp32", "int8"])
 def test_matmul_peak(benchmark, dtype, threads):
-    import numpy as np
-    import onnxruntime as ort
-
-    from calibration.roofline import matmul_model
+    from profiling.roofline import matmul_input, matmul_session
 
     m = k = n = 1024
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    sess = ort.InferenceSession(matmul_model(dtype, m, k, n), so, providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(0)
-    a = rng.standard_normal((m, k)).astype(np.float32) if dtype == "fp32" else rng.integers(0, 256, (m, k)).astype(np.uint8)
+    sess = matmul_session(dtype, m, k, n, threads)
+    a = matmul_input(dtype, m, k)
     benchmark.group = "matmul-peak"
     y = benchmark.pedantic(sess.run, args=(None, {"A": a}), rounds=30, warmup_rounds=3)
     assert y[0].shape == (m, n)

@@ -12,7 +12,7 @@ SOURCES = ((640, 360), (1920, 1080))
 
 @pytest.fixture(scope="module")
 def jpegs(tmp_path_factory):
-    from calibration.stages import synthetic_jpegs
+    from profiling.synthetic_inputs import synthetic_jpegs
 
     root = tmp_path_factory.mktemp("jpegs")
     return {s: synthetic_jpegs(root / f"{s[0]}x{s[1]}", s) for s in SOURCES}

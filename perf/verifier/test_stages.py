@@ -10,7 +10,7 @@ import pytest
 
 from conftest import BACKENDS, N_VALUES, PROFILES, THREADS, rounds_for
 
-from calibration.roofline import graph_macs
+from profiling.roofline import graph_macs
 
 GRAPHS = ("encoder", "confidence", "refinement")
 

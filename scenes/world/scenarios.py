@@ -4,11 +4,12 @@ cutting in or out of the ego's lane, a pedestrian stepping out between parked ca
 with cross traffic behind it, the ego's lane ending so that it must merge).
 
 Every set-up is drawn from the log's own random generator, so a (seed, log index) pair always gives the same
-episode. `SCENARIOS` lists the labels with their sampling weights.
+episode. `SCENARIOS` lists the labels with their sampling weights and layouts, `SETUPS` their set-up functions.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -255,180 +256,346 @@ def _signal_offset(road_map: RoadMap, connector: str, green_at: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- set-up
+JUNCTION_LAYOUTS = ("cross", "tee")
+ROADSIDE_START = -1  # `_road_start` lane index: the lane next to the kerb
+
+
+@dataclass
+class _Draft:
+    """One episode while it is set up: the common draws first, then its scenario's start and event fill it in."""
+
+    scenario: str
+    kind: str  # layout kind
+    layout: Layout
+    rng: np.random.Generator
+    tokens: TokenSource
+    style: DriverStyle
+    duration_s: float
+    warmup_s: float
+    signal_offset: float
+    notes: dict
+    actors: list[Actor] = field(default_factory=list)
+    allow_lc: bool = True  # may the human change lanes
+    clear_ahead: float = 150.0  # [m] of the ego's path ahead kept free of random traffic
+    extra_clear: list[tuple[LanePath, float, float]] = field(default_factory=list)  # other stretches kept free
+    blocked_entries: set[str] = field(default_factory=set)  # entry lanes where no traffic flows in
+    # the ego's start, set by `_drive`
+    lanes: list[str] = field(default_factory=list)
+    route: list[str] = field(default_factory=list)
+    v_start: float = 0.0
+    ego: HumanDriver | None = None
+    path: LanePath | None = None
+    s_ego: float = 0.0
+
+    @property
+    def map(self) -> RoadMap:
+        return self.layout.map
+
+
 def setup_episode(scenario: str, layout_kind: str | None, rng: np.random.Generator, map_name: str,
                   token_key, duration_s: float, warmup_s: float, traffic_density: float,
                   pedestrian_density: float, seed_info: dict) -> EpisodeSetup:
-    """Build the map and every actor for one episode of label `scenario`."""
+    """Build the map and every actor for one episode of label `scenario` (its set-up: `SETUPS[scenario]`)."""
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}, expected one of {tuple(SCENARIOS)}")
     kinds = SCENARIOS[scenario][1]
+    if layout_kind is not None and layout_kind not in kinds:
+        raise ValueError(f"scenario {scenario!r} takes a layout of {kinds}, got {layout_kind!r}")
     kind = layout_kind or kinds[int(rng.integers(len(kinds)))]
     layout = build_layout(kind, map_name, rng, seed_info, min_fwd_lanes=2 if scenario in LANE_CHANGE_EVENTS else 1)
-    m = layout.map
     tokens = TokenSource(token_key)
     style = DriverStyle.sample(rng)
-    actors: list[Actor] = []
-    notes: dict = {"layout": kind}
-    allow_lc = True
-    signal_offset = float(rng.uniform(0.0, 200.0))
-    clear_ahead = 150.0
-    limit = None
-    extra_clear: list[tuple[LanePath, float, float]] = []  # other stretches kept free of random traffic
-    blocked_entries: set[str] = set()  # entry lanes where no traffic flows in
-
-    if kind in ("cross", "tee") and scenario in ("turn_left", "turn_right", "straight_through", "red_light_stop",
-                                                 "following", "amber_red_cross"):
-        turn = {"turn_left": "left", "turn_right": "right", "straight_through": "straight",
-                "amber_red_cross": "straight"}.get(scenario)
-        if turn is None:
-            turn = str(rng.choice(["left", "straight", "right"], p=[0.3, 0.45, 0.25]))
-        limit = next(iter(m.lanes.values())).speed_limit_mps  # junction layouts share one limit
-        v_start = float(limit * style.speed_factor * rng.uniform(0.75, 1.0))
-        # reach the stop line 3 s after the start at the earliest and 5 s before the end at the latest
-        d_range = (max(15.0, 3.0 * v_start), max(20.0, min(150.0, v_start * (duration_s - 5.0))))
-        if scenario == "amber_red_cross":  # the amber shows after the first frame, AMBER_LEAD_S before arrival
-            lo = limit * style.speed_factor * (warmup_s + 0.5 + AMBER_LEAD_S[1])
-            d_range = (lo, max(lo + 1.0, limit * style.speed_factor * (duration_s - 3.0)))
-        start = _junction_start(layout, rng, turn, d_range) or _junction_start(layout, rng, "straight", d_range)
-        lanes, lane0, s_in, route, conn, d0 = start
-        notes["turn"] = m.lane(conn).turn
-        arrive = d0 / max(v_start, 3.0) + (1.0 if turn != "straight" else 0.0)  # sim time at the stop line
-        if scenario == "red_light_stop":
-            green_at = arrive + float(rng.uniform(2.0, 14.0))
-        elif scenario == "amber_red_cross":  # the human speeds up to its desired speed on the way
-            arrive = d0 / (limit * style.speed_factor)
-            lead = min(float(rng.uniform(*AMBER_LEAD_S)), arrive - warmup_s - 0.5)
-            green_at = arrive - lead - _plan_of(m, conn).green_s
-        else:
-            green_at = arrive - float(rng.uniform(2.0, 6.0))
-        signal_offset = _signal_offset(m, conn, green_at)
-        clear_ahead = d0 + 40.0
-    else:
-        lane_index = -1 if scenario in ("parked_in_lane", "construction", "carpark", "pedestrian_between_parked",
-                                        "merge") else None
-        lanes, lane0, s_in, route = _road_start(layout, rng, lane_index)
-        limit = m.lane(lane0).speed_limit_mps
-        v_start = float(limit * style.speed_factor * rng.uniform(0.8, 1.0))
-        if scenario == "merge":  # start in the lane that ends, reaching its taper at a random time of the log
-            lanes, lane0, s_in, route, t_taper = _drop_start(layout, rng, v_start, warmup_s, duration_s)
-
-    ego = HumanDriver(m, route, lane0, s_in, v_start, style, allow_lane_change=True)
-    path = ego.path
-    s_ego = ego.s
-
-    if scenario == "following":
-        gap = float(rng.uniform(15.0, 35.0))
-        lead = _follower_on(m, rng, tokens, path, s_ego + 4.0 + gap + 2.5, speed=v_start * rng.uniform(0.7, 1.0))
-        lead.params.v0_factor = float(rng.uniform(0.55, 0.95))
-        actors.append(lead)
-        clear_ahead = 4.0 + gap + 30.0
-    elif scenario == "stopped_leader":
-        d = float(rng.uniform(45.0, 110.0))
-        lead = _follower_on(m, rng, tokens, path, s_ego + d, speed=0.0, stalled=True)
-        actors.append(lead)
-        allow_lc = False  # the human waits behind it (e.g. a car waiting to turn, a breakdown)
-        clear_ahead = d + 10.0
-        if rng.random() < 0.4:  # a short queue behind the stalled car
-            actors.append(_follower_on(m, rng, tokens, path, s_ego + d - lead.length - 2.5 - 2.5, speed=0.0))
-    elif scenario in ("parked_in_lane", "construction"):
-        d = float(rng.uniform(50.0, 110.0))
-        lane = m.lane(path.lane_at(s_ego + d))
-        if scenario == "parked_in_lane" or len(m.roadblock(lane.roadblock_id).lane_ids) < 2:
-            x, y, h = _point_on(path, s_ego + d, lateral=-float(rng.uniform(0.3, 0.8)))
-            car = parked_box(rng, tokens, x, y, h)
-            actors.append(car)
-            notes["blocker"] = "parked_vehicle"
-        else:
-            actors.extend(_construction(path, rng, tokens, s_ego + d, lane.width))
-            notes["blocker"] = "construction"
-        clear_ahead = d + 10.0
-    elif scenario == "hard_brake":
-        if rng.random() < 0.5:
-            gap = float(rng.uniform(10.0, 20.0))
-            lead = _follower_on(m, rng, tokens, path, s_ego + 4.0 + gap + 2.5, speed=v_start)
-            lead.params.v0_factor = style.speed_factor
-            lead.brake_at_s = warmup_s + float(rng.uniform(1.5, min(6.0, duration_s - 6.0)))
-            lead.brake_decel = float(rng.uniform(5.0, 7.5))
-            actors.append(lead)
-            notes["event"] = "leader_emergency_brake"
-            clear_ahead = gap + 30.0
-        else:
-            actors.append(_dart_out(m, rng, tokens, path, s_ego, v_start, warmup_s, duration_s))
-            notes["event"] = "pedestrian_dart_out"
-            clear_ahead = 30.0 + v_start * 6.0
-    elif scenario == "pedestrian_between_parked":
-        walker, s_cross, to_curb = _dart_out(m, rng, tokens, path, s_ego, v_start, warmup_s, duration_s,
-                                             start_beyond_m=PARKED_ROW_GAP_M + 1.0, details=True)
-        # steps out when the ego is WALK_TRIGGER_S from the crossing: late enough that constant velocity hits them,
-        # early enough for a firm stop
-        walker.speed *= 0.65  # a step out, not a dash (1.0-1.4 m/s)
-        walker.start_s = np.inf
-        walker.trigger = (*_point_on(path, s_cross)[:2], float(rng.uniform(*WALK_TRIGGER_S)))
-        row = _parked_row(rng, tokens, path, s_cross, to_curb)
-        actors.extend(row + [walker])
-        allow_lc = False
-        clear_ahead = s_cross - s_ego + 20.0
-        notes["event"] = "pedestrian_between_parked"
-    elif scenario == "amber_red_cross":
-        plan = _plan_of(m, conn)
-        cross = _cross_platoon(m, rng, tokens, conn, arrive - lead + plan.yellow_s + plan.all_red_s)
-        actors.extend(cross)
-        extra_clear.extend((a.path, 0.0, a.path.length) for a in cross)
-        allow_lc = False
-        notes["event"] = "amber_red_cross"
-    elif scenario == "merge":
-        car, s_taper = _merge_partner(m, rng, tokens, layout, path, s_ego, v_start, t_taper)
-        actors.append(car)
-        allow_lc = False  # the taper is the lane change
-        clear_ahead = s_taper - s_ego + 110.0
-        # the lane merged into stays free behind the ego too, and no traffic flows into it: a car coming up from
-        # behind at the taper would need the human to check its mirror, which it does not model
-        blocks = layout.roads[0].fwd_blocks
-        whole = _chain(m, blocks, len(m.roadblock(blocks[0]).lane_ids) - 2)
-        k = _taper_block(m, blocks)
-        extra_clear.append((LanePath(m, whole), 0.0, sum(m.lane(l).length for l in whole[: k + 1]) + 60.0))
-        blocked_entries.add(whole[0])
-        notes["event"] = "merge"
-    elif scenario == "curve":
-        clear_ahead = 200.0
-    elif scenario in LANE_CHANGE_EVENTS:
-        side_lanes, offset = _side_lanes(m, layout, lanes)
-        side = LanePath(m, side_lanes)
-        maker = _cut_out if scenario == "cut_out" else _cut_in
-        event, reach = maker(m, rng, tokens, path, side, side_lanes, offset, s_ego, v_start, style, warmup_s,
-                             duration_s)
-        actors.extend(event)
-        allow_lc = False  # the human brakes (it does not swerve around the event)
-        clear_ahead = reach
-        extra_clear.append((side, s_ego - 40.0, s_ego + reach))
-        notes["event"] = scenario
-
-    if kind == "carpark":
-        for x, y, h in layout.parking_slots:
-            if rng.random() < 0.6:
-                actors.append(parked_box(rng, tokens, x, y, h))
-    if kind == "straight" and rng.random() < 0.4 and scenario != "pedestrian_between_parked":  # odd things
-        # on the walkways (not where a row of cars is parked on it)
-        for area in layout.map.areas_of("walkway")[: 4]:
-            if rng.random() < 0.3:
-                poly = area.polygon
-                i = int(rng.integers(len(poly) // 2))
-                p = 0.5 * (poly[i] + poly[len(poly) - 1 - i])  # middle of the walkway
-                actors.append(static_object(tokens, "generic_object", p[0], p[1], float(rng.uniform(-3, 3))))
-
-    keep_clear = [(path, s_ego - 15.0, s_ego + clear_ahead)] + extra_clear
+    d = _Draft(scenario, kind, layout, rng, tokens, style, duration_s, warmup_s,
+               signal_offset=float(rng.uniform(0.0, 200.0)), notes={"layout": kind})
+    SETUPS[scenario](d)
+    _roadside_objects(d)
+    m, ego = layout.map, d.ego
+    keep_clear = [(d.path, d.s_ego - 15.0, d.s_ego + d.clear_ahead)] + d.extra_clear
     density = traffic_density * (0.35 if scenario == "free_flow" else 1.0)
+    actors = d.actors
     actors.extend(populate(layout, rng, tokens, density, keep_clear, actors + [ego.as_actor()]))
     strollers = walkway_strollers(layout, rng, tokens, pedestrian_density)
     if scenario == "pedestrian_between_parked":  # nobody strolls through the parked row
         strollers = [p for p in strollers if not _near_any(p.route.points, actors, 3.0)]
     actors.extend(strollers)
     actors.extend(crosswalk_walkers(layout, rng, tokens, pedestrian_density))
-    ego.allow_lane_change = allow_lc
-    notes["start_speed_mps"] = round(v_start, 3)
-    return EpisodeSetup(scenario=scenario, layout=layout, route=route, ego=ego, actors=actors,
-                        signals=SignalController(m, signal_offset),
-                        entry_lanes=[l for l in entry_lanes(m) if l not in blocked_entries], notes=notes)
+    ego.allow_lane_change = d.allow_lc
+    d.notes["start_speed_mps"] = round(d.v_start, 3)
+    return EpisodeSetup(scenario=scenario, layout=layout, route=d.route, ego=ego, actors=actors,
+                        signals=SignalController(m, d.signal_offset),
+                        entry_lanes=[l for l in entry_lanes(m) if l not in d.blocked_entries], notes=d.notes)
+
+
+def _roadside_objects(d: _Draft) -> None:
+    """Cars in a car park's slots; odd objects on a straight road's walkways (not where a row of cars is parked)."""
+    rng = d.rng
+    if d.kind == "carpark":
+        for x, y, h in d.layout.parking_slots:
+            if rng.random() < 0.6:
+                d.actors.append(parked_box(rng, d.tokens, x, y, h))
+    if d.kind == "straight" and rng.random() < 0.4 and d.scenario != "pedestrian_between_parked":
+        for area in d.map.areas_of("walkway")[: 4]:
+            if rng.random() < 0.3:
+                poly = area.polygon
+                i = int(rng.integers(len(poly) // 2))
+                p = 0.5 * (poly[i] + poly[len(poly) - 1 - i])  # middle of the walkway
+                d.actors.append(static_object(d.tokens, "generic_object", p[0], p[1], float(rng.uniform(-3, 3))))
+
+
+# ---------------------------------------------------------------------------------------------- starts
+def _drive(d: _Draft, lanes: list[str], lane0: str, s_in: float, route: list[str], v_start: float) -> None:
+    """Put the human driver at its start: lane `lane0`, `s_in` into it, at `v_start`."""
+    d.lanes, d.route, d.v_start = lanes, route, v_start
+    d.ego = HumanDriver(d.map, route, lane0, s_in, v_start, d.style, allow_lane_change=True)
+    d.path, d.s_ego = d.ego.path, d.ego.s
+
+
+def _road_start_speed(d: _Draft, lane_index: int | None) -> tuple[list[str], str, float, list[str], float]:
+    """A start on road 0 (`_road_start`) and a speed of 80-100% of its lane's limit times the style's factor."""
+    lanes, lane0, s_in, route = _road_start(d.layout, d.rng, lane_index)
+    limit = d.map.lane(lane0).speed_limit_mps
+    return lanes, lane0, s_in, route, float(limit * d.style.speed_factor * d.rng.uniform(0.8, 1.0))
+
+
+def _on_road(d: _Draft, lane_index: int | None = None) -> None:
+    """Start on road 0: lane `lane_index` (None: a random one, ROADSIDE_START: the kerb's)."""
+    _drive(d, *_road_start_speed(d, lane_index))
+
+
+def _junction_speed(d: _Draft, turn: str | None) -> tuple[str, float, float]:
+    """(turn, speed limit, start speed) of a junction approach; a random turn when `turn` is None."""
+    if turn is None:
+        turn = str(d.rng.choice(["left", "straight", "right"], p=[0.3, 0.45, 0.25]))
+    limit = next(iter(d.map.lanes.values())).speed_limit_mps  # junction layouts share one limit
+    return turn, limit, float(limit * d.style.speed_factor * d.rng.uniform(0.75, 1.0))
+
+
+def _approach(d: _Draft, turn: str, d_range: tuple[float, float]):
+    """An approach making `turn` (else straight) `d_range` from the stop line: (lanes, lane0, s_in, route, connector,
+    distance to the line); notes the connector's turn."""
+    start = _junction_start(d.layout, d.rng, turn, d_range) or _junction_start(d.layout, d.rng, "straight", d_range)
+    d.notes["turn"] = d.map.lane(start[4]).turn
+    return start
+
+
+def _green_on_arrival(rng: np.random.Generator, arrive: float) -> float:
+    """The light turned green 2-6 s before the ego reaches the line."""
+    return arrive - float(rng.uniform(2.0, 6.0))
+
+
+def _red_on_arrival(rng: np.random.Generator, arrive: float) -> float:
+    """The light turns green 2-14 s after the ego reaches the line: it stops and waits."""
+    return arrive + float(rng.uniform(2.0, 14.0))
+
+
+def _at_junction(d: _Draft, turn: str | None, green_at=_green_on_arrival) -> None:
+    """Start on a junction approach (on another layout: on the road), reaching the stop line 3 s after the start at
+    the earliest and 5 s before the end at the latest; its light turns green at `green_at(rng, arrival time)`."""
+    if d.kind not in JUNCTION_LAYOUTS:
+        _on_road(d)
+        return
+    turn, _, v_start = _junction_speed(d, turn)
+    d_range = (max(15.0, 3.0 * v_start), max(20.0, min(150.0, v_start * (d.duration_s - 5.0))))
+    lanes, lane0, s_in, route, conn, d0 = _approach(d, turn, d_range)
+    arrive = d0 / max(v_start, 3.0) + (1.0 if turn != "straight" else 0.0)  # sim time at the stop line
+    d.signal_offset = _signal_offset(d.map, conn, green_at(d.rng, arrive))
+    d.clear_ahead = d0 + 40.0
+    _drive(d, lanes, lane0, s_in, route, v_start)
+
+
+# ---------------------------------------------------------------------------------------------- scenarios
+def _free_flow(d: _Draft) -> None:
+    _on_road(d)  # and light traffic (setup_episode)
+
+
+def _curve(d: _Draft) -> None:
+    _on_road(d)
+    d.clear_ahead = 200.0
+
+
+def _carpark(d: _Draft) -> None:
+    _on_road(d, ROADSIDE_START)  # the slots fill up in `_roadside_objects`
+
+
+def _turn_left(d: _Draft) -> None:
+    _at_junction(d, "left")
+
+
+def _turn_right(d: _Draft) -> None:
+    _at_junction(d, "right")
+
+
+def _straight_through(d: _Draft) -> None:
+    _at_junction(d, "straight")
+
+
+def _red_light_stop(d: _Draft) -> None:
+    _at_junction(d, None, _red_on_arrival)
+
+
+def _following(d: _Draft) -> None:
+    """A slower leader 15-35 m ahead (at a junction: through it)."""
+    _at_junction(d, None)
+    rng = d.rng
+    gap = float(rng.uniform(15.0, 35.0))
+    lead = _follower_on(d.map, rng, d.tokens, d.path, d.s_ego + 4.0 + gap + 2.5,
+                        speed=d.v_start * rng.uniform(0.7, 1.0))
+    lead.params.v0_factor = float(rng.uniform(0.55, 0.95))
+    d.actors.append(lead)
+    d.clear_ahead = 4.0 + gap + 30.0
+
+
+def _stopped_leader(d: _Draft) -> None:
+    """A car stalled 45-110 m ahead in the ego's lane (sometimes a short queue behind it): the human waits."""
+    _on_road(d)
+    rng = d.rng
+    dist = float(rng.uniform(45.0, 110.0))
+    lead = _follower_on(d.map, rng, d.tokens, d.path, d.s_ego + dist, speed=0.0, stalled=True)
+    d.actors.append(lead)
+    d.allow_lc = False  # the human waits behind it (e.g. a car waiting to turn, a breakdown)
+    d.clear_ahead = dist + 10.0
+    if rng.random() < 0.4:  # a short queue behind the stalled car
+        d.actors.append(_follower_on(d.map, rng, d.tokens, d.path, d.s_ego + dist - lead.length - 2.5 - 2.5,
+                                     speed=0.0))
+
+
+def _blocked_lane(d: _Draft, parked: bool) -> None:
+    """50-110 m ahead, a car parked in the lane (`parked`, or a one-lane road) or a lane closed by cones."""
+    _on_road(d, ROADSIDE_START)
+    rng, m = d.rng, d.map
+    dist = float(rng.uniform(50.0, 110.0))
+    lane = m.lane(d.path.lane_at(d.s_ego + dist))
+    if parked or len(m.roadblock(lane.roadblock_id).lane_ids) < 2:
+        x, y, h = _point_on(d.path, d.s_ego + dist, lateral=-float(rng.uniform(0.3, 0.8)))
+        d.actors.append(parked_box(rng, d.tokens, x, y, h))
+        d.notes["blocker"] = "parked_vehicle"
+    else:
+        d.actors.extend(_construction(d.path, rng, d.tokens, d.s_ego + dist, lane.width))
+        d.notes["blocker"] = "construction"
+    d.clear_ahead = dist + 10.0
+
+
+def _parked_in_lane(d: _Draft) -> None:
+    _blocked_lane(d, parked=True)
+
+
+def _construction_zone(d: _Draft) -> None:
+    _blocked_lane(d, parked=False)
+
+
+def _hard_brake(d: _Draft) -> None:
+    """The leader brakes hard (half the logs), else a pedestrian darts out in front of the ego."""
+    _on_road(d)
+    rng = d.rng
+    if rng.random() < 0.5:
+        gap = float(rng.uniform(10.0, 20.0))
+        lead = _follower_on(d.map, rng, d.tokens, d.path, d.s_ego + 4.0 + gap + 2.5, speed=d.v_start)
+        lead.params.v0_factor = d.style.speed_factor
+        lead.brake_at_s = d.warmup_s + float(rng.uniform(1.5, min(6.0, d.duration_s - 6.0)))
+        lead.brake_decel = float(rng.uniform(5.0, 7.5))
+        d.actors.append(lead)
+        d.notes["event"] = "leader_emergency_brake"
+        d.clear_ahead = gap + 30.0
+    else:
+        d.actors.append(_dart_out(d.map, rng, d.tokens, d.path, d.s_ego, d.v_start, d.warmup_s, d.duration_s))
+        d.notes["event"] = "pedestrian_dart_out"
+        d.clear_ahead = 30.0 + d.v_start * 6.0
+
+
+def _pedestrian_between_parked(d: _Draft) -> None:
+    _on_road(d, ROADSIDE_START)
+    rng = d.rng
+    walker, s_cross, to_curb = _dart_out(d.map, rng, d.tokens, d.path, d.s_ego, d.v_start, d.warmup_s, d.duration_s,
+                                         start_beyond_m=PARKED_ROW_GAP_M + 1.0, details=True)
+    # steps out when the ego is WALK_TRIGGER_S from the crossing: late enough that constant velocity hits them,
+    # early enough for a firm stop
+    walker.speed *= 0.65  # a step out, not a dash (1.0-1.4 m/s)
+    walker.start_s = np.inf
+    walker.trigger = (*_point_on(d.path, s_cross)[:2], float(rng.uniform(*WALK_TRIGGER_S)))
+    row = _parked_row(rng, d.tokens, d.path, s_cross, to_curb)
+    d.actors.extend(row + [walker])
+    d.allow_lc = False
+    d.clear_ahead = s_cross - d.s_ego + 20.0
+    d.notes["event"] = "pedestrian_between_parked"
+
+
+def _amber_red_cross(d: _Draft) -> None:
+    """Straight through a junction whose light shows amber after the first frame, AMBER_LEAD_S before the ego would
+    reach the line at its desired speed; then cross traffic on its green."""
+    rng, m = d.rng, d.map
+    turn, limit, v_start = _junction_speed(d, "straight")
+    v_desired = limit * d.style.speed_factor  # the human speeds up to it on the way
+    lo = v_desired * (d.warmup_s + 0.5 + AMBER_LEAD_S[1])
+    lanes, lane0, s_in, route, conn, d0 = _approach(d, turn, (lo, max(lo + 1.0, v_desired * (d.duration_s - 3.0))))
+    arrive = d0 / v_desired
+    lead = min(float(rng.uniform(*AMBER_LEAD_S)), arrive - d.warmup_s - 0.5)
+    plan = _plan_of(m, conn)
+    d.signal_offset = _signal_offset(m, conn, arrive - lead - plan.green_s)
+    d.clear_ahead = d0 + 40.0
+    _drive(d, lanes, lane0, s_in, route, v_start)
+    cross = _cross_platoon(m, rng, d.tokens, conn, arrive - lead + plan.yellow_s + plan.all_red_s)
+    d.actors.extend(cross)
+    d.extra_clear.extend((a.path, 0.0, a.path.length) for a in cross)
+    d.allow_lc = False
+    d.notes["event"] = "amber_red_cross"
+
+
+def _merge(d: _Draft) -> None:
+    """Start in the lane that ends, reaching its taper at a random time of the log, a slower car in the lane beside."""
+    *_, v_start = _road_start_speed(d, ROADSIDE_START)
+    lanes, lane0, s_in, route, t_taper = _drop_start(d.layout, d.rng, v_start, d.warmup_s, d.duration_s)
+    _drive(d, lanes, lane0, s_in, route, v_start)
+    m, layout = d.map, d.layout
+    car, s_taper = _merge_partner(m, d.rng, d.tokens, layout, d.path, d.s_ego, v_start, t_taper)
+    d.actors.append(car)
+    d.allow_lc = False  # the taper is the lane change
+    d.clear_ahead = s_taper - d.s_ego + 110.0
+    # the lane merged into stays free behind the ego too, and no traffic flows into it: a car coming up from
+    # behind at the taper would need the human to check its mirror, which it does not model
+    blocks = layout.roads[0].fwd_blocks
+    whole = _chain(m, blocks, len(m.roadblock(blocks[0]).lane_ids) - 2)
+    k = _taper_block(m, blocks)
+    d.extra_clear.append((LanePath(m, whole), 0.0, sum(m.lane(l).length for l in whole[: k + 1]) + 60.0))
+    d.blocked_entries.add(whole[0])
+    d.notes["event"] = "merge"
+
+
+def _lane_change_event(d: _Draft) -> None:
+    """cut_out / cut_in: a car leaves the ego's lane (revealing a stopped one) or cuts into it from the next lane."""
+    _on_road(d)
+    m = d.map
+    side_lanes, offset = _side_lanes(m, d.layout, d.lanes)
+    side = LanePath(m, side_lanes)
+    maker = _cut_out if d.scenario == "cut_out" else _cut_in
+    event, reach = maker(m, d.rng, d.tokens, d.path, side, side_lanes, offset, d.s_ego, d.v_start, d.style,
+                         d.warmup_s, d.duration_s)
+    d.actors.extend(event)
+    d.allow_lc = False  # the human brakes (it does not swerve around the event)
+    d.clear_ahead = reach
+    d.extra_clear.append((side, d.s_ego - 40.0, d.s_ego + reach))
+    d.notes["event"] = d.scenario
+
+
+# scenario -> its set-up: the ego's start, then its event (`setup_episode` adds the common traffic)
+SETUPS: dict[str, Callable[[_Draft], None]] = {
+    "free_flow": _free_flow,
+    "following": _following,
+    "curve": _curve,
+    "turn_left": _turn_left,
+    "turn_right": _turn_right,
+    "straight_through": _straight_through,
+    "red_light_stop": _red_light_stop,
+    "stopped_leader": _stopped_leader,
+    "parked_in_lane": _parked_in_lane,
+    "construction": _construction_zone,
+    "hard_brake": _hard_brake,
+    "carpark": _carpark,
+    "cut_out": _lane_change_event,
+    "cut_in": _lane_change_event,
+    "pedestrian_between_parked": _pedestrian_between_parked,
+    "amber_red_cross": _amber_red_cross,
+    "merge": _merge,
+}
 
 
 def _follower_on(m: RoadMap, rng, tokens, path: LanePath, s: float, speed: float, stalled: bool = False):

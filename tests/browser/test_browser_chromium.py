@@ -149,3 +149,52 @@ def test_scene_page(driver, site, evals):
     active = table.find_elements("css selector", "tbody tr.active")
     assert active and all(r.get_attribute("data-planner") == PLANNERS[1] for r in active)
     assert console_errors(driver) == []
+
+
+def _shown_overlay_lines(driver, traj: str) -> int:
+    """How many of the trajectory's polylines on the camera overlays are rendered now: no ancestor has display: none
+    (Chromium 150's checkVisibility() answered true for polylines inside a hidden SVG group)."""
+    return driver.execute_script(
+        "const shown = e => !e || (getComputedStyle(e).display !== 'none' && shown(e.parentElement));"
+        "return Array.from(document.querySelectorAll(`svg.overlay .traj[data-traj='${arguments[0]}'] polyline`))"
+        ".filter(shown).length", traj)
+
+
+def test_camera_overlays_sit_on_the_images_and_toggle(driver, site):
+    """Every camera image carries its overlay, exactly covering it; the human / initial check boxes hide and show
+    those lines on every camera; the planner tabs switch the overlays' planner layer as they do the BEV's."""
+    pages = sorted((site / "scenes").glob("*.html"))
+    for page in pages:  # a scene whose front camera shows the human trajectory and the first planner's
+        driver.get(page.as_uri() + "#pdm-closed")
+        if _shown_overlay_lines(driver, "human") and _shown_overlay_lines(driver, "initial"):
+            break
+    else:
+        pytest.fail("no scene page shows both the human and PDM-Closed's trajectory on a camera")
+    boxes = driver.execute_script(
+        "return Array.from(document.querySelectorAll('figure.cam .frame')).map(f => {"
+        "  const i = f.querySelector('img').getBoundingClientRect(), s = f.querySelector('svg.overlay');"
+        "  const o = s ? s.getBoundingClientRect() : null;"
+        "  return o && [i.x - o.x, i.y - o.y, i.width - o.width, i.height - o.height, i.width]; })")
+    assert len(boxes) == 4
+    for box in boxes:
+        assert box is not None and max(abs(v) for v in box[:4]) < 0.5 and box[4] > 100
+    human, initial = _shown_overlay_lines(driver, "human"), _shown_overlay_lines(driver, "initial")
+    toggle = driver.find_element("css selector", 'input.overlay-toggle[data-traj="human"]')
+    toggle.click()
+    assert not toggle.is_selected()
+    assert _shown_overlay_lines(driver, "human") == 0 and _shown_overlay_lines(driver, "initial") == initial
+    toggle.click()
+    assert _shown_overlay_lines(driver, "human") == human
+    driver.find_element("css selector", 'input.overlay-toggle[data-traj="initial"]').click()
+    assert _shown_overlay_lines(driver, "initial") == 0 and _shown_overlay_lines(driver, "human") == human
+    driver.find_element("css selector", 'input.overlay-toggle[data-traj="initial"]').click()
+    assert _shown_overlay_lines(driver, "initial") == initial
+    # the overlay layers follow the planner tab: only PDM-Closed's is shown
+    shown = driver.execute_script("return Array.from(document.querySelectorAll('svg.overlay .layer'))"
+                                  ".filter(g => g.style.display !== 'none').map(g => g.dataset.planner)")
+    assert shown == ["pdm-closed"] * 4
+    driver.find_element("css selector", '.tab[data-planner="constant-velocity"]').click()
+    shown = driver.execute_script("return Array.from(document.querySelectorAll('svg.overlay .layer'))"
+                                  ".filter(g => g.style.display !== 'none').map(g => g.dataset.planner)")
+    assert shown == ["constant-velocity"] * 4
+    assert console_errors(driver) == []

@@ -4,6 +4,7 @@ import math
 import os
 import re
 import shutil
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
@@ -14,6 +15,8 @@ from browser.run_data import load_run
 from browser.site import MARKER, build_site
 from evaluation.evaluate import load_planner_eval
 from evaluation.run_layout import PLANNERS
+
+SVG_NS = "http://www.w3.org/2000/svg"
 
 
 def read_data_js(site):
@@ -89,8 +92,11 @@ def test_rows_follow_the_evaluation_arrays(run, tmp_path):
     assert len(pages) == 2
     for page in pages:
         html = page.read_text()
-        assert len(re.findall(r'<figure class="cam"><img src="\.\./cams/', html)) == 4
-        assert html.count('<g class="layer"') == len(PLANNERS) and 'id="subscores"' in html
+        assert len(re.findall(r'<figure class="cam" data-camera="CAM_\w+"><div class="frame"><img src="\.\./cams/',
+                              html)) == 4
+        assert html.count('<svg xmlns="http://www.w3.org/2000/svg" class="overlay"') == 4
+        # one layer per planner in the BEV and in each camera overlay
+        assert html.count('<g class="layer"') == 5 * len(PLANNERS) and 'id="subscores"' in html
         for src in re.findall(r'<img src="\.\./([^"]+)"', html):
             assert (site / src).stat().st_size > 0
     index = (site / "index.html").read_text()
@@ -102,6 +108,61 @@ def test_rows_follow_the_evaluation_arrays(run, tmp_path):
     for f in site.rglob("*"):
         if f.suffix in (".html", ".js", ".css"):
             assert not re.search(r"(https?:)?//[a-z]", f.read_text().replace("http://www.w3.org/2000/svg", "")), f
+
+
+def _overlay_lines(svg: ET.Element, planner: str | None, traj: str) -> list[np.ndarray]:
+    """The coloured polylines (not their halos) of one trajectory group of a camera overlay."""
+    ns = {"s": SVG_NS}
+    scope = svg if planner is None else svg.find(f"s:g[@class='layer'][@data-planner='{planner}']", ns)
+    group = scope.find(f"s:g[@class='traj'][@data-traj='{traj}']", ns)
+    return [np.array([[float(v) for v in pt.split(",")] for pt in line.get("points").split()])
+            for line in group.findall("s:polyline", ns) if line.get("stroke") != "#000"]
+
+
+def _same_lines(got: list[np.ndarray], want: list[np.ndarray]) -> None:
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, atol=0.006)  # written with 2 decimals
+
+
+def test_camera_overlays_project_the_trajectories_with_the_logs_calibration(run, tmp_path):
+    """Per scene page and camera: the overlay's user units are the source JPEG's pixels, and its human and initial
+    lines are the trajectories (from the ego along the ground) projected with the calibration the log stores for
+    that camera, which is the camera rig the world rendered the JPEG with."""
+    import cv2
+
+    from scenes.camera_projection import CameraCalibration, ground_points, project_polyline
+    from scenes.navsim_io import log_path, read_log
+    from scenes.render import default_rig
+
+    site = tmp_path / "site"
+    build_site(run, site, max_scenes=3, progress=False, log=lambda m: None)
+    data = load_run(run, max_scenes=3)
+    drawn = 0
+    for sc in data.scenes:
+        frame = next(f for f in read_log(log_path(run / "data", data.split, sc.log_name)) if f["token"] == sc.token)
+        html = (site / "scenes" / scene_page_name(sc.index, sc.token)).read_text()
+        for cam, src in sc.cameras.items():
+            figure = re.search(rf'<figure class="cam" data-camera="{cam}">.*?</figure>', html).group(0)
+            svg = ET.fromstring(re.search(r"<svg .*?</svg>", figure).group(0))
+            h, w = cv2.imread(str(src)).shape[:2]
+            assert svg.get("viewBox") == f"-0.5 -0.5 {w} {h}"
+            cal = CameraCalibration.from_navsim(frame["cams"][cam])
+            rendered = {c.name: c for c in default_rig(w, h)}[cam]
+            np.testing.assert_allclose(cal.intrinsic, rendered.intrinsic, atol=1e-12)
+            np.testing.assert_allclose(cal.rotation, rendered.rotation, atol=1e-12)
+            np.testing.assert_allclose(cal.translation, rendered.translation, atol=1e-12)
+
+            def projected(poses, cal=cal, w=w, h=h):
+                return project_polyline(cal, ground_points(np.vstack([[0.0, 0.0], poses[:, :2]])), w, h)
+
+            _same_lines(_overlay_lines(svg, None, "human"), projected(sc.human))
+            drawn += len(_overlay_lines(svg, None, "human"))
+            for planner in data.planners:
+                ev = data.evals[planner]
+                initial = ev["trajectories"][sc.index, data.variant_columns(planner)["original"]]
+                _same_lines(_overlay_lines(svg, planner, "initial"), projected(np.asarray(initial, np.float64)))
+    assert drawn > 0  # some human trajectory is in view
 
 
 def test_rebuild_replaces_only_a_site(run, tmp_path):
@@ -181,7 +242,7 @@ def test_without_the_human_planner_the_dataset_label_threshold_is_used(run, tmp_
     copy = _linked_copy(run, tmp_path / "run")
     manifest = copy / "stages" / "evaluate.json"
     m = json.loads(manifest.read_text())
-    m["params"]["planners"] = [p for p in m["params"]["planners"] if p != "human"]
+    m["info"]["planners"] = [p for p in m["info"]["planners"] if p != "human"]
     manifest.unlink()
     manifest.write_text(json.dumps(m))
     data = load_run(copy, max_scenes=1)

@@ -42,10 +42,11 @@ def onnx_dir(tiny_fp32, tmp_path) -> Path:
 
 @pytest.fixture(scope="session")
 def calibrated(tiny_fp32, world, tmp_path_factory):
-    """One `calibrate` run on the tiny profile (shared by the tests that only read its results)."""
-    from calibration.calibrate import calibrate
+    """One `drivever calibrate --out` run on the tiny profile: a calibrated copy of `tiny_fp32` (shared by the
+    tests that only read its results)."""
+    from stages.calibrate import CalibrateOptions, run
 
     out = tmp_path_factory.mktemp("calibrated") / "onnx"
-    shutil.copytree(tiny_fp32, out)
-    report = calibrate(out, world, "mini", samples=3, eval_samples=3, n_candidates=8, log=lambda s: None)
+    report = run(CalibrateOptions(onnx=tiny_fp32, out=out, data=world, split="mini", samples=3, eval_samples=3,
+                                  candidates=8, log=lambda s: None))
     return out, report

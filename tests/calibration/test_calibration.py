@@ -2,9 +2,9 @@ import json
 
 import numpy as np
 import onnx
-import pytest
 
 from calibration.accuracy import MIN_DIRECTION_COSINE, MIN_GATE_AGREEMENT
+from stages.calibrate import CalibrateOptions, run
 
 
 def test_encoder_reader_yields_what_the_encoder_expects(tiny_fp32, world):
@@ -124,8 +124,8 @@ def test_failing_config_reports_layers_and_falls_back(onnx_dir, world, monkeypat
         return r
 
     monkeypatch.setattr(cal, "compare_precisions", first_fails)
-    report = cal.calibrate(onnx_dir, world, "mini", samples=2, eval_samples=2, n_candidates=4, heads="fp32",
-                           log=lambda s: None)
+    report = run(CalibrateOptions(onnx=onnx_dir, data=world, split="mini", samples=2, eval_samples=2, candidates=4,
+                                  heads="fp32", log=lambda s: None))
     assert len(report["tried"]) == 2 and not report["tried"][0]["metrics"]["accepted"]
     assert report["accepted"]["configuration"] == report["tried"][1]["label"]
     dbg = report["layer_debug"]
@@ -155,49 +155,11 @@ def test_layer_debugger_is_skipped_above_its_memory_limit(onnx_dir, world, monke
 
     monkeypatch.setattr(cal, "compare_precisions", two_fail)
     monkeypatch.setattr(cal, "DEBUG_MAX_BYTES", 0)
-    report = cal.calibrate(onnx_dir, world, "mini", samples=2, eval_samples=2, n_candidates=4, heads="fp32",
-                           log=lambda s: None)
+    report = run(CalibrateOptions(onnx=onnx_dir, data=world, split="mini", samples=2, eval_samples=2, candidates=4,
+                                  heads="fp32", log=lambda s: None))
     dbg = report["layer_debug"]
     assert dbg["skipped"] == "activation memory" and dbg["estimated_bytes"] == need and not dbg["exclude_suggestion"]
     labels = [t["label"] for t in report["tried"]]
     assert len(labels) == 3 and labels[2].startswith("dynamic")  # static, per-channel, (no debugger rung), dynamic
     assert report["accepted"]["configuration"] == labels[2]
     assert "Layer debugger skipped (activation memory)" in (onnx_dir / "calibration_report.md").read_text()
-
-
-def test_profile_command_writes_report(calibrated, tmp_path):
-    import argparse
-
-    from calibration.commands import add_profile_arguments, main_profile
-
-    out, _ = calibrated
-    args = add_profile_arguments(argparse.ArgumentParser()).parse_args(
-        ["--onnx", str(out), "--out", str(tmp_path / "r.md"), "--n", "1,4", "--rounds", "2", "--max-seconds", "1"])
-    assert main_profile(args) == 0
-    md = (tmp_path / "r.md").read_text()
-    assert "Verdict" in md and "int8" in md and "Roofline" in md and "p50 / p90 / p99" in md
-    assert (tmp_path / "r.png").stat().st_size > 1000
-    raw = json.loads((tmp_path / "r.json").read_text())
-    assert raw["results"]["int8|2|e2e_open|1"]["times_s"]
-
-
-def test_calibrate_arguments():
-    import argparse
-
-    from calibration.commands import add_calibrate_arguments
-
-    a = add_calibrate_arguments(argparse.ArgumentParser()).parse_args(
-        ["--onnx", "o", "--data", "d", "--split", "s", "--method", "entropy", "--samples", "8"])
-    assert a.method == "entropy" and a.samples == 8 and a.heads == "auto"
-    with pytest.raises(SystemExit):
-        add_calibrate_arguments(argparse.ArgumentParser()).parse_args(["--onnx", "o", "--data", "d", "--split", "s",
-                                                                       "--method", "kl"])
-
-
-def test_roofline_macs_scale():
-    from calibration.roofline import encoder_macs, head_macs
-    from models.config import paper
-
-    c = paper().to_dict()
-    assert 5e11 < encoder_macs(c) < 2e12  # ~0.9 TMAC at 672x1148
-    assert head_macs(c, "confidence", 64) > 20 * head_macs(c, "confidence", 1)

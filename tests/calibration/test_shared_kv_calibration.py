@@ -10,17 +10,17 @@ from _lively import lively_tiny
 
 
 def test_calibrate_a_shared_kv_dir(world, tmp_path):
-    from calibration.calibrate import calibrate
     from export.onnx_export import export_onnx
     from models.checkpoint import save_checkpoint
     from runtime import Verifier
     from runtime.contract import SCENE_KV_GRAPH
+    from stages.calibrate import CalibrateOptions, run
 
     save_checkpoint(tmp_path / "V.pt", lively_tiny())
     out = tmp_path / "onnx"
     export_onnx(tmp_path / "V.pt", out, "tiny", shared_kv=True, log=lambda s: None)
-    report = calibrate(out, world, "mini", samples=2, eval_samples=2, n_candidates=4, heads="int8",
-                       log=lambda s: None)
+    report = run(CalibrateOptions(onnx=out, data=world, split="mini", samples=2, eval_samples=2, candidates=4,
+                                  heads="int8", log=lambda s: None))
     first = report["tried"][0]
     assert first["heads"] != "fp32"  # INT8 heads were quantized, fed with the scene K/V
     q = {k: v for k, v in report["quantization"].items() if k.startswith("confidence/")}

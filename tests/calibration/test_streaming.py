@@ -9,8 +9,8 @@ import pytest
 from calibration.data import SceneSample
 from calibration.quantize import QUANT_OPS, QuantConfig, exclusions, preprocess, quantize_graph
 from calibration.reader import EncoderReader
-from calibration.stages import candidates, synthetic_jpegs
 from calibration.streaming import StreamingStats, calibrated_tensors, stream_ranges
+from profiling.synthetic_inputs import candidates, synthetic_jpegs
 
 from _lively import lively_tiny
 
@@ -108,14 +108,25 @@ def test_calibration_sessions_free_their_activations(encoder, monkeypatch, tiny_
     run without ORT's arena and memory pattern, so each call's activations are freed when it ends instead of every
     session keeping its own peak (~7.5 GB for the paper encoder)."""
     import runtime
+    import runtime.session
     from calibration import accuracy
+    from calibration.reader import encode_all
     from calibration.streaming import _session
 
     root, pre_path, reader = encoder
-    for sess in (accuracy.session(pre_path, 1, arena=False), _session(onnx.load(str(pre_path)), [], 1)):
-        so = sess.get_session_options()
-        assert so.enable_cpu_mem_arena is False and so.enable_mem_pattern is False
-    assert accuracy.session(pre_path, 1).get_session_options().enable_cpu_mem_arena is True  # timing sessions
+    opened = []
+    real = runtime.session.inference_session
+
+    def spy(*a, **kw):
+        sess = real(*a, **kw)
+        opened.append(sess.get_session_options())
+        return sess
+
+    monkeypatch.setattr(runtime.session, "inference_session", spy)
+    assert len(encode_all(pre_path, reader(2), 1)) == 2
+    _session(onnx.load(str(pre_path)), [], 1)
+    assert len(opened) == 2
+    assert all(so.enable_cpu_mem_arena is False and so.enable_mem_pattern is False for so in opened)
     made = []
 
     class Spy(runtime.Verifier):

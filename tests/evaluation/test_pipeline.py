@@ -5,10 +5,10 @@ from pathlib import Path
 
 import pytest
 
-from parallel import Parallel
-from evaluation.pipeline import run_benchmark
-from evaluation.run_layout import SCALES, BenchmarkOptions
+from evaluation.run_layout import SCALES
 from evaluation.stage_cache import Output, Run, tree_sha256
+from parallel import Parallel
+from stages.benchmark import BenchmarkOptions, run as run_benchmark
 
 
 def test_stage_skip_rerun_and_resume(tmp_path):
@@ -132,6 +132,7 @@ def test_small_benchmark_end_to_end(small_run):
     for planner in ("constant velocity", "ego-mlp", "mini-drivor", "PDM-Closed", "human"):
         assert planner in text
     assert "drivever benchmark --out" in text and "--scale small" in text
+    assert "## The stages' commands" in text
     figs = small_run / "out" / "results_figures"
     assert (figs / "gain_vs_threshold.png").stat().st_size > 1000
     assert (figs / "qualitative_0.png").stat().st_size > 1000
@@ -170,7 +171,7 @@ def test_quickstart_arguments():
     assert qo.scale == "quickstart" and qo.browser
     b = build_parser().parse_args(["benchmark", "--out", "R", "--no-browser"])
     bo = b.func.parse(b)
-    assert bo.scale == "full" and str(bo.results) == "docs/results.md" and not bo.browser
+    assert bo.scale == "full" and bo.results is None and not bo.browser  # the run folder's report/results.md
     with pytest.raises(SystemExit):
         build_parser().parse_args(["benchmark", "--out", "R", "--scale", "huge"])
     with pytest.raises(ValueError, match="huge"):
@@ -190,7 +191,8 @@ def test_mini_drivor_starts_from_the_runs_ego_mlp(small_run):
     run = small_run / "run"
     stage = json.loads((run / "stages" / "planner-mini-drivor.json").read_text())
     ego_path = str(run / "planners" / "ego-mlp.pt")
-    assert stage["params"]["ego_prior"] == "ego-mlp" and stage["command"][-2:] == ["--ego-prior", ego_path]
+    (cmd,) = stage["commands"]
+    assert cmd[cmd.index("--ego-prior") + 1] == "planners/ego-mlp.pt"  # relative to the run folder
     assert len(stage["inputs"]) == 2
     ego, md = load_planner(ego_path), load_planner(run / "planners" / "mini-drivor.pt")
     assert md.config.prior == "ego-mlp"
@@ -216,10 +218,15 @@ def test_each_planner_trains_with_its_scales_recipe(small_run):
         loop = ck.extra["options"]
         assert (loop["loss"], loop["warmup"], loop["grad_clip"]) == (r.loss, r.warmup, r.grad_clip), name
         stage = json.loads((run / "stages" / f"planner-{name}.json").read_text())
-        assert stage["params"]["recipe"] == {"warmup": r.warmup, "grad_clip": r.grad_clip,
-                                             "head_init_std": r.head_init_std, "loss": r.loss}
-        cmd = stage["command"]
-        assert cmd[cmd.index("--loss") + 1] == r.loss and float(cmd[cmd.index("--warmup") + 1]) == r.warmup
+        (cmd,) = stage["commands"]
+        assert stage["params"]["commands"] == [[a for a in cmd if a != "--quiet"]]  # the results-changing flags
+        for flag, value in (("--loss", r.loss), ("--warmup", r.warmup), ("--grad-clip", r.grad_clip),
+                            ("--head-init-std", r.head_init_std)):
+            default = {"--loss": "l1", "--warmup": 0.0, "--grad-clip": 0.0, "--head-init-std": 0.0}[flag]
+            if value == default:
+                assert flag not in cmd  # a default is not repeated
+            else:
+                assert type(value)(cmd[cmd.index(flag) + 1]) == value
     assert load_planner(run / "planners" / "mini-drivor.pt").config.head_init_std == MD_RECIPE.head_init_std
     assert MD_RECIPE.loss == "l2" and MD_RECIPE.warmup > 0  # the recipe chosen on held-out navtrain (README)
     with pytest.raises(ValueError, match="loss 'huber' is not one of"):

@@ -72,7 +72,7 @@ def test_every_stage_reads_only_the_kept_scenes(filtered_run):
     trained = [s for s in report["stages"] if s["name"] in ("train-direction", "train-residual")]
     assert [s["group"] for s in trained] == ["verifiers"] * 2 and trained[0]["group_seconds"] == trained[1]["group_seconds"]
     for target in ("direction", "residual"):
-        cmd = json.loads((run / "stages" / f"train-{target}.json").read_text())["command"]
+        (cmd,) = json.loads((run / "stages" / f"train-{target}.json").read_text())["commands"]
         assert cmd[cmd.index("--threads") + 1] == "1"
     assert "side by side in verifiers" in (filtered_run / "out" / "results.md").read_text()
     doc = (filtered_run / "out" / "results.md").read_text()

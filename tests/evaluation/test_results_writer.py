@@ -70,17 +70,20 @@ def test_results_document(tmp_path):
     fig.parent.mkdir()
     fig.write_bytes(b"\x89PNG fake")
     out = tmp_path / "docs" / "results.md"
-    records = [StageRecord("world", False, 12.5, 12.6, ["drivever", "world", "--out", "X"]),
+    records = [StageRecord("world", False, 12.5, 12.6, [["drivever", "world", "--out", "X"],
+                                                        ["drivever", "world", "--out", "Y"]]),
                StageRecord("dataset", True, 300.0, 0.2, [])]
     cmd = ["drivever", "benchmark", "--out", "/tmp/run dir", "--scale", "small"]
     write_results(out, title="T", command_line=cmd, seeds={"world": 0, "bootstrap": 3}, scale={"name": "small"},
                   records=records, sections=[("Table 1", "| a |\n|---|\n| 1 |\n\n![g](FIG:gain.png)")],
-                  figures=[fig], wall_s=312.0, notes=["a note"])
+                  figures=[fig], wall_s=312.0, notes=["a note"], run_dir="/tmp/run dir")
     text = out.read_text()
     assert "drivever benchmark --out '/tmp/run dir' --scale small" in text  # the exact, shell-quoted command
     assert "world 0, bootstrap 3" in text and "5.2 min" in text
-    assert "| world | 12.5 s | ran | `drivever world --out X` |" in text
-    assert "| dataset | 5.0 min | reused (0.2 s check) | |" in text
+    assert "| world | 12.5 s | ran | 2 x `world` |" in text
+    assert "| dataset | 5.0 min | reused (0.2 s check) |  |" in text
+    # every command in full, in order, run inside the run folder
+    assert "```bash\ncd '/tmp/run dir'\n# world\ndrivever world --out X\ndrivever world --out Y\n# dataset\n```" in text
     assert "| **all stages** | **5.2 min** | | |" in text  # 12.5 s + 300 s, as made (a resumed run's full cost)
     assert "![g](results_figures/gain.png)" in text and (tmp_path / "docs" / "results_figures" / "gain.png").is_file()
     assert "> a note" in text and "## Table 1" in text

@@ -13,8 +13,8 @@ import pytest
 import torch
 
 import drivever_onnx_fixture as fx
+from drivever.cli import main as drivever_main
 from export import onnx_export as ox
-from export.to_onnx import main as to_onnx_main
 from models.checkpoint import load_checkpoint, save_checkpoint
 from models.config import paper, tiny
 from models.refine import RefineOptions
@@ -194,10 +194,10 @@ def test_resize_encoder_resamples_the_position_table(model):
 
 
 def test_cli_reports_bad_checkpoint(tmp_path, capsys):
-    assert to_onnx_main(["--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "o")]) == 2
+    assert drivever_main(["export", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "o")]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    assert to_onnx_main(["--checkpoint", str(tmp_path / "junk.pt"), "--out", str(tmp_path / "o")]) == 2
+    assert drivever_main(["export", "--checkpoint", str(tmp_path / "junk.pt"), "--out", str(tmp_path / "o")]) == 2
 
 
 @pytest.mark.slow

@@ -13,7 +13,6 @@ import torch
 
 import drivever_onnx_fixture as fx
 from export.onnx_export import random_weights_model
-from export.to_onnx import main as to_onnx_main
 from runtime import UntrainedModelWarning, Verifier
 
 
@@ -59,12 +58,3 @@ def test_random_weights_are_seeded():
         random_weights_model("huge")
     with pytest.raises(ValueError, match="seed must be an integer >= 0"):
         random_weights_model("tiny", -1)
-
-
-def test_cli_needs_a_profile_and_one_source(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        to_onnx_main(["--random-weights", "--out", str(tmp_path / "o")])
-    assert e.value.code == 2 and "--random-weights needs --profile" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        to_onnx_main(["--random-weights", "--checkpoint", "x.pt", "--profile", "tiny", "--out", str(tmp_path / "o")])
-    assert e.value.code == 2 and "not allowed with" in capsys.readouterr().err

@@ -9,7 +9,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from calibration.stages import candidates  # plausible (N, 8, 3) candidates
+from profiling.synthetic_inputs import candidates  # plausible (N, 8, 3) candidates
 from export.kv_graphs import scene_kv, with_given_kv
 from export.onnx_export import example_inputs, export_model, random_weights_model
 from runtime import Verifier

@@ -7,13 +7,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from models.checkpoint import save_checkpoint
 from models.config import tiny
 from models.ddp import DistContext, context_from_group, epoch_indices, local_batch_size
 from models.options import VerifierTrainOptions
@@ -99,25 +97,24 @@ def test_batch_must_divide_by_world_size():
         local_batch_size(5, DistContext(rank=0, world_size=2))
 
 
-def test_torchrun_two_cpu_processes_run_the_cli(tmp_path):
-    """`torchrun --nproc_per_node 2 -m models.train ...` on CPU (gloo) gives the single-process result."""
-    d = _data(s=4)
-    np.savez(tmp_path / "d.npz", **{k: getattr(d, k).numpy() for k in
-                                     ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target",
-                                      "target_mask", "valid")})
-    save_checkpoint(tmp_path / "init.pt", _model())  # dropout 0: ranks' dropout masks would differ otherwise
-    args = ["-m", "models.train", "--data", str(tmp_path / "d.npz"), "--init", str(tmp_path / "init.pt"), "--epochs", "2",
-            "--batch-size", "4", "--device", "cpu"]
+def test_torchrun_two_cpu_processes_run_the_cli(tiny_world, tmp_path):
+    """`torchrun --nproc_per_node 2 -m drivever.cli train-planner ...` on CPU (gloo) gives the single-process
+    result (ego-mlp: no dropout, so the ranks' random streams cannot differ; a scene every 3 frames: 4 scenes, so
+    the sampler pads no epoch)."""
+    args = ["-m", "drivever.cli", "train-planner", "--data", str(tiny_world), "--split", "mini", "--planner", "ego-mlp",
+            "--scene-filter", "all", "--frame-interval", "3", "--epochs", "2", "--batch-size", "2", "--device", "cpu",
+            "--threads", "1", "--quiet"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
     run = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
-    p = subprocess.run(run + args + ["--out", str(tmp_path / "ddp")], cwd=REPO, env=env, capture_output=True,
-                       text=True, timeout=120)
+    p = subprocess.run(run + args + ["--out", str(tmp_path / "ddp.pt")], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
-    p = subprocess.run([sys.executable] + args + ["--out", str(tmp_path / "one")], cwd=REPO, env=env,
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run([sys.executable] + args + ["--out", str(tmp_path / "one.pt")], cwd=REPO, env=env,
+                       capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
-    a = torch.load(tmp_path / "one" / "last.pt", weights_only=True)
-    b = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
-    assert b["world_size"] == 2
+    a = torch.load(tmp_path / "one.pt.run" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "ddp.pt.run" / "last.pt", weights_only=True)
+    assert b["world_size"] == 2 and a["world_size"] == 1
+    assert (tmp_path / "ddp.pt").is_file() and (tmp_path / "one.pt").is_file()
     for k in a["model"]:  # tolerance: see the test above
         torch.testing.assert_close(b["model"][k], a["model"][k], rtol=0, atol=1e-4, msg=k)

@@ -1,4 +1,4 @@
-"""The four commands end to end on a 2-log synthetic world: train-planner -> plan -> (dataset) -> cache-tokens ->
+"""The model stages end to end on a small synthetic world: train-planner -> plan -> (dataset) -> cache-tokens ->
 train, with the real tiny preset."""
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import torch
 
 from drivever.cli import main
 from models.config import tiny
-from models.stages import ENCODER_FILE, verifier_config
+from models.token_encoder import ENCODER_FILE
+from models.verifier_training import verifier_config
 
 
 def run(*argv) -> int:
@@ -67,11 +68,61 @@ def test_plan_writes_what_score_reads(planners, tiny_world, tmp_path):
             assert ours["mean"]["score"] == pytest.approx(ref["mean"]["score"], abs=1e-6)
 
 
+def test_plan_writes_the_reference_agents_of_the_metric_cache(tiny_world, tmp_path):
+    """human: the logged future; pdm-closed: the cache's PDM-Closed plan; both score as `drivever score`'s agents."""
+    from scenes.metric_cache import cache_path, load_metric_cache
+    from scenes.plans import read_plans
+    from scoring.split_scoring import score_split, summarise
+
+    for agent in ("human", "pdm-closed"):
+        out = tmp_path / f"{agent}.npz"
+        assert run("plan", "--planner", agent, "--data", tiny_world, "--split", "mini", "--scene-filter", "all",
+                   "--out", out, "--quiet") == 0
+        plans = read_plans(out)
+        ours = score_split(tiny_world, "mini", str(out), progress=False)
+        ref = score_split(tiny_world, "mini", agent, progress=False)
+        assert summarise(ours)["scenes"] == summarise(ref)["scenes"] == len(plans.tokens) > 0
+        assert summarise(ours)["mean"]["score"] == pytest.approx(summarise(ref)["mean"]["score"], abs=1e-6)
+        logs = {r["token"]: r["log_name"] for r in ref}
+        cache = load_metric_cache(cache_path(tiny_world, logs[plans.tokens[0]], plans.tokens[0]))
+        if agent == "human":
+            np.testing.assert_array_equal(plans.trajectories[0, 0], cache.human_trajectory.astype(np.float32))
+
+
+def test_plan_with_blank_cameras_feeds_the_camera_planner_grey_images(planners, tiny_world, tmp_path, capsys):
+    from models.planners import load_planner, preprocessing
+    from models.planners.data import scene_loader
+    from runtime.contract import BLANK_RGB
+    from scenes.plans import read_plans
+
+    seen, blank = tmp_path / "seen.npz", tmp_path / "blank.npz"
+    for out, extra in ((seen, []), (blank, ["--blank-cameras"])):
+        assert run("plan", "--planner", planners / "md.pt", "--data", tiny_world, "--split", "mini", "--scene-filter",
+                   "all", "--out", out, "--quiet", *extra) == 0
+    a, b = read_plans(seen), read_plans(blank)
+    assert list(a.tokens) == list(b.tokens) and not np.allclose(a.trajectories, b.trajectories)
+    # by definition: the planner's forward pass on mean-grey images of the cameras' sizes, the scene's ego status
+    md = load_planner(planners / "md.pt").model.eval()
+    cams = tuple(md.pc.model.camera_order)
+    scene = scene_loader(tiny_world, "mini", 1, (str(b.tokens[0]),)).get_scene(str(b.tokens[0]), camera_names=cams)
+    images = {c: np.full_like(img, BLANK_RGB) for c, img in scene.current_frame.cameras.images(cams).items()}
+    status = scene.current_frame.ego_status
+    with torch.no_grad():
+        want, _ = md(torch.from_numpy(status.as_vector()[None]), torch.tensor([status.command]),
+                     torch.from_numpy(preprocessing(md.pc.model)(images)[None]))
+    np.testing.assert_allclose(b.trajectories[0, 0], want[0].numpy(), rtol=0, atol=1e-5)
+    # a planner without cameras has nothing to blank
+    for planner in ("human", "constant-velocity", planners / "ego.pt"):
+        assert run("plan", "--planner", planner, "--data", tiny_world, "--split", "mini", "--out",
+                   tmp_path / "x.npz", "--blank-cameras", "--quiet") == 2
+        assert "has no cameras" in capsys.readouterr().err
+
+
 def test_cache_tokens_then_train_driver(planners, tiny_world, tmp_path):
     from dataset import TokenCache, build_dataset, load_dataset
     from dataset.config import DatasetConfig
     from models.checkpoint import load_checkpoint
-    from models.stages import TorchSceneEncoder
+    from models.token_encoder import TorchSceneEncoder
     from models.planners import load_encoder
     from scenes.loader import SceneLoader
     from scenes.dataclasses import SceneFilter

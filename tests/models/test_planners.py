@@ -175,7 +175,7 @@ def test_mini_drivor_on_an_ego_mlp_prior_starts_as_it_and_keeps_it_frozen(world_
     """prior "ego-mlp": with head_init_std 0 (the default) the untrained planner's trajectories are the ego-mlp's
     (its head starts at zero); with a std the head's last layer has it and the start is near the prior; training
     moves the image decoder but never the copied ego-mlp."""
-    from models.options import TrainPlannerOptions
+    from stages.train_planner import TrainPlannerOptions
 
     torch.manual_seed(0)
     ego = build_planner(PlannerConfig(kind="ego-mlp", model=SMALL)).eval()

@@ -4,14 +4,13 @@ from __future__ import annotations
 import csv
 from dataclasses import replace
 
-import numpy as np
 import pytest
 import torch
 
 from models.config import tiny
 from models.epoch_loop import cosine_lr
 from models.options import VerifierTrainOptions
-from models.train import TrainData, load_train_data, main, train
+from models.train import TrainData, train
 from models.verifier import DriveVer
 
 CFG = replace(tiny(), n_layers=1, embed_hidden=64, head_hidden=64)
@@ -92,21 +91,6 @@ def test_train_writes_metrics_and_resumes_exactly(tmp_path):
     b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)["model"]
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
-
-
-def test_cli_on_npz(tmp_path):
-    d = _data()
-    np.savez(tmp_path / "d.npz", **{k: getattr(d, k).numpy() for k in
-                                     ("scene_tokens", "candidates", "ego_status", "command", "p_gt", "target",
-                                      "target_mask")})
-    assert len(load_train_data(tmp_path / "d.npz")) == 6
-    # a fresh tiny model has d_model 128 = CFG's, so the preset path runs on the same arrays
-    main(["--data", str(tmp_path / "d.npz"), "--out", str(tmp_path / "o"), "--preset", "tiny", "--epochs", "1",
-          "--batch-size", "6"])
-    assert (tmp_path / "o" / "last.pt").is_file()
-    np.savez(tmp_path / "bad.npz", scene_tokens=np.zeros((1, 64, 128)))
-    with pytest.raises(ValueError, match="missing arrays"):
-        load_train_data(tmp_path / "bad.npz")
 
 
 def test_data_shapes_are_checked():

@@ -32,7 +32,7 @@ def candidates(fixture) -> tuple[list[str], list[str], np.ndarray]:
 def imported(fixture, tmp_path_factory) -> tuple[Path, list]:
     """(data root, results) of importing the whole fixture, with its logs linked as navsim_logs/test."""
     root = tmp_path_factory.mktemp("imported")
-    results = import_navsim_cache(fixture / "metric_cache", root, workers=1, progress=False)
+    results = import_navsim_cache(fixture / "metric_cache", root, progress=False)
     (root / "navsim_logs").mkdir()
     (root / "navsim_logs" / "test").symlink_to(fixture / "navsim_logs" / "navtest")
     return root, results

@@ -1,4 +1,5 @@
-"""The small world both backends write in these tests: 2 short logs, 64x36 cameras, PDM-Closed in the cache."""
+"""The small world both backends write in these tests: 2 short logs (or `logs`), 64x36 cameras, PDM-Closed in the
+cache."""
 from __future__ import annotations
 
 import hashlib
@@ -12,11 +13,11 @@ CONFIG = replace(WorldConfig.tiny(), max_frames=17)
 LOG_NAMES = [log_name_of(SPLIT, SEED, i) for i in range(LOGS)]
 
 
-def make_world(root, parallel=None, progress: bool = False) -> dict:
+def make_world(root, parallel=None, progress: bool = False, logs: int = LOGS) -> dict:
     from scenes.world.generate import generate_split
     from scoring.pdm_closed import add_pdm_closed_reference
 
-    return generate_split(root, SPLIT, LOGS, SEED, image_size=SIZE, progress=progress,
+    return generate_split(root, SPLIT, logs, SEED, image_size=SIZE, progress=progress,
                           finalize_cache=add_pdm_closed_reference, config=CONFIG, parallel=parallel)
 
 

@@ -8,20 +8,15 @@ import socket
 import subprocess
 import sys
 
+from dataclasses import dataclass
+
 import pytest
 
 from drivever import cli
+from parallel import FAULT_ENV, BackendUnavailable, Parallel, TasksFailed, map_logs
 from parallel.core import fault_from_env
-from parallel import (
-    FAULT_ENV,
-    BackendUnavailable,
-    Parallel,
-    TasksFailed,
-    add_parallel_arguments,
-
-    map_logs,
-    parallel_from_args,
-)
+from stages.flags import add_arguments, from_args
+from stages.parallel_flags import parallel_flags
 
 KEYS = ["log_a", "log_b", "log_c", "log_d"]
 
@@ -87,13 +82,22 @@ def test_bad_options():
         map_logs(abs, [1, 2], ["a", "a"], progress=False)
 
 
+@dataclass(frozen=True)
+class _WithParallel:
+    parallel: Parallel = parallel_flags(workers=2)
+
+
 def test_shared_arguments():
     import argparse
 
-    p = add_parallel_arguments(argparse.ArgumentParser(), workers_default=2)
-    assert parallel_from_args(p.parse_args([])) == Parallel(workers=2)
-    assert parallel_from_args(p.parse_args(["--backend", "ray", "--ray-address", "auto", "--max-retries", "5"])) \
+    def parse(argv):
+        p = add_arguments(argparse.ArgumentParser(), _WithParallel)
+        return from_args(_WithParallel, p.parse_args(argv)).parallel
+
+    assert parse([]) == Parallel(workers=2)
+    assert parse(["--backend", "ray", "--ray-address", "auto", "--max-retries", "5"]) \
         == Parallel(backend="ray", workers=2, ray_address="auto", max_retries=5)
+    assert parse(["--backend", "ray", "--ray-dashboard"]) == Parallel(backend="ray", workers=2, ray_dashboard=True)
 
 
 _BLOCK_RAY = """
@@ -155,6 +159,8 @@ def test_every_data_stage_takes_the_backend_options(command):
     args = cli.build_parser().parse_args([command] + _REQUIRED[command] + ["--backend", "ray", "--ray-address",
                                                                           "auto", "--workers", "3"])
     assert args.func.parse(args).parallel == Parallel(backend="ray", workers=3, ray_address="auto")
+    args = cli.build_parser().parse_args([command] + _REQUIRED[command] + ["--backend", "ray", "--ray-dashboard"])
+    assert args.func.parse(args).parallel.ray_dashboard is True
 
 
 @pytest.mark.parametrize("workers", [1, 2])

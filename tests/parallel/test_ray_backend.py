@@ -1,32 +1,38 @@
-"""The ray backend on a Ray instance this module starts on loopback (2 CPUs, no dashboard): the same bytes as the
-local backend for world and dataset, the same score rows, retried faults, resume across backends, and a driver
-in another process connecting by address."""
+"""The ray backend on a Ray instance this module starts as the project starts one (loopback only, 2 CPUs, no
+dashboard): the same bytes as the local backend for world and dataset, the same score rows, retried faults, resume
+across backends, a driver in another process connecting by address, and the tasks of such a driver ending with
+it, whatever stops it."""
 from __future__ import annotations
 
-import logging
 import os
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
 ray = pytest.importorskip("ray")
 
+from _procs import kill_all, wait_for, wait_gone  # noqa: E402
 from _small import LOG_NAMES, SPLIT, dataset_config, digests, make_world  # noqa: E402
 
-from parallel import FAULT_ENV, Parallel, TasksFailed  # noqa: E402
+from parallel import FAULT_ENV, Parallel, TasksFailed, map_logs  # noqa: E402
+from parallel.ray_backend import connect  # noqa: E402
 
 RAY = Parallel(backend="ray", workers=2)
+GONE_S = 15.0  # a stopped driver's tasks end within this (measured: a few seconds)
 
 
 @pytest.fixture(scope="module")
 def ray_cluster():
     """The GCS address of a Ray instance on 127.0.0.1 that lives for this module."""
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
-             logging_level=logging.WARNING)
+    connect(RAY)
     try:
-        yield ray.get_runtime_context().gcs_address
+        address = ray.get_runtime_context().gcs_address
+        assert address.startswith("127.0.0.1:"), address
+        yield address
     finally:
         ray.shutdown()
 
@@ -130,3 +136,42 @@ def test_interrupted_score_resumes_on_ray(ray_cluster, reference, tmp_path):
     assert cli.main(argv + ["--backend", "ray"]) == 0
     assert out.read_bytes() == (reference / "score.csv").read_bytes()
     assert not parts_dir(out).exists()
+
+
+_HOLD_DRIVER = """
+import os, time
+from parallel import Parallel, map_logs
+def hold(path):  # defined here, so Ray pickles it by value
+    open(path + ".part", "w").write(str(os.getpid()))
+    os.replace(path + ".part", path)
+    time.sleep(120)
+map_logs(hold, {paths!r}, ["a", "b"], Parallel(backend="ray", ray_address={address!r}), progress=False)
+"""
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigint", "sigterm", "sigkill"])
+def test_a_stopped_driver_leaves_no_task_running_on_the_cluster(ray_cluster, tmp_path, how):
+    """A driver connected by address runs two 2-minute tasks; stopped by Ctrl-C (its process group), SIGINT,
+    SIGTERM or SIGKILL, its tasks' processes are gone within seconds, and the cluster takes new work."""
+    paths = [str(tmp_path / f"t{i}.pid") for i in range(2)]
+    proc = subprocess.Popen([sys.executable, "-c", _HOLD_DRIVER.format(paths=paths, address=ray_cluster)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        wait_for(lambda: all(os.path.exists(p) for p in paths), 180, "both tasks to start", proc)
+    except AssertionError:
+        proc.kill()
+        raise
+    tasks = [int(Path(p).read_text()) for p in paths]
+    t0 = time.monotonic()
+    if how == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)
+    else:
+        os.kill(proc.pid, {"sigint": signal.SIGINT, "sigterm": signal.SIGTERM, "sigkill": signal.SIGKILL}[how])
+    proc.wait(timeout=60)
+    left, _ = wait_gone(tasks, GONE_S)
+    kill_all(left)
+    print(f"{how}: driver exit status {proc.returncode}; " + (
+        f"its 2 tasks' processes gone {time.monotonic() - t0:.1f} s after the signal" if not left else
+        f"tasks STILL RUNNING {left}"))
+    assert not left
+    assert map_logs(abs, [-1, -2], ["x", "y"], RAY, progress=False) == [1, 2]  # the cluster lives on

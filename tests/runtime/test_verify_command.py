@@ -1,4 +1,4 @@
-"""`drivever verify` (evaluation/verify_command.py) over a tiny generated split."""
+"""`drivever verify` (stages/verify.py) over a tiny generated split."""
 from __future__ import annotations
 
 import numpy as np

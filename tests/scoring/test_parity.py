@@ -1,9 +1,14 @@
 """Parity with the official NAVSIM results: every golden scene of both shared sets, every listed quantity."""
 
+import argparse
+import shlex
+
 import pytest
 
 from scoring.golden import require_golden_dir
 from scoring.parity import run_parity
+from stages import parity as parity_stage
+from stages.parity import ParityOptions
 
 V1_DIR, V2_DIR = require_golden_dir("pdms-v1.1"), require_golden_dir("epdms-v2")
 
@@ -98,3 +103,26 @@ def test_reference_knot0_off_the_ego_pose_agrees():
     for q in ("EP", "PDMS", "reference_in_pair.simulated_states", "reference_in_pair.progress_raw_m",
               "input_states", "simulated_states"):
         assert stats[q].cases > 0 and stats[q].agreements == stats[q].cases, q
+
+
+def test_the_stage_writes_a_report_headed_by_its_own_command(tmp_path, capsys):
+    """`drivever parity --out` records the command of its options (not of whatever process ran it); that command,
+    parsed again, gives the same options. --golden-states scores the official simulated states."""
+    o = ParityOptions(golden=(require_golden_dir("pdms-v1.1-knot0"),), golden_states=True, out=tmp_path / "p.md")
+    assert parity_stage.main(o) == 0
+    assert "ALL AGREE" in capsys.readouterr().out
+    md = (tmp_path / "p.md").read_text()
+    command = md.split("Produced by `", 1)[1].split("`", 1)[0]
+    assert command == " ".join(parity_stage.STAGE.command_line(o))
+    argv = shlex.split(command)
+    assert argv[:4] == ["drivever", "parity", "--golden", str(o.golden[0])] and "--golden-states" in argv
+    parser = parity_stage.STAGE.add_arguments(argparse.ArgumentParser())
+    assert parity_stage.STAGE.parse(parser.parse_args(argv[2:])) == o
+    assert "mode: golden-states" in md
+
+
+def test_the_stage_needs_a_golden_set_or_a_complete_cache_check():
+    with pytest.raises(ValueError, match="--golden"):
+        parity_stage.run(ParityOptions())
+    with pytest.raises(ValueError, match="--plans"):
+        parity_stage.run(ParityOptions(cache=V1_DIR))

@@ -6,7 +6,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("browser", "calibration", "dataset", "drivever", "evaluation", "export", "models", "navsim_import",
-            "parallel", "runtime", "scenes", "scoring", "stages")
+            "parallel", "profiling", "runtime", "scenes", "scoring", "stages")
 
 
 def module_files() -> dict[str, Path]:

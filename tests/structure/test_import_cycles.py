@@ -5,9 +5,9 @@ from import_graph import cycles, import_graph, module_files
 def test_the_graph_sees_function_level_imports():
     graph = import_graph()
     assert len(module_files()) > 100
-    # evaluation.pipeline imports its stages inside functions only
-    assert "dataset.dataset_commands" in graph["evaluation.pipeline"]
-    assert "browser.commands" in graph["evaluation.pipeline"]
+    # a stage imports its library inside `run` only (so that `drivever --help` stays fast)
+    assert "calibration.calibrate" in graph["stages.calibrate"]
+    assert "browser.site" in graph["stages.browse"]
 
 
 def test_a_cycle_is_found():

@@ -87,3 +87,26 @@ def test_every_scenario_runs(scenario):
     rec = run_episode(setup, 15, 10, rng, ("t", 3))
     assert rec.poses.shape[0] == 10 + 5 * 14 + 2 and np.all(np.isfinite(rec.poses))
     assert rec.collisions == 0
+
+
+def test_every_scenario_has_one_setup_and_a_layout_it_takes():
+    from scenes.world.scenarios import SETUPS
+
+    assert set(SETUPS) == set(SCENARIOS)
+    with pytest.raises(ValueError, match="layout"):  # a turn needs a junction
+        setup_episode("turn_left", "straight", np.random.default_rng(0), "t", ("t", 0), 10.0, 1.0, 0.5, 0.5, {})
+    with pytest.raises(ValueError, match="unknown scenario"):
+        setup_episode("nope", None, np.random.default_rng(0), "t", ("t", 0), 10.0, 1.0, 0.5, 0.5, {})
+
+
+@pytest.mark.parametrize("scenario", ["turn_left", "red_light_stop", "amber_red_cross", "stopped_leader", "merge"])
+def test_a_setup_is_what_its_scenario_says(scenario):
+    """Junction scenarios start on an approach making their turn; the others carry their event's actors."""
+    setup = setup_episode(scenario, None, np.random.default_rng([7, 1]), "t", ("t", 7), 15.0, 2.0, 0.5, 0.5, {})
+    assert setup.scenario == scenario and setup.notes["layout"] in SCENARIOS[scenario][1]
+    if scenario == "turn_left":
+        assert setup.notes["turn"] == "left"
+    if scenario in ("amber_red_cross", "merge"):
+        assert setup.notes["event"] == scenario and not setup.ego.allow_lane_change
+    if scenario == "stopped_leader":
+        assert not setup.ego.allow_lane_change and any(getattr(a, "stalled", False) for a in setup.actors)

@@ -1,7 +1,9 @@
 """INT8 against FP32 on held-out scenes: gate agreement, confidence error, direction cosine, refined-trajectory
 difference and the PDMS of the refined trajectories (human + constant-velocity candidates).
 
-Acceptance (issue): gate agreement >= 99 % and mean direction cosine >= 0.99.
+Acceptance (issue): gate agreement >= 99 % and mean direction cosine >= 0.99. The precision under test runs on a
+given engine (runtime/engines.py: ONNX Runtime, OpenVINO, OpenVINO with bf16 float math); the reference always on
+ONNX Runtime in f32, whose FP32 graphs are the ones the export checked against torch.
 """
 from __future__ import annotations
 
@@ -18,43 +20,51 @@ MIN_DIRECTION_COSINE = 0.99
 
 def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "int8", reference: str = "fp32",
                        n_candidates: int = 16, threads: int | None = 2, metric: str = "pdms-v1.1",
-                       score: bool = True) -> dict[str, Any]:
-    """Metrics of `precision` against `reference` on `samples` (see the module docstring)."""
+                       score: bool = True, engine: str = "onnxruntime") -> dict[str, Any]:
+    """Metrics of `precision` on the engine spec `engine` (runtime.engines.parse_engine) against `reference` on
+    ONNX Runtime, on `samples` (see the module docstring)."""
     from runtime import Verifier
+    from runtime.engines import parse_engine
 
     if not samples:
         raise ValueError("no evaluation samples")
-    ver = {p: Verifier(onnx_dir, precision=p, threads=threads, memory_arena=False) for p in (reference, precision)}
+    name, inference_precision = parse_engine(engine)
+    # the key of the precision under test: its name, or "fp32 (openvino:bf16)" beside an ONNX Runtime "fp32"
+    test = precision if precision != reference or (name, inference_precision) == ("onnxruntime", "f32") else \
+        f"{precision} ({engine})"
+    ver = {reference: Verifier(onnx_dir, precision=reference, threads=threads, memory_arena=False),
+           test: Verifier(onnx_dir, precision=precision, threads=threads, memory_arena=False, engine=name,
+                          inference_precision=inference_precision)}
     th = ver[reference].threshold
     gate_eq, conf_err, cos, token_cos, l2, l2_open = [], [], [], [], [], []
-    gin: dict[str, list] = {reference: [], precision: []}
-    p_all: dict[str, list] = {reference: [], precision: []}
-    pdms: dict[str, list[float]] = {k: [] for k in ("input", f"{reference}", f"{precision}",
-                                                    f"{reference}_open", f"{precision}_open")}
+    gin: dict[str, list] = {reference: [], test: []}
+    p_all: dict[str, list] = {reference: [], test: []}
+    pdms: dict[str, list[float]] = {k: [] for k in ("input", f"{reference}", f"{test}",
+                                                    f"{reference}_open", f"{test}_open")}
     pdms_failed = 0
     for i, s in enumerate(samples):
         x = ver[reference].preprocess(s.images)
         tok = {p: v.encode(x) for p, v in ver.items()}  # the same preprocessed input for both
-        a, b = tok[reference].ravel(), tok[precision].ravel()
+        a, b = tok[reference].ravel(), tok[test].ravel()
         token_cos.append(float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-30)))
         cands = fixed_candidates(s.candidates, max(n_candidates, len(s.candidates)), seed=1000 + i)
         p = {k: v.confidence(tok[k], s.ego_status, s.command, cands) for k, v in ver.items()}
-        gate_eq.append((p[reference] > th) == (p[precision] > th))
+        gate_eq.append((p[reference] > th) == (p[test] > th))
         for k in gin:
             gin[k].append(p[k] > th)
             p_all[k].append(p[k])
-        conf_err.append(np.abs(p[reference] - p[precision]))
+        conf_err.append(np.abs(p[reference] - p[test]))
         d = {k: v.direction(tok[k], s.ego_status, s.command, cands) for k, v in ver.items()}
-        cos.append(np.sum(d[reference] * d[precision], axis=(1, 2)) /
-                   (np.linalg.norm(d[reference], axis=(1, 2)) * np.linalg.norm(d[precision], axis=(1, 2)) + 1e-30))
+        cos.append(np.sum(d[reference] * d[test], axis=(1, 2)) /
+                   (np.linalg.norm(d[reference], axis=(1, 2)) * np.linalg.norm(d[test], axis=(1, 2)) + 1e-30))
         refined = {k: v.refine(None, s.ego_status, s.command, cands, scene_tokens=tok[k]).trajectory
                    for k, v in ver.items()}
-        l2.append(np.linalg.norm(refined[reference][..., :2] - refined[precision][..., :2], axis=-1).mean(axis=1))
-        l2_open.append(ver[reference].alpha * np.linalg.norm(d[reference][..., :2] - d[precision][..., :2],
+        l2.append(np.linalg.norm(refined[reference][..., :2] - refined[test][..., :2], axis=-1).mean(axis=1))
+        l2_open.append(ver[reference].alpha * np.linalg.norm(d[reference][..., :2] - d[test][..., :2],
                                                             axis=-1).mean(axis=1))
         if score and s.cache_path is not None:
             try:
-                pdms_scene = _score_scene(s, ver, tok, reference, precision, metric)
+                pdms_scene = _score_scene(s, ver, tok, reference, test, metric)
             except ValueError:
                 pdms_failed += 1
             else:
@@ -63,7 +73,7 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
     gate_eq, conf_err, cos = np.concatenate(gate_eq), np.concatenate(conf_err), np.concatenate(cos)
     l2, l2_open = np.concatenate(l2), np.concatenate(l2_open)
     out = {
-        "reference": reference, "precision": precision, "scenes": len(samples),
+        "reference": reference, "precision": precision, "engine": engine, "label": test, "scenes": len(samples),
         "candidates": int(gate_eq.size), "candidates_per_scene": int(gate_eq.size // len(samples)),
         "threshold": th,
         "gate_agreement": float(gate_eq.mean()),
@@ -71,7 +81,7 @@ def compare_precisions(onnx_dir, samples: list[SceneSample], precision: str = "i
         # A random-weight (or well-calibrated) gate may sit far from p_th: agreement at the reference's median p is
         # the hardest threshold (half the candidates on each side); informative, not part of the acceptance.
         "gate_agreement_at_median_p": _agreement_at_median(np.concatenate(p_all[reference]),
-                                                           np.concatenate(p_all[precision])),
+                                                           np.concatenate(p_all[test])),
         "confidence_mae": float(conf_err.mean()), "confidence_max_abs": float(conf_err.max()),
         "direction_cosine_mean": float(cos.mean()), "direction_cosine_min": float(cos.min()),
         "direction_cosine_p01": float(np.percentile(cos, 1)),
@@ -116,9 +126,9 @@ def markdown(report: dict[str, Any]) -> str:
         return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
 
     r = report
-    ref, prec = r["reference"], r["precision"]
+    ref, prec = r["reference"], r.get("label", r["precision"])
     lines = [
-        f"| metric ({prec} vs {ref}, {r['scenes']} held-out scenes x {r['candidates_per_scene']} candidates) | value | threshold |",
+        f"| metric ({prec} on {r.get('engine', 'onnxruntime')} vs {ref} on onnxruntime, {r['scenes']} held-out scenes x {r['candidates_per_scene']} candidates) | value | threshold |",
         "|---|---|---|",
         f"| gate-decision agreement (p > {r['threshold']}) | {f(100 * r['gate_agreement'], '{:.2f}')} % | >= {100 * MIN_GATE_AGREEMENT:.0f} % |",
         f"| gate agreement at the {ref} median p = {r['gate_agreement_at_median_p']['threshold']:.4f} (hardest threshold; informative) | {100 * r['gate_agreement_at_median_p']['agreement']:.2f} % | |",

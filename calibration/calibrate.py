@@ -3,7 +3,10 @@ against FP32 on held-out scenes, with a fallback ladder until a configuration pa
 
 Ladder (first that passes is kept): the requested static config for encoder + heads (heads only when INT8 is
 faster there), the requested config with FP32 heads, per-channel weights, the layers the QDQ debugger flags as
-worst kept in float, and dynamic quantization. Every rung's metrics go to the report. When the first rung fails,
+worst kept in float, and dynamic quantization. A rung passes when it meets the acceptance on every engine of
+`engines` (runtime/engines.py: the INT8 graphs run on each, the FP32 reference on ONNX Runtime). Every rung's
+metrics, per engine, go to the report, and the accepted rung's per-engine acceptance to the manifest's
+precision_notes.int8.engines. When the first rung fails,
 the report lists the layers that hurt (`onnxruntime.quantization.qdq_loss_debug`: per-tensor SQNR of the INT8
 model against FP32, and per-weight SQNR).
 """
@@ -53,17 +56,22 @@ class Rung:
 def calibrate(onnx_dir, data_root, split: str, *, out: str | os.PathLike | None, method: str, samples: int,
               per_channel: bool, eval_split: str | None, eval_samples: int, candidates: int, heads: str,
               threads: int, seed: int, report: str | os.PathLike | None, debug_layers: bool,
-              scene_filter: str | None, log: Callable[[str], None]) -> dict[str, Any]:
+              scene_filter: str | None, engines: tuple[str, ...], log: Callable[[str], None]) -> dict[str, Any]:
     """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown).
 
     `out` None: the INT8 graphs go into `onnx_dir`; else into a copy of it written to `out`, which appears whole
     or not at all (calibration/staged_copy.py). `report` None: OUT_OR_ONNX_DIR/calibration_report.json. The
     parameters are `drivever calibrate`'s (stages/calibrate.py, where their defaults are).
     """
+    from runtime.engines import parse_engine
     from runtime.manifest import read_manifest
 
     onnx_dir = Path(onnx_dir)
     read_manifest(onnx_dir)  # a bad onnx_dir fails before anything is copied
+    if not engines:
+        raise ValueError("engines: name at least one engine to accept INT8 on")
+    for e in engines:
+        parse_engine(e)
     if heads not in HEAD_CHOICES:
         raise ValueError(f"heads {heads!r} is not one of {HEAD_CHOICES}")
     target = onnx_dir if out is None else Path(out)
@@ -73,7 +81,8 @@ def calibrate(onnx_dir, data_root, split: str, *, out: str | os.PathLike | None,
         result = quantize_and_check(folder, target, data_root, split, method=method, samples=samples,
                                     per_channel=per_channel, eval_split=eval_split, eval_samples=eval_samples,
                                     candidates=candidates, heads=heads, threads=threads, seed=seed,
-                                    debug_layers=debug_layers, scene_filter=scene_filter, log=log)
+                                    debug_layers=debug_layers, scene_filter=scene_filter, engines=tuple(engines),
+                                    log=log)
         if inside is not None:
             write_report(result, folder / inside)
     if inside is None:
@@ -93,7 +102,7 @@ def _relative_to(path: Path, folder: Path) -> Path | None:
 def quantize_and_check(onnx_dir: Path, shown: Path, data_root, split: str, *, method: str, samples: int,
                        per_channel: bool, eval_split: str | None, eval_samples: int, candidates: int, heads: str,
                        threads: int, seed: int, debug_layers: bool, scene_filter: str | None,
-                       log: Callable[[str], None]) -> dict[str, Any]:
+                       engines: tuple[str, ...], log: Callable[[str], None]) -> dict[str, Any]:
     """The calibration of the onnx_dir `onnx_dir` (named `shown` in the report): its report, not yet written.
 
     Steps: pick the calibration and held-out scenes, quantize on demand (`Quantizer`), decide whether INT8 heads
@@ -126,14 +135,14 @@ def quantize_and_check(onnx_dir: Path, shown: Path, data_root, split: str, *, me
             head_timing = heads_pay(m, q, base, threads, log)
             use_int8_heads = all(t["pays"] for t in head_timing.values())
         rungs = fallback_ladder(base, use_int8_heads)
-        tried, chosen, debug = climb(rungs, base, q, held, onnx_dir, m, candidates, threads, work, log)
+        tried, chosen, debug = climb(rungs, base, q, held, onnx_dir, m, candidates, threads, work, engines, log)
         if debug_layers and debug is None:
             debug = q.debug(base)
         result: dict[str, Any] = {
             "onnx_dir": str(shown), "profile": m.raw.get("profile"), "data": str(data_root),
             "calibration_split": split, "calibration_scenes": len(calib), "evaluation_split": eval_split,
             "evaluation_scenes": len(held), "method": method, "per_channel": per_channel,
-            "n_candidates_calibration": candidates, "threads": threads,
+            "n_candidates_calibration": candidates, "threads": threads, "engines": list(engines),
             "heads_timing": head_timing, "tried": tried, "layer_debug": debug,
             "quantization": {f"{g}/{c.name}": {k: v for k, v in info.items() if k != "path"}
                              for (g, c), info in q.cache.items() if c is not None},
@@ -242,7 +251,7 @@ def debugger_rung(base: QuantConfig, debug: dict[str, Any]) -> Rung | None:
 
 
 def climb(rungs: list[Rung], base: QuantConfig, q: Quantizer, held, onnx_dir: Path, m, n_candidates: int, threads,
-          work: Path, log: Callable[[str], None]):
+          work: Path, engines: tuple[str, ...], log: Callable[[str], None]):
     """Evaluate the rungs in order until one is accepted -> (tried, (rung, files) or None, layer debug or None).
 
     The debugger report is made when the first rung fails (and for the debugger rung itself)."""
@@ -258,12 +267,13 @@ def climb(rungs: list[Rung], base: QuantConfig, q: Quantizer, held, onnx_dir: Pa
         files = {"encoder": str(q.path("encoder", rung.encoder))}
         for g in HEADS:
             files[g] = str(q.path(g, rung.heads)) if rung.heads is not None else None
-        metrics = _evaluate_variant(onnx_dir, m, files, held, n_candidates, threads, work)
+        metrics = _evaluate_variant(onnx_dir, m, files, held, n_candidates, threads, work, engines)
         tried.append({"label": rung.label, "encoder": rung.encoder.to_dict(),
                       "heads": rung.heads.to_dict() if rung.heads else "fp32", "metrics": metrics})
-        log(f"  {rung.label}: gate agreement {100 * metrics['gate_agreement']:.2f} %, direction cosine "
-            f"{metrics['direction_cosine_mean']:.5f}, token cosine {metrics['scene_token_cosine_mean']:.5f} -> "
-            f"{'accepted' if metrics['accepted'] else 'rejected'}")
+        log(f"  {rung.label}: " + "; ".join(
+            f"{e}: gate agreement {100 * x['gate_agreement']:.2f} %, direction cosine "
+            f"{x['direction_cosine_mean']:.5f}, token cosine {x['scene_token_cosine_mean']:.5f}"
+            for e, x in metrics["engines"].items()) + f" -> {'accepted' if metrics['accepted'] else 'rejected'}")
         if metrics["accepted"]:
             return tried, (rung, files), debug
         if debug is None:
@@ -288,7 +298,8 @@ def register(onnx_dir: Path, m, chosen, metrics: dict, split: str, n_scenes: int
              "calibration": {"split": split, "scenes": n_scenes, "method": rung.encoder.method,
                              "n_candidates": n_candidates},
              "accuracy": {k: metrics[k] for k in ("gate_agreement", "direction_cosine_mean", "confidence_mae",
-                                                  "refined_l2_mean_m")}}
+                                                  "refined_l2_mean_m")},
+             "engines": metrics["engines"]}
     add_precision_variant(onnx_dir, "int8", listed, notes)
     return {"configuration": rung.label, "files": listed, "metrics": metrics}
 
@@ -317,8 +328,15 @@ def _time_head(fp32: Path, int8: Path, feed: dict, threads, rounds: int = 30) ->
     return res
 
 
-def _evaluate_variant(onnx_dir: Path, m, files: dict, held, n_candidates, threads, work: Path) -> dict:
-    """Metrics of one candidate INT8 configuration, in a scratch copy of the onnx_dir (manifest untouched)."""
+ENGINE_SUMMARY = ("gate_agreement", "direction_cosine_mean", "direction_cosine_min", "scene_token_cosine_mean",
+                  "confidence_mae", "refined_l2_mean_m", "accepted")  # per engine, in the report and the manifest
+
+
+def _evaluate_variant(onnx_dir: Path, m, files: dict, held, n_candidates, threads, work: Path,
+                      engines: tuple[str, ...]) -> dict:
+    """Metrics of one candidate INT8 configuration, in a scratch copy of the onnx_dir (manifest untouched): the
+    first engine's in full (PDMS included), every engine's summary under "engines"; accepted when every engine
+    accepts."""
     from runtime.manifest import add_precision_variant
 
     scratch = Path(tempfile.mkdtemp(prefix="variant.", dir=work))
@@ -336,7 +354,14 @@ def _evaluate_variant(onnx_dir: Path, m, files: dict, held, n_candidates, thread
                 _link_or_copy(m.graph_path("fp32", g), dst)
         _link_or_copy(m.path, scratch / m.path.name, copy=True)
         add_precision_variant(scratch, "int8", listed)
-        return compare_precisions(scratch, held, "int8", "fp32", n_candidates=n_candidates, threads=threads)
+        per = {e: compare_precisions(scratch, held, "int8", "fp32", n_candidates=n_candidates, threads=threads,
+                                     score=i == 0, engine=e) for i, e in enumerate(engines)}
+        out = dict(per[engines[0]])
+        out["engines"] = {e: {"precision": "int8", **{k: x[k] for k in ENGINE_SUMMARY},
+                              "gate_agreement_at_median_p": x["gate_agreement_at_median_p"]["agreement"]}
+                          for e, x in per.items()}
+        out["accepted"] = all(x["accepted"] for x in per.values())
+        return out
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
@@ -432,9 +457,20 @@ def report_markdown(r: dict[str, Any]) -> str:
              f"{r['threads']} threads; {r['seconds']} s.", ""]
     acc = r["accepted"]
     if acc:
-        lines += [f"**Accepted:** {acc['configuration']} (files: " +
+        eng = acc["metrics"].get("engines", {})
+        lines += [f"**Accepted:** {acc['configuration']}, precision int8, on " +
+                  (", ".join(f"`{e}`" for e in eng) or "`onnxruntime`") + " (files: " +
                   ", ".join(f"{g} `{f}`" for g, f in acc["files"].items()) + ")", "",
                   accuracy_markdown(acc["metrics"]), ""]
+        if eng:
+            lines += ["Per engine (INT8 graphs on the engine, FP32 reference on ONNX Runtime):", "",
+                      "| engine | precision | gate agreement | at the median p (informative) | direction cosine mean "
+                      "(min) | token cosine | accepted |", "|---|---|---|---|---|---|---|"]
+            lines += [f"| {e} | {x['precision']} | {100 * x['gate_agreement']:.2f} % | "
+                      f"{100 * x['gate_agreement_at_median_p']:.2f} % | "
+                      f"{x['direction_cosine_mean']:.5f} ({x['direction_cosine_min']:.5f}) | "
+                      f"{x['scene_token_cosine_mean']:.5f} | {x['accepted']} |" for e, x in eng.items()]
+            lines.append("")
     else:
         lines += ["**No INT8 configuration passed** (gate agreement >= 99 % and direction cosine >= 0.99); the "
                   "manifest lists no int8 precision.", ""]

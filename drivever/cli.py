@@ -9,15 +9,16 @@ import argparse
 import importlib
 import sys
 
+from drivever.reproducible import FLAG, is_pinned, reexec_pinned
 from parallel import TasksFailed
 
 # stages/<module>.py, each with a STAGE, in the order of `drivever --help`: the pipeline, then the tools
 STAGE_MODULES = ("world", "show", "scene_filter", "score", "dataset", "dataset_stats", "anchors", "train_planner",
                  "plan", "cache_tokens", "train", "export", "import_navsim_cache", "parity", "calibrate", "profile",
-                 "evaluate", "verify", "benchmark", "quickstart", "browse")
+                 "evaluate", "evaluate_modes", "verify", "benchmark", "quickstart", "browse")
 ORDER = ("world", "show", "scene-filter", "score", "dataset", "dataset-stats", "anchors", "train-planner", "plan",
-         "cache-tokens", "train", "export", "calibrate", "profile", "evaluate", "verify", "benchmark", "quickstart",
-         "browse", "import-navsim-cache", "parity")
+         "cache-tokens", "train", "export", "calibrate", "profile", "evaluate", "evaluate-modes", "verify", "benchmark",
+         "quickstart", "browse", "import-navsim-cache", "parity")
 
 
 def commands() -> list:
@@ -40,6 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
         "whole benchmark (benchmark, quickstart) and browse it (browse); import real NAVSIM metric caches "
         "(import-navsim-cache) and check the scorer against official NAVSIM results (parity).",
     )
+    p.add_argument(FLAG, action="store_true",
+                   help="the same trained bytes on every x86 CPU class: pin torch, oneDNN, MKL, numpy and OpenBLAS to "
+                        "their AVX2 kernels and fix auto thread counts (re-runs the command in that environment; "
+                        "drivever/reproducible.py)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for cmd in commands():
         sp = sub.add_parser(cmd.name, help=cmd.summary, description=cmd.summary)
@@ -49,6 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    entry = argv is None
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == [FLAG] and not is_pinned():
+        if not entry:
+            raise ValueError(f"{FLAG} pins libraries before they load: run it as a command (drivever {FLAG} ...)")
+        reexec_pinned(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -208,11 +208,29 @@ def _first_step(flags: np.ndarray) -> np.ndarray:
     return np.where(flags.any(axis=1), flags.argmax(axis=1), -1)
 
 
+def unique_rows(*arrays: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(first index of each distinct row, index into those for every row) of row-aligned arrays, rows compared by
+    their bytes (None arrays ignored): which variants need scoring, and where each one's score comes from."""
+    rows = len(next(a for a in arrays if a is not None))
+    seen: dict[bytes, int] = {}
+    first, inverse = [], np.empty(rows, np.int64)
+    for i in range(rows):
+        key = b"".join(np.ascontiguousarray(a[i]).tobytes() for a in arrays if a is not None)
+        if key not in seen:
+            seen[key] = len(first)
+            first.append(i)
+        inverse[i] = seen[key]
+    return np.asarray(first, np.int64), inverse
+
+
 def _score_log(job: _ScoreJob) -> dict:
     """Scores of every variant of every scene of one log, for both metrics; scenes in time order (EC).
 
     Besides the scores, the PDMS (v1.1) events: the first at-fault collision, off-road (DAC) and TTC-violation
-    step of every variant (10 Hz simulation steps, -1 if none) and the simulated path of `path_columns`."""
+    step of every variant (10 Hz simulation steps, -1 if none) and the simulated path of `path_columns`.
+    Variants with the same trajectory (most of them where the gate stays closed) are scored once: a candidate's
+    scores do not depend on the other candidates of the call (scoring.pdm_score, bit for bit), and for EPDMS two
+    variants are the same only when their previous-scene plans (EC) are the same too."""
     from scenes.dataclasses import global_to_local
     from scoring.pdm_score import score_candidates
     from scoring.split_scoring import PlanChain, load_log_caches
@@ -238,24 +256,30 @@ def _score_log(job: _ScoreJob) -> dict:
         cand = job.trajectories[j].astype(np.float64)
         ok = np.all(np.isfinite(cand), axis=(1, 2))  # a variant that does not exist (no residual model) is NaN
         cand_ok = np.where(ok[:, None, None], cand, 0.0)
+        previous = chain.previous(cache, len(cand_ok))
+        u1, inv1 = unique_rows(cand_ok)
+        u2, inv2 = unique_rows(cand_ok, previous.get("previous_states"))
+        if previous:
+            previous = {**previous, "previous_states": previous["previous_states"][u2]}
         try:
-            r1 = score_candidates(cache, cand_ok, "pdms-v1.1", keep_states=bool(job.path_columns), keep_details=True)
-            r2 = score_candidates(cache, cand_ok, "epdms-v2", **chain.previous(cache, len(cand_ok)), keep_states=True)
+            r1 = score_candidates(cache, cand_ok[u1], "pdms-v1.1", keep_states=bool(job.path_columns),
+                                  keep_details=True)
+            r2 = score_candidates(cache, cand_ok[u2], "epdms-v2", **previous, keep_states=True)
         except ValueError as e:  # ScoringError is a ValueError
             out["error"][j] = f"{type(e).__name__}: {e}"
             continue
-        chain.record(job.tokens[j], cache, r2.candidate_states)
-        for m, r in (("pdms", r1), ("epdms", r2)):
-            out[f"{m}/score"][j] = np.where(ok, r.score, np.nan)
+        chain.record(job.tokens[j], cache, r2.candidate_states[inv2])
+        for m, r, inv in (("pdms", r1, inv1), ("epdms", r2, inv2)):
+            out[f"{m}/score"][j] = np.where(ok, r.score[inv], np.nan)
             for k in METRICS[m][1]:
-                out[f"{m}/{k}"][j] = np.where(ok, r.subscores[k], np.nan) if k in r.subscores else np.nan
-        steps = {"collision_step": r1.at_fault_collision_step, "ttc_step": r1.ttc_violation_step,
-                 "offroad_step": _first_step(r1.details.areas.non_drivable_area[1:v + 1])}
+                out[f"{m}/{k}"][j] = np.where(ok, r.subscores[k][inv], np.nan) if k in r.subscores else np.nan
+        steps = {"collision_step": r1.at_fault_collision_step[inv1], "ttc_step": r1.ttc_violation_step[inv1],
+                 "offroad_step": _first_step(r1.details.areas.non_drivable_area[1:len(u1) + 1])[inv1]}
         for k in EVENTS:
             out[f"events/{k}"][j] = np.where(ok, steps[k], np.nan)
         if job.path_columns:
             cols = list(job.path_columns)
-            xy = global_to_local(r1.candidate_states[cols, :, :3], cache.ego_state[:3])[..., :2]
+            xy = global_to_local(r1.candidate_states[inv1[cols], :, :3], cache.ego_state[:3])[..., :2]
             out["events/path_xy"][j] = np.where(ok[cols, None, None], xy, np.nan)
     return out
 

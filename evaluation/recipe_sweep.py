@@ -105,8 +105,9 @@ def sweep(data: Path, out: Path, names: list[str], held_out: float, seed: int) -
                                 run_dir=out / f"{name}.run", loop=v.recipe.loop(epochs=v.epochs, lr=v.lr,
                                                                                  seed=seed + v.seed_offset),
                                 bev_weight=v.bev_weight, head_init_std=v.recipe.head_init_std, ego_prior=prior,
-                                val_fraction=0.0, frame_interval=1, scene_filter=str(f), resume=False,
-                                stop_after=None, device="cpu", threads=AUTO, progress=False)
+                                init_encoder=None, allow_partial=False, val_fraction=0.0, frame_interval=1,
+                                scene_filter=str(f), resume=False, stop_after=None, device="cpu", threads=AUTO,
+                                progress=False)
         row = {"variant": name, **asdict(v), "train_scenes": len(read_scene_filter(f)["tokens"]),
                "held_out_logs": len(held), "held_out_scenes": len(test), "train_s": time.time() - t0,
                "final_train_l1": metrics[-1]["train_l1"]}

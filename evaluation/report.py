@@ -140,7 +140,7 @@ def _setup_section(P, scale, counts: list[str], calib_info: dict, eval_info: dic
 
 
 def _filter_sections(P, evals: list[PlannerEval], scene_filter: str, kept: dict,
-                     unfiltered: tuple[str, dict] | None) -> list[tuple[str, str]]:
+                     unfiltered: tuple[str, dict] | None, unfiltered_logs: int = 0) -> list[tuple[str, str]]:
     """A filtered run's keep table, per-scenario PDMS and Table 1 on the unfiltered navtest."""
     from evaluation.run_layout import TEST_SPLIT
 
@@ -159,10 +159,15 @@ def _filter_sections(P, evals: list[PlannerEval], scene_filter: str, kept: dict,
                 "several scenarios have few scenes.")))
     if unfiltered is not None:
         n_all = next(iter(unfiltered[1].values()))["scenes"]
-        out.append(("Table 1 on the unfiltered navtest (every scene)", unfiltered[0] + f"\n\nThe same planners and "
-                    f"verifier on all {n_all} navtest scenes, of which the {scene_filter} filter keeps "
-                    f"{kept['navtest']} (the tables above): how much easier the unfiltered split is. DriveVer at the "
-                    "manifest's threshold and alpha; scenes that cannot be scored are excluded."))
+        which = (f"every one of the {n_all} scenes of navtest's first {unfiltered_logs} logs (a fixed subset of "
+                 f"logs, `drivever scene-filter --first-logs {unfiltered_logs}`)" if unfiltered_logs else
+                 f"all {n_all} navtest scenes")
+        title = (f"Table 1 on unfiltered navtest scenes (first {unfiltered_logs} logs)" if unfiltered_logs else
+                 "Table 1 on the unfiltered navtest (every scene)")
+        out.append((title, unfiltered[0] + f"\n\nThe same planners and verifier on {which}, where the tables above "
+                    f"use the {kept['navtest']} navtest scenes the {scene_filter} filter keeps: how much easier "
+                    "unfiltered scenes are. DriveVer at the manifest's threshold and alpha; scenes that cannot be "
+                    "scored are excluded."))
     return out
 
 
@@ -197,14 +202,61 @@ def _result_sections(evals: list[PlannerEval], opts, qual_lines: list[str]) -> l
     ]
 
 
+def _scenarios(P, scene_filter: str) -> dict[str, str]:
+    """navtest token -> scenario (from the run's filter file, else the logs)."""
+    from evaluation.run_layout import TEST_SPLIT
+
+    filters = _filter_files(P, scene_filter) if scene_filter != "all" else {}
+    if TEST_SPLIT in filters:
+        return {tok: s["scenario"] for tok, s in filters[TEST_SPLIT]["scenes"].items()}
+    from scenes.dataclasses import SceneFilter
+    from scenes.loader import SceneLoader
+
+    loader = SceneLoader(P.data, TEST_SPLIT, SceneFilter(frame_interval=1))
+    return {t: loader.scene_name(t) or "unknown" for t in loader.tokens}
+
+
+def load_seed_runs(P, scale, evals: list[PlannerEval], seeds: int) -> dict:
+    """{planner: SeedRuns} over DriveVer's training seeds (the product evaluation and eval-s1, ...)."""
+    from evaluation.seeds import SeedRuns
+
+    more = [load_evals(P.evaluation(k), [pe.name for pe in evals], scale.bootstrap, scale.seed)
+            for k in range(1, seeds)]
+    return {pe.name: SeedRuns(pe.name, tuple(scale.seed + k for k in range(seeds)),
+                              (pe, *(m[i] for m in more))) for i, pe in enumerate(evals)}
+
+
+def _seed_sections(runs: dict) -> list[tuple[str, str]]:
+    """Each seed's own Δ, the stated ablations over the seeds, the power statement."""
+    from evaluation.seeds import ablation_seed_table, power_statement, seed_table
+
+    r = list(runs.values())
+    n = len(r[0].seeds)
+    if n == 1:
+        return [("Power", power_statement(r))]
+    return [
+        (f"DriveVer's {n} training seeds (Table 1, per seed)", seed_table(r) + "\n\nΔPDMS in points. Each seed trains "
+         "DriveVer (direction target) on the same dataset and token cache with its own seed and verifies the same "
+         "plans; the seed-mean interval resamples the scenes (paired) and the seeds "
+         "(`evaluation.bootstrap.seed_pooled_bootstrap`)."),
+        ("The stated ablations over the seeds", ablation_seed_table(r) + "\n\nΔPDMS in points: the seed-pooled "
+         "interval, then each seed's own mean difference. The threshold and step sweeps, test-time scaling, INT8 and "
+         "the residual target use the first seed only."),
+        ("Power", power_statement(r)),
+    ]
+
+
 def build_report(P, scale, records, calib_info: dict, eval_info: dict, *, results, command_line: list[str],
-                 started: float, log: Callable[[str], None] = print) -> dict:
+                 started: float, seeds: int = 1, log: Callable[[str], None] = print) -> dict:
     """Tables and figures into P.report/, every number into P.report/report.json, the document into `results`
-    (default P.report/results.md); returns the printed summaries and the numbers."""
+    (default P.report/results.md); returns the printed summaries and the numbers. `seeds`: DriveVer's training
+    seeds (eval/ for the first, eval-s1/ ... for the others)."""
     from evaluation.run_layout import PLANNERS
+    from evaluation.seeds import claim_section
 
     opts = scale.evaluation
     evals = load_evals(P.eval, PLANNERS, scale.bootstrap, scale.seed)
+    runs = load_seed_runs(P, scale, evals, seeds)
     fig_dir = P.report / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     thr_fig = figures.sweep_plot(fig_dir / "gain_vs_threshold.png", opts.thresholds,
@@ -218,14 +270,21 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, *, result
     scene_filter, kept, counts = _scene_counts(records, world)
     sections = [
         ("Setup", _setup_section(P, scale, counts, calib_info, eval_info, train_metrics)),
-        ("Table 1: PDMS (NAVSIM v1.1) on navtest", tables.main_table(evals, "pdms") + "\n\nValues in %; Δ in points "
-         "with the 95% paired bootstrap interval over scenes; `refined` = share of scenes where the gate opened."),
-        ("Table 2: EPDMS (NAVSIM v2) on navtest", tables.main_table(evals, "epdms")),
+        ("Table 1: PDMS (NAVSIM v1.1) on navtest", tables.main_table(evals, "pdms", runs) + "\n\nValues in %; Δ in "
+         "points with the 95% paired bootstrap interval over scenes" + (
+             f" and DriveVer's {seeds} training seeds (the FP32 row is their mean; per seed below)" if seeds > 1
+             else "") + "; `refined` = share of scenes where the gate opened."),
+        ("Table 2: EPDMS (NAVSIM v2) on navtest", tables.main_table(evals, "epdms", runs)),
     ]
+    scenario_of = _scenarios(P, scene_filter)
+    sections += _seed_sections(runs)
     unfiltered = _unfiltered(P, scale) if scene_filter != "all" else None
     if scene_filter != "all":
-        sections += _filter_sections(P, evals, scene_filter, kept, unfiltered)
+        sections += _filter_sections(P, evals, scene_filter, kept, unfiltered, scale.unfiltered_logs)
     sections += _result_sections(evals, opts, qual_lines)
+    native_sections, native_numbers, native_figs = _native_modes(P, scale, evals, fig_dir)
+    sections += native_sections
+    sections.append(("The claim (computed)", claim_section(list(runs.values()), scenario_of)))
     notes = []
     if eval_info.get("scoring_failures") and any(eval_info["scoring_failures"].values()):
         notes.append(f"scenes that could not be scored (excluded): {eval_info['scoring_failures']}")
@@ -240,7 +299,11 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, *, result
         "stages": [{"name": r.name, "seconds": r.seconds, "skipped": r.skipped, "group": r.group,
                     "group_seconds": r.group_seconds} for r in records],
         "planners": {pe.name: _numbers(pe, opts) for pe in evals},
+        "seeds": {name: {"seeds": list(r.seeds), "pdms": r.pooled("drivever-fp32").to_dict(),
+                         "per_seed": [iv.to_dict() for iv in r.per_seed("drivever-fp32")]}
+                  for name, r in runs.items()},
         "unfiltered": None if unfiltered is None else unfiltered[1],
+        "native_modes": native_numbers,
     }
     atomic_write_bytes(P.report / "report.json", json.dumps(report, indent=1, sort_keys=True, default=str).encode())
     results = Path(results) if results is not None else P.report / "results.md"
@@ -248,13 +311,68 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, *, result
     write_results(results, title=f"DriveVer benchmark ({scale.name} scale)", command_line=command_line,
                   seeds={"navtrain world": scale.train_seed, "navtest world": scale.test_seed,
                          "dataset / training / bootstrap": scale.seed},
-                  scale=params, records=records, sections=sections, figures=[thr_fig, *qual_figs], wall_s=wall,
+                  scale=params, records=records, sections=sections, figures=[thr_fig, *qual_figs, *native_figs],
+                  wall_s=wall,
                   notes=notes, run_dir=P.root)
     log(f"wrote {results}")
     scenes_text = "; ".join(counts) + (f" — evaluated on the {eval_info.get('scenes')} navtest scenes the "
                                        f"{scene_filter} filter keeps" if scene_filter != "all" else "")
-    return {"summary_text": tables.summary_text(evals), "latency_text": _latency_lines(evals),
+    return {"summary_text": tables.summary_text(evals, runs), "latency_text": _latency_lines(evals),
             "results": str(results), "numbers": report, "scenes_text": scenes_text, "wall_s": wall}
+
+
+# ------------------------------------------------------------------------------------------------ native modes
+# (issue 37) the multi-mode planners' native-mode evaluation (evaluation/native_modes.py), when the run has one
+
+
+def _native_modes(P, scale, evals: list[PlannerEval], fig_dir: Path
+                  ) -> tuple[list[tuple[str, str]], dict, list[Path]]:
+    """(sections, numbers, figures) of each MODE_PLANNERS planner evaluated on its native modes
+    (eval_modes/<planner>.npz): the test-time-scaling table, the modes' quality against mini-drivor and the picture
+    of the run's anchors; none when the run has no such file."""
+    import shutil
+
+    from evaluation.native_modes import COVERAGE_RADIUS, NativeModes, load_native_modes
+    from evaluation.run_layout import MODE_PLANNERS
+
+    by = {pe.name: pe for pe in evals}
+    reference = by.get("mini-drivor")
+    sections, numbers, figs = [], {}, []
+    picture = P.anchors_file().with_suffix(".png")
+    anchors_line = ""
+    if picture.is_file():
+        figs.append(Path(shutil.copyfile(picture, fig_dir / "anchors.png")))
+        anchors_line = ("\n\n![The anchors](FIG:anchors.png)\n\n_The anchors the modes start from: k-means of "
+                        "navtrain's human trajectories (grey), `drivever anchors`._")
+    for name in MODE_PLANNERS:
+        path = P.eval_modes / f"{name}.npz"
+        if not path.is_file():
+            continue
+        nm = NativeModes(load_native_modes(path), scale.bootstrap, scale.seed)
+        label = PLANNER_LABEL.get(name, name)
+        meta = nm.ev["meta"]
+        sections.append((f"Test-time scaling on {label}'s native modes", tables.native_mode_table(nm) + (
+            f"\n\nPer navtest scene, {label}'s {nm.k} modes (`drivever plan --modes`) and DriveVer (FP32, threshold "
+            f"{meta.get('threshold')}, alpha {meta.get('alpha')}) on the scene tokens encoded once. The classifier's "
+            "pick is the planner's own output (its highest classification score) and the baseline of every Δ (in "
+            "points, 95% paired bootstrap interval over scenes). DriveVer selects the mode with the lowest "
+            f"confidence p (\"needs no correcting\"; one confidence-head call over the {nm.k}); refine then select "
+            "refines every mode at the gate and selects by the refined modes' p. The oracle takes each scene's best "
+            "mode per metric: an upper bound for any selector, not a method. `same pick`: scenes where the selector "
+            "chose the classifier's mode; `refined`: scenes whose kept trajectory the gate refined (refine then "
+            "select: the share of all modes); heads ms: mean per scene on top of one encoder run. Selecting "
+            "(learned scorers such as Hydra-MDP, GTRS, DriveSuprim) against refining (DriveVer) one trajectory.")))
+        sections.append((f"{label}'s modes", tables.mode_quality_table(nm, reference) + (
+            f"\n\nThe top mode is what {label} returns (Table 1's row). Diversity: the mean distance between the "
+            f"final positions of every pair of a scene's modes; coverage: scenes where some mode's final position "
+            f"lies within {COVERAGE_RADIUS:g} m of the human's. Training time: the planner-{name} stage in the "
+            "wall-time table (scene tokens from the dataset's token cache of mini-drivor's encoder)." + anchors_line)))
+        numbers[name] = nm.numbers()
+        if reference is not None:
+            numbers[name]["versus"] = {"planner": reference.name, **{m: nm.versus(
+                m, reference.ev["tokens"], reference.ev["scores"][f"{m}/score"][:, reference.col["original"]])[1]
+                .to_dict() for m in ("pdms", "epdms")}}
+    return sections, numbers, figs
 
 
 def _filter_files(P, scene_filter: str) -> dict[str, dict]:

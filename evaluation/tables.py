@@ -12,12 +12,13 @@ import numpy as np
 
 from evaluation.bootstrap import Interval, paired_bootstrap
 from evaluation.evaluate import EPDMS_SUBSCORES, PDMS_SUBSCORES, nan_mean
+from evaluation.native_modes import COVERAGE_RADIUS, STRATEGIES, NativeModes, strategy_label
 
 METRIC_LABEL = {"pdms": "PDMS", "epdms": "EPDMS"}
 SUBSCORES = {"pdms": PDMS_SUBSCORES, "epdms": EPDMS_SUBSCORES}
 ROW_LABEL = {"original": "original", "drivever-fp32": "+ DriveVer (FP32)", "drivever-int8": "+ DriveVer (INT8)"}
 PLANNER_LABEL = {"constant-velocity": "constant velocity", "ego-mlp": "ego-mlp", "mini-drivor": "mini-drivor",
-                 "pdm-closed": "PDM-Closed (privileged)", "human": "human",
+                 "mini-diffusion": "mini-diffusion", "pdm-closed": "PDM-Closed (privileged)", "human": "human",
                  "mini-drivor-blank": "mini-drivor, blank cameras"}
 
 
@@ -72,25 +73,38 @@ def _md(header: list[str], rows: list[list[str]], align: list[str] | None = None
     return "\n".join(lines)
 
 
-def main_table(evals: list[PlannerEval], metric: str) -> str:
-    """Table 1 (metric "pdms") or Table 2 ("epdms"): original, + DriveVer FP32, + DriveVer INT8 per planner."""
+def main_table(evals: list[PlannerEval], metric: str, seeds: dict | None = None) -> str:
+    """Table 1 (metric "pdms") or Table 2 ("epdms"): original, + DriveVer FP32, + DriveVer INT8 per planner.
+
+    seeds: {planner: evaluation.seeds.SeedRuns} of DriveVer trained with several seeds: the FP32 row is then their
+    mean, its Δ interval over scenes and seeds; the INT8 row stays the first seed's (the calibrated one)."""
     subs = SUBSCORES[metric]
     label = METRIC_LABEL[metric]
     header = ["planner", "variant", *subs, f"**{label}**", f"Δ{label} [95% CI]", "refined"]
     rows = []
     for pe in evals:
+        runs = (seeds or {}).get(pe.name)
+        pooled = runs is not None and len(runs.seeds) > 1
         for v in ("original", "drivever-fp32", "drivever-int8"):
             if not pe.has(v):
                 if v == "drivever-int8":
                     rows.append([PLANNER_LABEL.get(pe.name, pe.name), ROW_LABEL[v]] + ["—"] * len(subs) +
                                 ["—", "INT8 not available (see the calibration note)", "—"])
                 continue
-            cells = [pct(pe.mean(metric, v, s)) for s in subs]
-            score = f"**{pct(pe.mean(metric, v))}**"
-            d = "—" if v == "original" else pe.delta(metric, v).format()
             flag = {"drivever-fp32": "gated_fp32", "drivever-int8": "gated_int8"}.get(v)
-            refined = f"{100 * pe.rate(flag):.1f}%" if flag else "—"
-            rows.append([PLANNER_LABEL.get(pe.name, pe.name) if v == "original" else "", ROW_LABEL[v], *cells, score,
+            if pooled and v == "drivever-fp32":
+                cells = [pct(float(np.mean([e.mean(metric, v, s) for e in runs.evals]))) for s in subs]
+                score = f"**{pct(float(np.mean([e.mean(metric, v) for e in runs.evals])))}**"
+                d = runs.pooled(v, metric=metric).format(scale=1.0)
+                refined = f"{100 * float(np.mean([e.rate(flag) for e in runs.evals])):.1f}%"
+                name = f"+ DriveVer (FP32, mean of {len(runs.seeds)} seeds)"
+            else:
+                cells = [pct(pe.mean(metric, v, s)) for s in subs]
+                score = f"**{pct(pe.mean(metric, v))}**"
+                d = "—" if v == "original" else pe.delta(metric, v).format()
+                refined = f"{100 * pe.rate(flag):.1f}%" if flag else "—"
+                name = ROW_LABEL[v] + (" (first seed)" if pooled and v == "drivever-int8" else "")
+            rows.append([PLANNER_LABEL.get(pe.name, pe.name) if v == "original" else "", name, *cells, score,
                          d, refined])
     return _md(header, rows, ["---", "---"] + ["---:"] * (len(header) - 2))
 
@@ -154,7 +168,8 @@ def image_table(evals: list[PlannerEval]) -> str:
     return _md(header, rows)
 
 
-PLANNER_PAIRS = (("mini-drivor", "ego-mlp"), ("mini-drivor", "mini-drivor-blank"), ("ego-mlp", "constant-velocity"))
+PLANNER_PAIRS = (("mini-drivor", "ego-mlp"), ("mini-drivor", "mini-drivor-blank"), ("ego-mlp", "constant-velocity"),
+                 ("mini-diffusion", "mini-drivor"))
 
 
 def planner_table(evals: list[PlannerEval], pairs=PLANNER_PAIRS) -> str:
@@ -273,16 +288,70 @@ def scenario_table(evals: list[PlannerEval], scenario_of: dict[str, str]) -> str
     return _md(header, rows, ["---"] + ["---:"] * (len(header) - 1))
 
 
-def summary_text(evals: list[PlannerEval]) -> str:
-    """The PDMS table as plain text for the terminal (quickstart)."""
+def summary_text(evals: list[PlannerEval], seeds: dict | None = None) -> str:
+    """The PDMS table as plain text for the terminal (quickstart); with `seeds` (see main_table) the FP32 line is
+    the seed mean with its interval over scenes and seeds."""
     lines = [f"{'planner':<26}{'original':>10}{'+DriveVer':>11}{'  ΔPDMS [95% CI]':<30}{'refined':>8}"]
     for pe in evals:
-        d = pe.delta("pdms", "drivever-fp32")
+        runs = (seeds or {}).get(pe.name)
+        if runs is not None and len(runs.seeds) > 1:
+            d = runs.pooled("drivever-fp32").format(scale=1.0)
+            mean = pct(float(np.mean([e.mean("pdms", "drivever-fp32") for e in runs.evals])))
+            rate = float(np.mean([e.rate("gated_fp32") for e in runs.evals]))
+        else:
+            d, mean, rate = pe.delta("pdms", "drivever-fp32").format(), pct(pe.mean("pdms", "drivever-fp32")), \
+                pe.rate("gated_fp32")
         lines.append(f"{PLANNER_LABEL.get(pe.name, pe.name):<26}{pct(pe.mean('pdms', 'original')):>10}"
-                     f"{pct(pe.mean('pdms', 'drivever-fp32')):>11}  {d.format():<28}"
-                     f"{100 * pe.rate('gated_fp32'):>7.1f}%")
+                     f"{mean:>11}  {d:<28}{100 * rate:>7.1f}%")
         if pe.has("drivever-int8"):
             d8 = pe.delta("pdms", "drivever-int8")
             lines.append(f"{'  (INT8)':<26}{'':>10}{pct(pe.mean('pdms', 'drivever-int8')):>11}  {d8.format():<28}"
                          f"{100 * pe.rate('gated_int8'):>7.1f}%")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ native modes
+# (issue 37) a multi-mode planner's modes: select among them or refine one (evaluation/native_modes.py)
+
+
+def native_mode_table(nm: NativeModes) -> str:
+    """Test-time scaling on a planner's K native modes: each strategy's PDMS and EPDMS with its paired difference
+    to the classifier's pick, how often a selector agrees with the classifier, the share of refined trajectories
+    and the head time on top of one encoder run."""
+    header = ["strategy", "**PDMS**", "ΔPDMS [95% CI]", "EPDMS", "ΔEPDMS [95% CI]", "same pick as classifier",
+              "refined", "heads ms"]
+    rows = []
+    for st in STRATEGIES:
+        base = st == "classifier"
+        same, refined, ms = nm.same_pick(st), nm.refined(st), nm.head_ms(st)
+        rows.append([strategy_label(st, nm.k),
+                     f"**{pct(nm.mean('pdms', st))}**", "—" if base else nm.delta("pdms", st).format(),
+                     pct(nm.mean("epdms", st)), "—" if base else nm.delta("epdms", st).format(),
+                     "—" if math.isnan(same) else f"{100 * same:.1f}%",
+                     "—" if math.isnan(refined) else f"{100 * refined:.1f}%",
+                     "—" if math.isnan(ms) else f"{ms:.2f}"])
+    return _md(header, rows)
+
+
+def mode_quality_table(nm: NativeModes, reference: PlannerEval | None) -> str:
+    """The modes themselves: the top mode's PDMS and EPDMS against a single-mode `reference` planner's on the same
+    scenes (paired), the oracle of K and its gap to the top mode, the mean over the modes, their diversity and how
+    often one ends near the human."""
+    q = nm.quality()
+    rows = [["scenes (modes each)", f"{nm.n} ({nm.k})"]]
+    for m in ("pdms", "epdms"):
+        label = METRIC_LABEL[m]
+        rows.append([f"top mode {label}", pct(nm.mean(m, "classifier"))])
+        if reference is not None:
+            ref, iv = nm.versus(m, reference.ev["tokens"],
+                                reference.ev["scores"][f"{m}/score"][:, reference.col["original"]])
+            name = PLANNER_LABEL.get(reference.name, reference.name)
+            rows.append([f"{name} {label}", pct(nan_mean(ref))])
+            rows.append([f"top mode - {name}: Δ{label} [95% CI]", iv.format()])
+        rows.append([f"oracle of {nm.k} {label} (upper bound)", pct(nm.mean(m, "oracle"))])
+        rows.append([f"oracle - top mode: Δ{label} [95% CI]", nm.delta(m, "oracle").format()])
+        rows.append([f"mean {label} over the modes", pct(nm.mean(m, "mean-mode"))])
+    rows.append(["mode diversity: mean pairwise final-pose distance [m]", f"{q['diversity_m']:.2f}"])
+    rows.append([f"human final pose within {COVERAGE_RADIUS:g} m of some mode's", f"{100 * q['coverage']:.1f}%"])
+    rows.append(["nearest mode's final-pose error, mean [m]", f"{q['min_final_error_m']:.2f}"])
+    return _md(["measure", "value"], rows)

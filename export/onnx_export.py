@@ -76,8 +76,13 @@ def matching_profile(cfg: ModelConfig) -> str:
     return "custom"
 
 
-def apply_profile(model: DriveVer, profile: str | None) -> DriveVer:
-    """Check the model's architecture against the profile's preset; resize the encoder if the profile says so."""
+def apply_profile(model: DriveVer, profile: str | None, image_size: tuple[int, int] | None = None) -> DriveVer:
+    """Check the model's architecture against the profile's preset; resize the encoder if the profile says so.
+
+    `image_size` (H, W): the edge profile's encoder input instead of its preset (export.profiles.edge_image_size)."""
+    if image_size is not None and profile != "edge":
+        raise ValueError(f"image_size {tuple(image_size)} goes with profile 'edge' (the one whose input size is "
+                         f"chosen per machine), got profile {profile!r}")
     if profile is None:
         return model
     if profile not in PROFILES:
@@ -86,8 +91,9 @@ def apply_profile(model: DriveVer, profile: str | None) -> DriveVer:
     diff = _arch_diff(model.cfg, PRESETS[prof.preset]())
     if diff:
         raise ValueError(f"the checkpoint is not a {prof.preset!r} model (profile {profile!r}): {'; '.join(diff)}")
-    if prof.image_size is not None and tuple(prof.image_size) != tuple(model.cfg.image_size):
-        return resize_encoder(model, prof.image_size)
+    size = tuple(image_size) if image_size is not None else prof.image_size
+    if size is not None and tuple(size) != tuple(model.cfg.image_size):
+        return resize_encoder(model, size)
     return model
 
 
@@ -110,23 +116,28 @@ def resize_encoder(model: DriveVer, image_size: tuple[int, int]) -> DriveVer:
 def export_onnx(checkpoint: str | os.PathLike, out_dir: str | os.PathLike, profile: str | None = None, *,
                 threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
                 realtime_budget_ms: float | None = None, lora_fold: bool = True, shared_kv: bool = False,
-                log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Export a checkpoint to out_dir (three graphs, four with `shared_kv`, + manifest.json); returns the manifest."""
+                image_size: tuple[int, int] | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Export a checkpoint to out_dir (three graphs, four with `shared_kv`, + manifest.json); returns the manifest.
+    `image_size` (H, W): the edge profile's encoder input (apply_profile)."""
     checkpoint = Path(checkpoint)
     ckpt = load_checkpoint(checkpoint)
     log(f"loaded {checkpoint} ({ckpt.config.image_size[0]}x{ckpt.config.image_size[1]} per camera)")
     source = {"file": checkpoint.name, "sha256": sha256_file(checkpoint)}
     return export_model(ckpt.model, out_dir, profile, threshold=threshold, alpha=alpha,
                         check_encoder=check_encoder, source=source, realtime_budget_ms=realtime_budget_ms,
-                        lora_fold=lora_fold, shared_kv=shared_kv, log=log)
+                        lora_fold=lora_fold, shared_kv=shared_kv, encoder_weights=ckpt.extra.get("encoder_weights"),
+                        image_size=image_size, log=log)
 
 
 def export_random(out_dir: str | os.PathLike, profile: str, seed: int = 0, *, threshold: float | None = None,
                   alpha: float | None = None, check_encoder: bool = True, realtime_budget_ms: float | None = None,
-                  lora_fold: bool = True, shared_kv: bool = False,
+                  lora_fold: bool = True, shared_kv: bool = False, encoder: str | os.PathLike | None = None,
+                  allow_partial: bool = False, image_size: tuple[int, int] | None = None,
                   log: Callable[[str], None] = print) -> dict[str, Any]:
     """A complete onnx_dir of `profile` with seeded random weights, so `drivever profile` can be run on a target
     machine before any training; the manifest says `trained: false` and the Verifier warns when it loads one.
+    `encoder`: a file whose weights replace the encoder's (models.token_encoder.load_weights_into: a DriveVer file,
+    a DrivoR checkpoint, DINOv2), recorded as the manifest's `encoder_weights`.
 
     The weights are "lively" (models.verifier.liven_random_weights: LayerScale 1, visible scene registers,
     non-zero LoRA-B) so the scene tokens depend on the image, as a trained model's do; latency does not depend on
@@ -134,10 +145,16 @@ def export_random(out_dir: str | os.PathLike, profile: str, seed: int = 0, *, th
     """
     model = random_weights_model(profile, seed)
     log(f"random weights (seed {seed}) for profile {profile!r}: untrained, for profiling only")
+    weights = None
+    if encoder is not None:
+        from models.token_encoder import load_weights_into
+
+        weights = load_weights_into(model.encoder, encoder, allow_partial=allow_partial)
+        log(f"encoder weights from {weights['file']} ({weights['layout']}, sha256 {weights['sha256'][:12]})")
     source = {"random_weights": True, "seed": seed}
     return export_model(model, out_dir, profile, threshold=threshold, alpha=alpha, check_encoder=check_encoder,
                         source=source, realtime_budget_ms=realtime_budget_ms, trained=False, lora_fold=lora_fold,
-                        shared_kv=shared_kv, log=log)
+                        shared_kv=shared_kv, encoder_weights=weights, image_size=image_size, log=log)
 
 
 def random_weights_model(profile: str, seed: int = 0) -> DriveVer:
@@ -195,8 +212,13 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
                  threshold: float | None = None, alpha: float | None = None, check_encoder: bool = True,
                  images: np.ndarray | None = None, source: dict | None = None,
                  realtime_budget_ms: float | None = None, trained: bool = True, lora_fold: bool = True,
-                 shared_kv: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check.
+                 shared_kv: bool = False, encoder_weights: dict | None = None,
+                 image_size: tuple[int, int] | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Export a DriveVer model (see export_onnx); `images` (B, 4, 3, H, W) normalised feed the encoder check;
+    `image_size` (H, W) is the edge profile's encoder input (apply_profile).
+
+    `encoder_weights`: where the encoder's pretrained weights came from (file, sha256, layout: the token cache's
+    record, models/pretrained.py), written to the manifest as `encoder_weights` (absent when None).
 
     `shared_kv` adds scene_kv.onnx (both heads' cross-attention K/V of the scene tokens, export/kv_graphs.py)
     and exports the heads to take its output instead of the scene tokens (manifest "scene_kv").
@@ -210,7 +232,7 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
         raise ValueError(f"realtime_budget_ms must be a finite number > 0, got {realtime_budget_ms!r}")
     alpha = DEFAULT_ALPHA if alpha is None else check_alpha(alpha)
     original_size = tuple(model.cfg.image_size)
-    model = apply_profile(model.eval(), profile)
+    model = apply_profile(model.eval(), profile, image_size)
     cfg = model.cfg
     profile_name = profile or matching_profile(cfg)
     out_dir = Path(out_dir)
@@ -224,6 +246,8 @@ def export_model(model: DriveVer, out_dir: str | os.PathLike, profile: str | Non
     manifest = build_manifest(model, out_dir, profile_name, threshold, alpha, source, shared_kv)
     manifest["realtime_budget_ms"] = budget  # read by `drivever profile` for its verdict
     manifest["trained"] = bool(trained)  # False: random weights; runtime.Verifier warns on load
+    if encoder_weights is not None:  # absent otherwise, so a manifest without provenance keeps its bytes
+        manifest["encoder_weights"] = encoder_weights
     manifest["export_transforms"] = {"lora_folded_into_qkv": bool(lora_fold and cfg.lora_rank > 0),
                                      "layerscale_folded_into_linear": bool(lora_fold)}
     if original_size != tuple(cfg.image_size):

@@ -7,7 +7,8 @@ _EXPORTS = {
     "Checkpoint": "models.checkpoint", "load_checkpoint": "models.checkpoint", "save_checkpoint": "models.checkpoint",
     "ModelConfig": "models.config", "paper": "models.config", "tiny": "models.config",
     "LossTerms": "models.losses", "verifier_loss": "models.losses",
-    "load_dinov2": "models.pretrained", "load_drivor_encoder": "models.pretrained",
+    "EncoderWeights": "models.pretrained", "load_dinov2": "models.pretrained",
+    "load_drivor_encoder": "models.pretrained", "load_encoder_weights": "models.pretrained",
     "RefineOptions": "models.refine", "refine": "models.refine",
     "DriveVer": "models.verifier", "VerifierOutput": "models.verifier", "parameter_breakdown": "models.verifier",
 }

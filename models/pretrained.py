@@ -44,6 +44,10 @@ DRIVOR_NECK = "image_backbone.neck."
 _DRIVOR_LORA = {"linear_a_q": "lora_a_q", "linear_b_q": "lora_b_q", "linear_a_v": "lora_a_v", "linear_b_v": "lora_b_v"}
 
 
+class PartialLoadError(ValueError):
+    """A weights file that does not fully match the encoder, refused (the message lists every bad key)."""
+
+
 @dataclass(frozen=True)
 class EncoderWeights:
     """Provenance of an encoder's pretrained weights: which file (name, sha256), its layout, and what of it landed."""
@@ -85,6 +89,11 @@ def read_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
         raise FileNotFoundError(f"weights file not found: {path}")
     if path.suffix == ".safetensors":
         return read_safetensors(path)
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if head != b"PK\x03\x04" and head[:1] != b"\x80":  # torch.save writes a zip archive; older files, a pickle
+        raise ValueError(f"{path}: not a weights file: neither .safetensors nor a torch file (a zip archive or a "
+                         f"pickle); expected a DrivoR checkpoint or DINOv2 weights (timm .safetensors, Meta .pth)")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
@@ -201,9 +210,10 @@ def _load(encoder: SceneEncoder, path, allow_partial: bool, layouts) -> EncoderW
     fitting = [k for k in plan.expected if k in plan.tensors and plan.tensors[k].shape == plan.expected[k].shape]
     what = f"{path} ({LAYOUTS[layout]}{f', prefix {plan.prefix!r}' if plan.prefix else ''})"
     if (missing or unexpected or mismatched) and not allow_partial:
-        raise ValueError(f"{what} does not match the encoder: missing keys {missing}, unexpected keys {unexpected}, "
-                         f"shape mismatches {mismatched}; refusing a partial load (allow_partial=True loads the "
-                         f"{len(fitting)} tensors that fit and keeps the encoder's own values for the rest)")
+        raise PartialLoadError(f"{what} does not match the encoder: missing keys {missing}, unexpected keys "
+                               f"{unexpected}, shape mismatches {mismatched}; refusing a partial load "
+                               f"(allow_partial=True loads the {len(fitting)} tensors that fit and keeps the "
+                               f"encoder's own values for the rest)")
     own = encoder.state_dict(keep_vars=True)
     with torch.no_grad():
         for k in fitting:

@@ -18,16 +18,12 @@ import torch
 from models.config import PRESETS
 from models.ddp import init_distributed, shutdown
 from models.options import VerifierTrainOptions
-from models.token_encoder import ENCODER_FILE, find_token_cache
-
-# Fields that must agree between the cached tokens' encoder and the DriveVer config (the tokens' shape and
-# the encoder weights' shapes); the encoder's init-only values (layerscale_init, vit_ln_eps) are taken from it.
-ENCODER_FIELDS = ("image_size", "patch_size", "vit_dim", "vit_depth", "vit_heads", "vit_mlp_dim", "vit_registers",
-                  "scene_registers", "camera_order", "lora_rank", "d_model")
+from models.token_encoder import ENCODER_FIELDS, ENCODER_FILE, find_token_cache
 
 
 def verifier_config(preset: str, encoder_cfg, target: str):
-    """The preset's DriveVer config on the given encoder: encoder shapes must agree; init-only values follow it."""
+    """The preset's DriveVer config on the given encoder: encoder shapes (ENCODER_FIELDS) must agree; the encoder's
+    init-only values (layerscale_init, vit_ln_eps) are taken from it."""
     cfg = PRESETS[preset]()
     diff = [f"{f}: encoder {getattr(encoder_cfg, f)!r} vs {preset} {getattr(cfg, f)!r}" for f in ENCODER_FIELDS
             if getattr(encoder_cfg, f) != getattr(cfg, f)]
@@ -83,6 +79,7 @@ def train_verifier(*, dataset: str | os.PathLike, out: str | os.PathLike, config
     from models.train import train
     from models.verifier import DriveVer
     from parallel.threads import ThreadGovernor
+    from scenes.atomic import read_json
 
     ctx = init_distributed(device)
     say = print if ctx.is_main else (lambda *a, **k: None)
@@ -106,6 +103,9 @@ def train_verifier(*, dataset: str | os.PathLike, out: str | os.PathLike, config
         model = DriveVer(cfg)
         model.encoder.load_state_dict(enc.state_dict())
         info = {"encoder_checksum": checksum, "dataset": str(dataset), "val_logs": val_logs}
+        weights = read_json(cdir / "index.json").get("encoder_weights")  # dataset.token_cache.TokenCache's record
+        if weights is not None:  # pretrained weights: where they came from, on to the ONNX manifest
+            info["encoder_weights"] = weights
         governor = ThreadGovernor(threads, log=log if ctx.is_main else None)
         rows = train(model, train_data, Path(run_dir), loop, val_data, resume=resume, stop_after=stop_after, log=log,
                      ctx=ctx, extra=info, threads=governor)

@@ -12,6 +12,9 @@ Without /proc/stat (not Linux) auto keeps torch's default. The thread count chan
 model (torch's reductions split by thread), so a checkpoint is bit-reproducible on one machine only with a fixed
 `--threads N`. The inference stages (plan, cache-tokens) stay deterministic: 0 there means one thread per core,
 shared out among the local workers (`fixed_threads`).
+
+Under `drivever --reproducible` (REPRODUCIBLE_ENV set, drivever/reproducible.py) 0 means REPRODUCIBLE_CORES cores
+on every machine, never the load or the machine's core count: the same bytes need the same reduction splits.
 """
 from __future__ import annotations
 
@@ -20,14 +23,24 @@ import time
 from pathlib import Path
 
 AUTO = 0
+REPRODUCIBLE_ENV = "DRIVEVER_REPRODUCIBLE"  # "1": the ISA and thread counts are pinned (drivever/reproducible.py)
+REPRODUCIBLE_CORES = 2  # what 0 (auto) means then, on every machine: the smallest machine the project supports
 PROC_STAT = Path("/proc/stat")
 SAMPLE_S = 0.25  # the first measurement's window
 RECHECK_S = 5.0  # re-pick at most this often during training
 
 
+def reproducible() -> bool:
+    """True under `drivever --reproducible`: thread counts must not depend on the machine or its load."""
+    return os.environ.get(REPRODUCIBLE_ENV) == "1"
+
+
 def fixed_threads(threads: int, workers: int = 1, cores: int | None = None) -> int:
-    """`threads`, or for 0 one thread per core shared among `workers` processes (>= 1)."""
+    """`threads`, or for 0 one thread per core shared among `workers` processes (>= 1); reproducible: per
+    REPRODUCIBLE_CORES cores."""
     check_threads(threads)
+    if reproducible():
+        cores = REPRODUCIBLE_CORES
     return threads or max(1, (cores or os.cpu_count() or 1) // max(1, workers))
 
 
@@ -66,7 +79,7 @@ class ThreadGovernor:
 
     def __init__(self, threads: int = AUTO, cores: int | None = None, log=None, stat: Path = PROC_STAT):
         check_threads(threads)
-        self.fixed = threads or None
+        self.fixed = threads or (REPRODUCIBLE_CORES if reproducible() else None)
         self.cores = cores or os.cpu_count() or 1
         self.log = log
         self.stat = stat

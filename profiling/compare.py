@@ -17,14 +17,14 @@ from typing import Any, Callable
 
 from profiling.profile import machine_info, percentiles
 from profiling.roofline import graph_macs, lora_in_graph, matmul_peak
-from profiling.stage_timers import NEW_SCENE_HEADS, OrtStages
+from profiling.stage_timers import NEW_SCENE_HEADS, VerifierStages
 from profiling.synthetic_inputs import synthetic_jpegs
 from scenes.atomic import atomic_write_bytes
 
 COMPARE_SOURCE = (1920, 1080)  # (W, H): NAVSIM's camera JPEGs
 
 
-def _stage_fns(st: OrtStages, n_values) -> dict[str, Callable[[], Any]]:
+def _stage_fns(st: VerifierStages, n_values) -> dict[str, Callable[[], Any]]:
     fns = {"preprocess": st.make("preprocess"), "encoder": st.make("encoder")}
     for n in n_values:
         fns[f"heads N={n}"] = st.make("heads", n)
@@ -56,7 +56,7 @@ def compare(new_dir, old_dir, out_md, *, threads: int, rounds: int, n_values: tu
     peaks = {d: matmul_peak(d, threads, seconds=1.0) for d in (("fp32", "int8") if precision == "int8" else ("fp32",))}
     work = Path(out_md).with_suffix("")
     jpegs = synthetic_jpegs(work.parent / (work.name + "_jpegs"), source_size)
-    st = {k: OrtStages(d, precision, threads, jpegs) for k, d in dirs.items()}
+    st = {k: VerifierStages(d, precision, threads, jpegs) for k, d in dirs.items()}
     fns = {k: _stage_fns(s, n_values) for k, s in st.items()}
     for k in fns:
         for f in fns[k].values():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 
 from profiling.cpu import cpu_description
 from profiling.roofline import graph_macs, lora_in_graph, matmul_peak
-from profiling.stage_timers import N_STAGES, STAGES, OrtStages, TorchStages, time_calls
+from profiling.stage_timers import N_STAGES, STAGES, VerifierStages, TorchStages, time_calls
 from profiling.synthetic_inputs import synthetic_jpegs
 from scenes.atomic import atomic_savefig, atomic_write_bytes
 
@@ -32,13 +33,29 @@ GOAL_EDGE_SIZE = (126, 224)
 
 
 def machine_info() -> dict[str, Any]:
-    """The machine a profile ran on: CPU (profiling/cpu.py), versions, load average."""
+    """The machine a profile ran on: CPU (profiling/cpu.py), versions (OpenVINO's where installed), load average."""
     import onnxruntime as ort
+
+    from runtime.engines import OPENVINO, engine_version, openvino_available
 
     cpu = cpu_description()
     return {"cpu": cpu.model, "logical_cpus": os.cpu_count(), "python": platform.python_version(),
-            "onnxruntime": ort.__version__, "numpy": np.__version__, "isa": list(cpu.isa), "isa_class": cpu.isa_class,
+            "onnxruntime": ort.__version__, "openvino": engine_version(OPENVINO) if openvino_available() else None,
+            "numpy": np.__version__, "isa": list(cpu.isa), "isa_class": cpu.isa_class, "cpu_class": cpu.class_name,
             "load_average": list(os.getloadavg()), "gpu": "none (CPU only)"}
+
+
+def backend_label(engine: str, precision: str) -> str:
+    """A timed backend: "ENGINE/PRECISION" (e.g. "openvino/int8", "openvino:bf16/fp32"), or "torch"."""
+    return f"{engine}/{precision}"
+
+
+def split_backend(label: str) -> tuple[str, str]:
+    """(engine spec, precision) of a backend label; ("torch", "fp32") for torch eager."""
+    if label == "torch":
+        return "torch", "fp32"
+    engine, _, precision = label.rpartition("/")
+    return engine, precision
 
 
 def percentiles(times_s: list[float]) -> dict[str, float]:
@@ -49,8 +66,9 @@ def percentiles(times_s: list[float]) -> dict[str, float]:
 
 def profile(onnx_dir, out_md, *, n_values: tuple[int, ...], threads: tuple[int, ...], rounds: int,
             checkpoint, data, split: str | None, max_seconds: float, stages: tuple[str, ...], warmup: int | None,
-            log: Callable[[str], None]) -> dict[str, Any]:
-    """Measure every stage for every backend (FP32 ORT, INT8 ORT if listed, torch eager if `checkpoint`).
+            engines: tuple[str, ...], log: Callable[[str], None]) -> dict[str, Any]:
+    """Measure every stage for every backend: each engine spec of `engines` (runtime.engines.parse_engine) with
+    FP32 and, if listed, INT8, then torch eager if `checkpoint`.
 
     The parameters are `drivever profile`'s (stages/profile.py, where their defaults are)."""
     from runtime.manifest import read_manifest
@@ -63,44 +81,55 @@ def profile(onnx_dir, out_md, *, n_values: tuple[int, ...], threads: tuple[int, 
     log(f"profiling {onnx_dir} on {info['cpu']} ({info['logical_cpus']} CPUs, load {info['load_average']})")
     peaks = {f"{d}@{t}": matmul_peak(d, t, seconds=0.7) for d in ("fp32", "int8") for t in threads}
     tmp = Path(tempfile.mkdtemp(prefix="drivever-profile."))
-    source = None
-    if data is not None and split is not None:
-        from calibration.data import load_samples, split_scene_tokens
+    try:  # the JPEGs are made in a temp folder, removed at the end
+        source = None
+        if data is not None and split is not None:
+            from calibration.data import load_samples, split_scene_tokens
 
-        source = load_samples(data, split, m.camera_order, split_scene_tokens(data, split)[:1])[0].images
-    jpegs = {s: synthetic_jpegs(tmp / f"{s[0]}x{s[1]}", s, source=source) for s in SOURCE_SIZES}
-    images = jpegs[E2E_SOURCE]
-    backends = [p for p in ("fp32", "int8") if p in m.graphs] + (["torch"] if checkpoint else [])
-    results: dict[str, Any] = {}
-    for t in threads:
-        for b in backends:
-            st = TorchStages(checkpoint, onnx_dir, t, images) if b == "torch" else OrtStages(onnx_dir, b, t, images)
-            for stage in stages:
-                for n in (n_values if stage in N_STAGES else (None,)):
-                    if stage == "preprocess" and b != backends[0]:
-                        continue  # the same numpy/OpenCV code for every backend
-                    fn = st.make(stage, n or 1)
-                    slow = stage in ("encoder", "e2e_closed", "e2e_open")
-                    w = warmup if warmup is not None else (2 if slow else 5)
-                    times = time_calls(fn, rounds, warmup=w if slow else max(w, 2), max_seconds=max_seconds)
-                    key = f"{b}|{t}|{stage}|{n or ''}"
-                    results[key] = {"backend": b, "threads": t, "stage": stage, "n": n, "times_s": times,
-                                    **percentiles(times)}
-                    log(f"  {key}: p50 {results[key]['p50']:.2f} ms ({len(times)} rounds)")
-            if b != "torch":
-                for s, paths in jpegs.items():
-                    for mode in ("reduced", "full"):  # the JPEG decode modes of runtime.preprocess, side by side
-                        key = f"pre|{t}|preprocess@{s[0]}x{s[1]} {mode} decode|"
-                        if key not in results:
-                            pre = replace(Preprocessing.from_manifest(m), jpeg_decode=mode)
-                            times = time_calls(lambda: pre(paths), rounds, 3, max_seconds)
-                            results[key] = {"backend": "numpy/OpenCV", "threads": t, "stage": key.split("|")[2],
-                                            "n": None, "times_s": times, **percentiles(times)}
-            del st
+            source = load_samples(data, split, m.camera_order, split_scene_tokens(data, split)[:1])[0].images
+        jpegs = {s: synthetic_jpegs(tmp / f"{s[0]}x{s[1]}", s, source=source) for s in SOURCE_SIZES}
+        images = jpegs[E2E_SOURCE]
+        backends = [backend_label(e, p) for e in engines for p in ("fp32", "int8") if p in m.graphs] + \
+            (["torch"] if checkpoint else [])
+        results: dict[str, Any] = {}
+        chosen: dict[str, Any] = {}  # engine "auto": what it chose, per backend and thread count
+        for t in threads:
+            for b in backends:
+                engine, precision = split_backend(b)
+                st = TorchStages(checkpoint, onnx_dir, t, images) if b == "torch" else \
+                    VerifierStages(onnx_dir, precision, t, images, engine=engine)
+                if b != "torch" and st.verifier.engine_choice is not None:
+                    chosen[f"{b}@{t}"] = {k: v for k, v in st.verifier.engine_choice.items()}
+                    log(f"  {b}, {t} threads: auto chose {st.verifier.engine} ({st.verifier.engine_choice['reason']})")
+                for stage in stages:
+                    for n in (n_values if stage in N_STAGES else (None,)):
+                        if stage == "preprocess" and b != backends[0]:
+                            continue  # the same numpy/OpenCV code for every backend
+                        fn = st.make(stage, n or 1)
+                        slow = stage in ("encoder", "e2e_closed", "e2e_open")
+                        w = warmup if warmup is not None else (2 if slow else 5)
+                        times = time_calls(fn, rounds, warmup=w if slow else max(w, 2), max_seconds=max_seconds)
+                        key = f"{b}|{t}|{stage}|{n or ''}"
+                        results[key] = {"backend": b, "threads": t, "stage": stage, "n": n, "times_s": times,
+                                        **percentiles(times)}
+                        log(f"  {key}: p50 {results[key]['p50']:.2f} ms ({len(times)} rounds)")
+                if b == backends[0]:
+                    for s, paths in jpegs.items():
+                        for mode in ("reduced", "full"):  # the JPEG decode modes of runtime.preprocess, side by side
+                            key = f"pre|{t}|preprocess@{s[0]}x{s[1]} {mode} decode|"
+                            if key not in results:
+                                pre = replace(Preprocessing.from_manifest(m), jpeg_decode=mode)
+                                times = time_calls(lambda: pre(paths), rounds, 3, max_seconds)
+                                results[key] = {"backend": "numpy/OpenCV", "threads": t, "stage": key.split("|")[2],
+                                                "n": None, "times_s": times, **percentiles(times)}
+                del st
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     info["load_average_after"] = list(os.getloadavg())
     report = {"onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "image_size": list(m.image_size),
               "budget_ms": budget, "machine": info, "peaks": peaks, "n_values": list(n_values),
-              "threads": list(threads), "backends": backends, "results": results,
+              "threads": list(threads), "backends": backends, "engines": list(engines), "auto_choice": chosen,
+              "results": results,
               "model_config": m.raw["model_config"], "lora_in_graph": lora_in_graph(m.raw),
               "shared_scene_kv": m.scene_kv_shape is not None}
     report["roofline"] = roofline(report)
@@ -122,7 +151,7 @@ def roofline(report) -> list[dict[str, Any]]:
     rows = []
     for t in report["threads"]:
         for b in report["backends"]:
-            peak = report["peaks"][f"{'int8' if b == 'int8' else 'fp32'}@{t}"]["gmacs_per_s"]
+            peak = report["peaks"][f"{split_backend(b)[1]}@{t}"]["gmacs_per_s"]
             for g, n in (("encoder", None), ("confidence", 1), ("confidence", max(report["n_values"])),
                          ("refinement", 1), ("refinement", max(report["n_values"]))):
                 r = _get(report, b, t, g, n)
@@ -137,26 +166,51 @@ def roofline(report) -> list[dict[str, Any]]:
     return rows
 
 
-def verdict(report) -> dict[str, Any]:
-    b = "int8" if "int8" in report["backends"] else "fp32"
-    t = 2 if 2 in report["threads"] else max(report["threads"])
+def _e2e(report, b, t):
+    """(p50 row of end to end gate open at N = 1 or the smallest N, or None; whether it is the sum of stages)."""
     r = _get(report, b, t, "e2e_open", 1) or _get(report, b, t, "e2e_open", min(report["n_values"]))
-    if r is None:  # no end-to-end rows: the sum of the stage p50s
-        parts = [_get(report, report["backends"][0], t, "preprocess"), _get(report, b, t, "encoder"),
-                 _get(report, b, t, "confidence", 1), _get(report, b, t, "refinement", 1)]
-        if any(p is None for p in parts):
-            return {"backend": b, "threads": t, "ok": False, "p50_ms": None, "text": "no end-to-end timing"}
-        p50 = sum(p["p50"] for p in parts)
-        ok = p50 <= report["budget_ms"]
-        text = (f"{b.upper()}, {t} threads, one candidate: sum of the stage p50s (preprocess + encoder + confidence + "
-                f"refinement) {p50:.1f} ms vs budget {report['budget_ms']:.0f} ms -> {'MEETS' if ok else 'MISSES'} "
-                "the budget (estimate: no end-to-end rows were measured)")
-        return {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": p50, "text": text, "estimate": True}
+    if r is not None:
+        return r, False
+    parts = [_get(report, report["backends"][0], t, "preprocess"), _get(report, b, t, "encoder"),
+             _get(report, b, t, "confidence", 1), _get(report, b, t, "refinement", 1)]
+    if any(p is None for p in parts):
+        return None, False
+    return {"p50": sum(p["p50"] for p in parts)}, True
+
+
+def verdict(report) -> dict[str, Any]:
+    """The fastest ONNX backend (engine and precision) end to end and whether it meets the budget; INT8 against
+    FP32 per engine (where INT8 is slower, the FP32 graphs are the ones to run there)."""
+    t = 2 if 2 in report["threads"] else max(report["threads"])
+    onnx = [b for b in report["backends"] if b != "torch"]
+    e2e = {b: _e2e(report, b, t) for b in onnx}
+    timed = {b: v for b, v in e2e.items() if v[0] is not None}
+    if not timed:
+        return {"backend": onnx[-1] if onnx else None, "threads": t, "ok": False, "p50_ms": None,
+                "text": "no end-to-end timing"}
+    b = min(timed, key=lambda k: timed[k][0]["p50"])
+    r, estimate = timed[b]
     ok = r["p50"] <= report["budget_ms"]
-    text = (f"{b.upper()}, {t} threads, one candidate, gate open, from 4 {E2E_SOURCE[0]}x{E2E_SOURCE[1]} JPEGs: "
-            f"p50 {r['p50']:.1f} ms (p90 {r['p90']:.1f}, p99 {r['p99']:.1f}) vs budget {report['budget_ms']:.0f} ms "
-            f"-> {'MEETS' if ok else 'MISSES'} the budget")
-    out = {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": r["p50"], "text": text}
+    slower = [f"{e}: INT8 {timed[e + '/int8'][0]['p50']:.1f} ms vs FP32 {timed[e + '/fp32'][0]['p50']:.1f} ms"
+              for e in report.get("engines", ()) if e + "/int8" in timed and e + "/fp32" in timed
+              and timed[e + "/int8"][0]["p50"] > timed[e + "/fp32"][0]["p50"]]
+    if estimate:
+        text = (f"fastest {b}, {t} threads, one candidate: sum of the stage p50s (preprocess + encoder + confidence "
+                f"+ refinement) {r['p50']:.1f} ms vs budget {report['budget_ms']:.0f} ms -> "
+                f"{'MEETS' if ok else 'MISSES'} the budget (estimate: no end-to-end rows were measured)")
+    else:
+        text = (f"fastest {b}, {t} threads, one candidate, gate open, from 4 {E2E_SOURCE[0]}x{E2E_SOURCE[1]} JPEGs: "
+                f"p50 {r['p50']:.1f} ms (p90 {r['p90']:.1f}, p99 {r['p99']:.1f}) vs budget "
+                f"{report['budget_ms']:.0f} ms -> {'MEETS' if ok else 'MISSES'} the budget")
+    if len(timed) > 1:
+        text += " (end-to-end p50: " + ", ".join(f"{k} {v[0]['p50']:.1f} ms" for k, v in timed.items()) + ")"
+    if slower:
+        text += "; INT8 is slower than FP32 here on " + "; ".join(slower) + ": run FP32 there"
+    out = {"backend": b, "threads": t, "ok": bool(ok), "p50_ms": r["p50"], "text": text,
+           "int8_slower_than_fp32": slower, "e2e_p50_ms": {k: v[0]["p50"] for k, v in timed.items()}}
+    if estimate:
+        out["estimate"] = True
+        return out
     peak = report["peaks"].get(f"int8@{t}", {}).get("gmacs_per_s")
     fit = largest_fitting_size(report, b, t, r["p50"])
     out.update({"int8_peak_gmacs_per_s": peak, "largest_fitting_size": fit and fit["size"], "size_estimate": fit})
@@ -167,7 +221,8 @@ def verdict(report) -> dict[str, Any]:
                         f"{GOAL_EDGE_SIZE[1]}) is set for")
         out["text"] += (f"; the largest edge size that fits {report['budget_ms']:.0f} ms here is "
                         f"{fit['size'][0]}x{fit['size'][1]} (estimated {fit['estimate_ms']:.1f} ms: this run's "
-                        f"end to end with its encoder time scaled by analytic MACs)" if fit else
+                        f"end to end with its encoder time scaled by analytic MACs; `drivever profile --edge-sizes "
+                        f"...` measures it)" if fit else
                         "; no edge size fits the budget here (even the smallest grid's estimate is over it)")
     return out
 
@@ -227,11 +282,18 @@ def plot(report, path: Path) -> None:
         ax.set_xlabel("candidates N")
         ax.set_ylabel("ms (p50 solid, p90 dotted)")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    if axes[0][0].get_legend_handles_labels()[0]:
+        axes[0][0].legend(fontsize=7)
     fig.suptitle(f"{report['profile']} {report['image_size'][0]}x{report['image_size'][1]}: latency vs N")
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=90)
     plt.close(fig)
+
+
+def engine_versions(machine: dict[str, Any]) -> str:
+    """"onnxruntime X, openvino Y" (OpenVINO where it was installed)."""
+    return f"onnxruntime {machine['onnxruntime']}" + (f", openvino {machine['openvino']}" if machine.get("openvino")
+                                                        else ", openvino not installed")
 
 
 def _cell(r):
@@ -242,10 +304,14 @@ def markdown(report, png_name: str) -> str:
     mi = report["machine"]
     lines = [f"# DriveVer profile: `{report['onnx_dir']}`", "",
              f"Profile `{report['profile']}`, {report['image_size'][0]}x{report['image_size'][1]} per camera. "
-             f"Machine: {mi['cpu']}, {mi['logical_cpus']} logical CPUs ({', '.join(mi['isa'])}), no GPU; "
-             f"onnxruntime {mi['onnxruntime']}, numpy {mi['numpy']}, Python {mi['python']}; load average "
-             f"{mi['load_average'][0]:.2f} before, {mi['load_average_after'][0]:.2f} after (other jobs share the machine).",
-             "", f"**Verdict:** {report['verdict']['text']}.", "",
+             f"Machine: {mi['cpu']}, {mi['logical_cpus']} logical CPUs ({', '.join(mi['isa'])}; class "
+             f"{mi.get('cpu_class', mi['isa_class'])}), no GPU; {engine_versions(mi)}, numpy {mi['numpy']}, Python "
+             f"{mi['python']}; load average {mi['load_average'][0]:.2f} before, {mi['load_average_after'][0]:.2f} "
+             "after (other jobs share the machine).",
+             "", f"**Verdict:** {report['verdict']['text']}.", ""]
+    for key, c in (report.get("auto_choice") or {}).items():
+        lines += [f"Engine `auto` ({key}): chose **{c['chosen']}**, {c['reason']}.", ""]
+    lines += [
              "Matrix-multiply peak (one ORT MatMul / MatMulInteger 1024^3, best run): " +
              ", ".join(f"{k} {v['gmacs_per_s']:.0f} GMAC/s" for k, v in report["peaks"].items()) + ".", ""]
     for t in report["threads"]:

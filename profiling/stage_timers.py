@@ -21,16 +21,21 @@ N_STAGES = ("confidence", "refinement", "heads", "e2e_closed", "e2e_open")  # de
 NEW_SCENE_HEADS = "heads_new_scene"  # heads as "heads", but new scene tokens every call (compare's extra row)
 
 
-class OrtStages:
-    """Callables over one `Verifier` (a precision and a thread count) for given JPEG paths.
+class VerifierStages:
+    """Callables over one `Verifier` (a precision, a thread count, an engine) for given JPEG paths.
 
     Only the Verifier's public API is used: the gate is opened (threshold 0) or closed (threshold 1) per call.
+    `engine` is an engine spec (runtime.engines.parse_engine: "onnxruntime", "openvino", "openvino:bf16", "auto").
     """
 
-    def __init__(self, onnx_dir, precision: str = "fp32", threads: int = 2, images: dict | None = None):
+    def __init__(self, onnx_dir, precision: str = "fp32", threads: int = 2, images: dict | None = None,
+                 engine: str = "onnxruntime"):
         from runtime import Verifier
+        from runtime.engines import parse_engine
 
-        self.verifier = Verifier(onnx_dir, precision=precision, threads=threads)
+        name, inference_precision = parse_engine(engine)
+        self.verifier = Verifier(onnx_dir, precision=precision, threads=threads, engine=name,
+                                 inference_precision=inference_precision)
         self.manifest = self.verifier.manifest
         self.images = images
         self._x = self.verifier.preprocess(images) if images is not None else \

@@ -2,6 +2,7 @@
 
     from runtime import Verifier
     v = Verifier(onnx_dir)                      # precision, threads, threshold, alpha, providers are options
+    v = Verifier(onnx_dir, engine="openvino")   # the same graphs on OpenVINO (pip install ".[openvino]"); or "auto"
     r = v.refine(images, ego_status, command, trajectory)
     tokens = v.encode(images); r = v.refine(None, ego_status, command, trajectory, scene_tokens=tokens)
 

@@ -3,7 +3,8 @@
 The manifest is the runtime's only source of truth (no import of the training code): the model config, the
 image size and camera order, the normalisation, the gate defaults, the refinement target, the tensor contract
 (trajectory, ego-status, command and scene-token shapes) and, per precision, every graph's file, sha256 and
-input/output signature. Everything here is plain json + hashlib.
+input/output signature; optionally `encoder_weights`, which pretrained weights the encoder carries (file name,
+sha256, layout). Everything here is plain json + hashlib.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ _REQUIRED = (
     "versions",
 )
 _CONTRACT_KEYS = ("n_poses", "pose_dim", "status_dim", "n_commands", "n_scene_tokens", "token_dim")
+ENCODER_WEIGHTS_KEYS = ("file", "sha256", "layout")  # of the optional `encoder_weights` record (pretrained weights)
 
 
 @dataclass(frozen=True)
@@ -193,6 +195,13 @@ def read_manifest(onnx_dir: str | os.PathLike) -> Manifest:
     for k in _CONTRACT_KEYS:
         if not _is_pos_int(contract[k]):
             raise ValueError(f"{where}: contract.{k} {contract[k]!r} must be a positive int")
+
+    weights = raw.get("encoder_weights")  # optional: where the encoder's pretrained weights came from
+    if weights is not None:
+        _need(weights, ENCODER_WEIGHTS_KEYS, f"{where} encoder_weights")
+        if not all(isinstance(weights[k], str) and weights[k] for k in ENCODER_WEIGHTS_KEYS):
+            raise ValueError(f"{where}: encoder_weights {ENCODER_WEIGHTS_KEYS} must be non-empty strings, got "
+                             f"{[weights[k] for k in ENCODER_WEIGHTS_KEYS]}")
 
     kv_shape = None
     if raw.get("scene_kv") is not None:

@@ -1,4 +1,5 @@
-"""`Verifier(onnx_dir)`: encoder -> confidence gate -> refinement (only for gated-in candidates), ONNX Runtime."""
+"""`Verifier(onnx_dir)`: encoder -> confidence gate -> refinement (only for gated-in candidates), on ONNX Runtime
+or OpenVINO (runtime/engines.py)."""
 from __future__ import annotations
 
 import math
@@ -7,23 +8,22 @@ import threading
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import onnxruntime as ort
 
 from runtime.contract import (COMMAND, EGO_STATUS, IMAGES, SCENE_KV, SCENE_KV_GRAPH, SCENE_TOKENS, STAGES,
                               TRAJECTORY, wrap_heading)
+from runtime.engines import AUTO, ONNXRUNTIME, check_engine, installed_engines, open_graphs, openvino_module
 from runtime.manifest import (
     Manifest,
     check_alpha,
-    check_session_signature,
     check_threshold,
     read_manifest,
     verify_files,
 )
 from runtime.preprocess import ImageLike, Preprocessing
-from runtime.session import inference_session, session_options
 
 # Per-candidate status values of a RefineResult.
 PASSED = "passed"  # p <= threshold: returned unchanged
@@ -104,7 +104,7 @@ def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
 
 
 class Verifier:
-    """DriveVer's ONNX graphs, run by ONNX Runtime; thread-safe (sessions are created once and shared).
+    """DriveVer's ONNX graphs, run by ONNX Runtime or OpenVINO; thread-safe (the graphs are opened once and shared).
 
     The graphs are the encoder, the confidence gate and the refinement, each loadable on its own; an onnx_dir
     exported with shared scene K/V (manifest "scene_kv", `shared_scene_kv` True) adds a fourth, which projects the
@@ -117,7 +117,8 @@ class Verifier:
     def __init__(self, onnx_dir: str | os.PathLike, precision: str = "fp32", threads: int | None = None,
                  threshold: float | None = None, alpha: float | None = None,
                  providers: str | Sequence[str] | None = None, source_hw: tuple[int, int] | None = None,
-                 spinning: bool = False, memory_arena: bool = True):
+                 spinning: bool = False, memory_arena: bool = True, engine: str = ONNXRUNTIME,
+                 inference_precision: str = "f32"):
         """Load and check an onnx_dir.
 
         Args:
@@ -135,6 +136,14 @@ class Verifier:
                 allocation per call). False frees it when a call ends, for tools that hold several large-image
                 Verifiers at once (calibration's accuracy report at the paper size: each arena would otherwise
                 keep its encoder's multi-GB peak).
+            engine: "onnxruntime" (the default), "openvino" (the optional extra `pip install ".[openvino]"`, the
+                same graphs compiled by OpenVINO's CPU plugin) or "auto": the installed engine that runs one
+                gate-open scene fastest, measured here on zeros (a few calls of each; `engine_choice` holds the
+                times); `engine` then names the one chosen. providers, spinning and memory_arena are ONNX
+                Runtime's and are not used by OpenVINO.
+            inference_precision: "f32" (the default) or "bf16": OpenVINO computes the float operations in
+                bfloat16 where the CPU has it (INT8 kernels stay INT8); faster, not bit-equal to f32. ONNX
+                Runtime takes "f32" only.
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
@@ -152,20 +161,25 @@ class Verifier:
         self.camera_order = m.camera_order
         pre_threads = threads or max(1, min(len(m.camera_order), os.cpu_count() or 1))
         self.preprocessing = Preprocessing.from_manifest(m, source_hw, pre_threads)
+        check_engine(engine, inference_precision)
+        if engine != ONNXRUNTIME and providers is not None:
+            raise ValueError(f"providers {providers!r} are ONNX Runtime's; engine {engine!r} takes none")
         self.providers = resolve_providers(providers)
+        self.inference_precision = inference_precision
         verify_files(m, precision)
-        so = session_options(threads, spinning=spinning, memory_arena=memory_arena)
         self.shared_scene_kv = m.scene_kv_shape is not None
-        self._sessions: dict[str, ort.InferenceSession] = {}
-        for g in m.graph_names:
-            sess = inference_session(m.graph_path(precision, g), so, self.providers)
-            check_session_signature(m, precision, g, sess)
-            self._sessions[g] = sess
+        opts = dict(threads=threads, inference_precision=inference_precision, providers=self.providers,
+                    spinning=spinning, memory_arena=memory_arena)
+        if engine == AUTO:
+            engine, self.engine_choice, self._sessions = _fastest(m, precision, opts)
+        else:  # engine_choice None: the engine was named, not measured
+            self.engine_choice, self._sessions = None, open_graphs(m, precision, engine, **opts)
+        self.engine = engine
         self._out = {g: [o.name for o in self._sessions[g].get_outputs()] for g in m.graph_names}
         self._kv_last: tuple[bytes, np.ndarray] | None = None  # (scene tokens, their K/V): one scene remembered
 
     def __repr__(self) -> str:
-        return (f"Verifier({str(self.manifest.path.parent)!r}, precision={self.precision!r}, "
+        return (f"Verifier({str(self.manifest.path.parent)!r}, precision={self.precision!r}, engine={self.engine!r}, "
                 f"threshold={self.threshold}, alpha={self.alpha}, refine_target={self.refine_target!r})")
 
     # ------------------------------------------------------------------ stages
@@ -348,6 +362,57 @@ class Verifier:
             raise ValueError(f"scene_tokens has shape {a.shape}, expected ({m.n_scene_tokens}, {m.token_dim}) "
                              "as returned by Verifier.encode")
         return np.ascontiguousarray(a.reshape(m.n_scene_tokens, m.token_dim), dtype=np.float32)
+
+
+AUTO_ROUNDS = 3  # timed gate-open scenes per engine when engine="auto" chooses (after one warm-up call each)
+
+
+def _scene_call(m: Manifest, graphs: dict) -> Callable[[], list]:
+    """One gate-open scene on zeros straight through `graphs`: encoder, (scene K/V,) confidence and refinement for
+    one candidate, as `refine` runs them."""
+    x = {IMAGES: np.zeros((1, len(m.camera_order), 3, *m.image_size), np.float32)}
+    head = {TRAJECTORY: np.zeros((1, m.n_poses, m.pose_dim), np.float32),
+            EGO_STATUS: np.zeros((1, m.status_dim), np.float32),
+            COMMAND: np.eye(1, m.n_commands, 0, dtype=np.float32)}
+
+    def call():
+        tokens = graphs["encoder"].run(None, x)[0]
+        scene = {SCENE_KV: graphs[SCENE_KV_GRAPH].run(None, {SCENE_TOKENS: tokens})[0]} if \
+            m.scene_kv_shape is not None else {SCENE_TOKENS: tokens}
+        return [graphs[g].run(None, {**scene, **head}) for g in ("confidence", "refinement")]
+    return call
+
+
+def _fastest(m: Manifest, precision: str, opts: dict) -> tuple[str, dict, dict]:
+    """engine="auto": (the installed engine whose gate-open scene p50 is lowest, the record of the choice, its
+    opened graphs; the other engine's are dropped).
+
+    The record holds each engine's p50 [ms] (`ms`), the rounds and the reason in words. One engine installed:
+    chosen without timing."""
+    f32 = opts["inference_precision"] == "f32"
+    engines = tuple(e for e in installed_engines() if f32 or e != ONNXRUNTIME)  # bf16: OpenVINO's only
+    if not engines:
+        openvino_module()  # ImportError: bf16 float math needs OpenVINO, which is not installed
+    if len(engines) == 1:
+        why = "the only installed engine (openvino is not installed)" if f32 else \
+            f"the only engine with {opts['inference_precision']} float math"
+        return engines[0], {"chosen": engines[0], "ms": {}, "rounds": 0, "reason": why}, \
+            open_graphs(m, precision, engines[0], **opts)
+    graphs = {e: open_graphs(m, precision, e, **opts) for e in engines}
+    calls = {e: _scene_call(m, g) for e, g in graphs.items()}
+    times: dict[str, list[float]] = {e: [] for e in engines}
+    for c in calls.values():
+        c()
+    for r in range(AUTO_ROUNDS):
+        for e in engines if r % 2 == 0 else engines[::-1]:  # alternate who goes first
+            t0 = time.perf_counter()
+            calls[e]()
+            times[e].append(time.perf_counter() - t0)
+    ms = {e: _ms(float(np.median(v))) for e, v in times.items()}
+    chosen = min(ms, key=ms.get)
+    return chosen, {"chosen": chosen, "ms": ms, "rounds": AUTO_ROUNDS,
+                    "reason": "lowest p50 of one gate-open scene (encoder + both heads, one candidate) of "
+                              + ", ".join(f"{e} {v:.1f} ms" for e, v in ms.items())}, graphs[chosen]
 
 
 def _float_array(name: str, value) -> np.ndarray:

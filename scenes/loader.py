@@ -194,7 +194,7 @@ class SceneLoader:
 def scene_inputs(loader, token: str) -> tuple[dict, np.ndarray, int]:
     """({camera: JPEG path}, ego status (4,), command) of one scene, as the product reads them."""
     frame = loader.get_scene(str(token)).current_frame
-    root = loader.data_root / "sensor_blobs" / loader.split
+    root = sensor_root(loader.data_root, loader.split)  # a NAVSIM install keeps navtest's blobs under test/
     images = {}
     for c in CAMERA_ORDER:
         path = frame.cameras[c].camera_path

@@ -173,8 +173,9 @@ def read_log(path: str | os.PathLike) -> list[dict]:
 
 
 
-# NAVSIM scene splits whose logs a NAVSIM install keeps under the data split's name (`train_test_split.data_split`)
-DATA_SPLIT_FOLDERS = {"navtest": "test"}
+# NAVSIM scene splits whose logs a NAVSIM install keeps under the data split's name (`train_test_split.data_split`,
+# navsim-reference.md 1.6): navtrain's logs are OpenScene's trainval, navtest's test, navmini's mini
+DATA_SPLIT_FOLDERS = {"navtrain": "trainval", "navtest": "test", "navmini": "mini"}
 
 
 def split_folder(data_root: str | os.PathLike, split: str) -> str:

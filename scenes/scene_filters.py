@@ -73,6 +73,27 @@ def filter_by_logs(base: dict, logs: set[str], keep_logs: bool, rule: dict, reas
     return doc
 
 
+def first_logs_document(data_root: str | os.PathLike, split: str, n_logs: int) -> dict:
+    """A filter keeping every scene of the split's first `n_logs` logs (by name): a fixed subset of logs, e.g. for
+    a comparison on unfiltered scenes that need not cover a large split."""
+    from scenes.dataclasses import SceneFilter
+    from scenes.loader import SceneLoader
+
+    if not isinstance(n_logs, int) or n_logs < 1:
+        raise ValueError(f"n_logs must be an integer >= 1, got {n_logs!r}")
+    loader = SceneLoader(data_root, split, SceneFilter(frame_interval=1))
+    logs = sorted({loader.log_name(t) for t in loader.tokens})
+    if len(logs) < n_logs:
+        raise ValueError(f"split {split!r} of {data_root} has {len(logs)} logs with scenes, fewer than {n_logs}")
+    chosen = set(logs[:n_logs])
+    scenes = {t: {"log": loader.log_name(t), "scenario": loader.scene_name(t) or "unknown",
+                  "kept": loader.log_name(t) in chosen,
+                  "reason": "kept" if loader.log_name(t) in chosen else f"not among the first {n_logs} logs"}
+              for t in loader.tokens}
+    return {"format": FILTER_FORMAT, "split": split, "rule": {"name": "first-logs", "logs": n_logs},
+            "tokens": [t for t in loader.tokens if scenes[t]["kept"]], "scenes": scenes}
+
+
 def read_scene_filter(path: str | os.PathLike) -> dict:
     """A filter document, checked for format and consistency (kept tokens = scenes marked kept)."""
     path = Path(path)

@@ -135,38 +135,30 @@ def forecast_observation(cache: MetricCache, num_steps: int) -> Observation:
     )
 
 
-def _leader(path: Path, progress: float, ego_pose: np.ndarray, step: int, objects, red_polys,
-            corridor_length: float) -> tuple[float, float, float]:
-    """(leading progress, leading speed, l_rear) for the ego at `progress` on `path`."""
+def _leader(path: Path, progress: float, step: int, objects, corridor_length: float) -> tuple[float, float, float]:
+    """(leading progress, leading speed, l_rear) for the ego at `progress` on `path`: the nearest object (or red
+    light) ahead of it in the corridor. `objects` holds per step (geometries, speeds) near the path (`_near_path`)."""
     end = min(progress + corridor_length, path.length)
     if end - progress < 1e-3:
         return path.length, 0.0, PACIFICA.half_length
-    polys, speeds = objects[step]
-    cand = list(zip(polys, speeds)) + [(p, 0.0) for p in red_polys]
-    if not cand:
+    geoms, speeds = objects[step]
+    if not len(geoms):
         return path.length, 0.0, PACIFICA.half_length
     corridor = shapely.buffer(path.substring(progress, end), PACIFICA.half_width, cap_style="square")
-    geoms = np.array([c[0] for c in cand], dtype=object)
-    hit = shapely.intersects(corridor, geoms)
-    if not hit.any():
+    hit = np.flatnonzero(shapely.intersects(corridor, geoms))
+    if not len(hit):
         return path.length, 0.0, PACIFICA.half_length
-    ego = None
-    best = None
-    for g, v in ((c[0], c[1]) for c, h in zip(cand, hit) if h):
-        centroid = shapely.centroid(g)
-        if path.project(np.array([[centroid.x, centroid.y]]))[0] <= progress:
-            continue
-        ego = _ego_polygon(ego_pose) if ego is None else ego
-        d = float(shapely.distance(ego, g))
-        if best is None or d < best[0]:
-            best = (d, v)
-    if best is None:
+    centroids = shapely.get_coordinates(shapely.centroid(geoms[hit]))
+    ahead = hit[path.project(centroids) > progress]
+    if not len(ahead):
         return path.length, 0.0, PACIFICA.half_length
-    return progress + best[0], best[1], 0.0
+    d = shapely.distance(_ego_polygon(path.interpolate(progress)), geoms[ahead])
+    i = int(np.argmin(d))  # the first of equally near objects, in table order
+    return progress + float(d[i]), float(speeds[ahead[i]]), 0.0
 
 
-def unroll_proposal(path: Path, ego_state: np.ndarray, target_speed: float, objects, red_polys,
-                    num_steps: int, cfg: PDMClosedConfig, corridor_length: float) -> np.ndarray:
+def unroll_proposal(path: Path, ego_state: np.ndarray, target_speed: float, objects, num_steps: int,
+                    cfg: PDMClosedConfig, corridor_length: float) -> np.ndarray:
     """Path-following poses (num_steps + 1, 3) from IDM along `path` (navsim-reference.md 4 step 7)."""
     progress = float(path.project(ego_state[None, :2])[0])
     v = float(ego_state[StateIndex.VELOCITY_X])
@@ -174,8 +166,7 @@ def unroll_proposal(path: Path, ego_state: np.ndarray, target_speed: float, obje
     lead = (path.length, 0.0, PACIFICA.half_length)
     for k in range(num_steps):
         if k % cfg.leader_update_interval == 0:
-            pose = path.interpolate(progress)
-            lead = _leader(path, progress, pose, min(k, len(objects) - 1), objects, red_polys, corridor_length)
+            lead = _leader(path, progress, min(k, len(objects) - 1), objects, corridor_length)
         x_lead, v_lead, l_rear = lead
         s_star = cfg.min_gap + v * cfg.headway + v * (v - v_lead) / (2.0 * np.sqrt(cfg.accel_max * cfg.decel_max))
         gap = max(x_lead - progress - l_rear, cfg.min_gap)
@@ -187,16 +178,22 @@ def unroll_proposal(path: Path, ego_state: np.ndarray, target_speed: float, obje
     return path.interpolate(np.array(stations))
 
 
-def _near_path(path: Path, objects, red_polys):
-    """The object table and red lights cut to what can touch `path`'s corridor (the rest can never lead).
+def _near_path(path: Path, objects, red_polys) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per step, the (geometries, speeds) that can touch `path`'s corridor: the objects of that step, then the red
+    lights (speed 0), in that order; the rest can never lead.
 
     A corridor is a piece of the path buffered by half the ego width with square caps, so every point of it is
     within half_width * sqrt(2) of the path; anything farther (plus a margin) is dropped, keeping the order."""
     reach = PACIFICA.half_width * np.sqrt(2.0) + 0.5
-    near = [(polys[m], speeds[m]) for polys, speeds in objects
-            for m in [shapely.dwithin(path.line, polys, reach)]]
     reds = [r for r in red_polys if shapely.dwithin(path.line, r, reach)]
-    return near, reds
+    out = []
+    for polys, speeds in objects:
+        m = shapely.dwithin(path.line, polys, reach)
+        geoms = np.empty(int(m.sum()) + len(reds), dtype=object)
+        geoms[:int(m.sum())] = polys[m]
+        geoms[int(m.sum()):] = reds
+        out.append((geoms, np.concatenate([np.asarray(speeds[m], dtype=np.float64), np.zeros(len(reds))])))
+    return out
 
 
 def _object_table(obs: Observation, ego_heading: float, num_steps: int):
@@ -224,7 +221,7 @@ def pdm_closed_trajectory(cache: MetricCache, cfg: PDMClosedConfig = PDMClosedCo
     corridor = max(targets) * cfg.corridor_horizon_s
     proposals = np.stack(
         [
-            unroll_proposal(p, cache.ego_state, v, *near, NUM_OUTPUT_STEPS, cfg, corridor)
+            unroll_proposal(p, cache.ego_state, v, near, NUM_OUTPUT_STEPS, cfg, corridor)
             for p in paths
             for near in [_near_path(p, objects, red_polys)]
             for v in targets

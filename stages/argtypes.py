@@ -26,6 +26,43 @@ def image_size_wh(text: str) -> tuple[int, int]:
     return w, h
 
 
+def image_size_hw(text: str) -> tuple[int, int]:
+    """argparse type: a model input size `HxW` in pixels per camera (each at least 1), e.g. 126x224."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is not HxW, e.g. 126x224") from None
+    if h < 1 or w < 1:
+        raise argparse.ArgumentTypeError(f"image size {text!r} must be positive")
+    return h, w
+
+
+def image_sizes_hw(text: str) -> tuple[str, ...]:
+    """argparse type: comma-separated `HxW` sizes, e.g. 98x168,126x224 (each checked by image_size_hw)."""
+    sizes = tuple(s.strip().lower() for s in text.split(",") if s.strip())
+    if not sizes:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected sizes HxW, e.g. 98x168,126x224")
+    for s in sizes:
+        image_size_hw(s)
+    return sizes
+
+
+def engine_specs(text: str) -> tuple[str, ...]:
+    """argparse type: distinct comma-separated engine specs ENGINE[:PRECISION] (runtime.engines.parse_engine), e.g.
+    onnxruntime,openvino,openvino:bf16."""
+    from runtime.engines import parse_engine
+
+    vals = tuple(s.strip() for s in text.split(",") if s.strip())
+    try:
+        for v in vals:
+            parse_engine(v)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    if not vals or len(set(vals)) != len(vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct engine specs, e.g. onnxruntime,openvino")
+    return vals
+
+
 def floats(text: str) -> tuple[float, ...]:
     """argparse type: comma-separated numbers, e.g. 0.25,0.5,1 (empty: none)."""
     try:

@@ -8,15 +8,16 @@ the run folder), and it is skipped when its commands, inputs and outputs are unc
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
-from evaluation.run_layout import (BENCHMARK_WORKERS, BLIND_PLANNERS, PLANNERS, SCALES, SCENE_FILTERS, TEST_SPLIT,
-                                   TRAIN_SPLIT, TRAINED_PLANNERS, UNFILTERED_PLANNERS, Paths, Scale)
+from evaluation.run_layout import (BENCHMARK_WORKERS, BLIND_PLANNERS, MODE_PLANNERS, PLANNERS, SCALES, SCENE_FILTERS,
+                                   TEST_SPLIT, TRAIN_SPLIT, TRAINED_PLANNERS, UNFILTERED_PLANNERS, Paths, Scale)
 from evaluation.stage_cache import Output, Run, StageRecord, StageSpec, side_by_side
 from parallel import Parallel
+from stages.argtypes import positive_int
 from stages.flags import flag
 from stages.parallel_flags import parallel_flags
 from stages.stage import Stage
@@ -36,6 +37,10 @@ class BenchmarkOptions:
         "(default: the scale's: " + ", ".join(f"{n} {s.scene_filter}" for n, s in SCALES.items()) + ")",
         choices=SCENE_FILTERS)
     parallel: Parallel = parallel_flags(workers=BENCHMARK_WORKERS)
+    seeds: int | None = flag(None, "DriveVer (direction) training seeds: the tables give the seed mean with an "
+                                   "interval over scenes and seeds (default: the scale's: "
+                                   + ", ".join(f"{n} {s.verifier_seeds}" for n, s in SCALES.items()) + ")",
+                             parse=positive_int)
     results: Path | None = flag(None, "the results document to write (default RUN_DIR/report/results.md; "
                                       "docs/results.md regenerates the committed one); figures go beside it")
     progress: bool = flag(False, "progress bars for every stage", result=False)
@@ -52,6 +57,11 @@ class BenchmarkOptions:
     def filter(self) -> str:
         """The scene filter this run uses (the option, else the scale's)."""
         return self.scene_filter or SCALES[self.scale].scene_filter
+
+    @property
+    def seed_count(self) -> int:
+        """DriveVer's training seeds in this run (the option, else the scale's)."""
+        return self.seeds or SCALES[self.scale].verifier_seeds
 
 
 # ------------------------------------------------------------------------------------------------ the steps
@@ -122,6 +132,7 @@ def steps(options: BenchmarkOptions, P: Paths) -> list[Step]:
                                          tiny=s.tiny_world, scene_filter=flt != "all", parallel=par, quiet=quiet))
         for split, logs, seed in ((TRAIN_SPLIT, s.train_logs, s.train_seed), (TEST_SPLIT, s.test_logs, s.test_seed))),
         (), (data,), partial(_world_info, P.data, flt)))
+    out.append(_anchors_step(P, s, quiet))
 
     cfg = DatasetConfig(n_candidates=s.n_candidates, n_half=s.n_half, state_clusters=s.state_clusters, seed=s.seed,
                         n_perturbed=s.n_perturbed)
@@ -145,22 +156,27 @@ def steps(options: BenchmarkOptions, P: Paths) -> list[Step]:
     out.append(Step("tokens", ((cache_tokens.STAGE, cache_tokens.CacheTokensOptions(
         data=P.data, split=TRAIN_SPLIT, encoder=encoder, out=P.dataset, device="cpu", quiet=quiet)),),
         (ds_out, Output(encoder)), (tokens_out,)))
+    out.append(_diffusion_step(P, s, flt, quiet, (data, ds_out, tokens_out, Output(encoder))))
 
-    # the two DriveVer trainings: with 2+ workers side by side, one torch thread each (perf/verifier_side_by_side.py:
-    # on 2 cores two one-thread trainings do about 1.5x the steps of one after another); alone, each follows the
-    # machine's load (threads 0 = auto)
+    # DriveVer: the direction model with every seed, the residual ablation with the first. With 2+ workers the
+    # trainings run side by side, one torch thread each (perf/verifier_side_by_side.py: on 2 cores two one-thread
+    # trainings do about 1.5x the steps of one after another); alone, each follows the machine's load (0 = auto)
     together = par.workers >= 2
-    for target in ("direction", "residual"):
-        opts = train.TrainOptions(dataset=P.dataset, out=P.verifier(target), encoder=encoder, target=target,
+    trainings = [("direction", k) for k in range(options.seed_count)]
+    trainings.insert(1, ("residual", 0))
+    for target, k in trainings:
+        opts = train.TrainOptions(dataset=P.dataset, out=P.verifier(target, k), encoder=encoder, target=target,
                                   loop=VerifierTrainOptions(epochs=s.verifier_epochs, batch_size=s.verifier_batch,
-                                                            seed=s.seed),
-                                  run_dir=P.work / f"train-{target}", device="cpu", threads=1 if together else 0)
-        out.append(Step(f"train-{target}", ((train.STAGE, opts),), (ds_out, tokens_out, Output(encoder)),
+                                                            seed=s.seed + k),
+                                  run_dir=P.work / _seeded(f"train-{target}", k), device="cpu",
+                                  threads=1 if together else 0)
+        out.append(Step(_seeded(f"train-{target}", k), ((train.STAGE, opts),), (ds_out, tokens_out, Output(encoder)),
                         (Output(opts.out),), group="verifiers" if together else None))
 
-    for target in ("direction", "residual"):
-        opts = export.ExportOptions(checkpoint=P.verifier(target), out=P.onnx / target)
-        out.append(Step(f"export-{target}", ((export.STAGE, opts),), (Output(opts.checkpoint),), (Output(opts.out),)))
+    for target, k in trainings:
+        opts = export.ExportOptions(checkpoint=P.verifier(target, k), out=P.verifier_onnx(target, k))
+        out.append(Step(_seeded(f"export-{target}", k), ((export.STAGE, opts),), (Output(opts.checkpoint),),
+                        (Output(opts.out),)))
 
     calibrated = P.onnx / "calibrated"  # a copy of the FP32 export with the INT8 graphs (the export stays as it was)
     out.append(Step("calibrate", ((calibrate.STAGE, calibrate.CalibrateOptions(
@@ -168,43 +184,113 @@ def steps(options: BenchmarkOptions, P: Paths) -> list[Step]:
         eval_samples=s.calib_eval_samples, threads=min(par.workers, 2), seed=s.seed, scene_filter=flt)),),
         (Output(P.onnx / "direction"), data), (Output(calibrated),), _calibrate_info))
 
-    out.append(_plan_step("plan", P, P.plans, PLANNERS, flt, quiet))
+    out.append(_plan_step("plan", P, P.plans, PLANNERS, flt, quiet, modes=True))
     out.append(Step("evaluate", ((evaluate.STAGE, evaluate.EvaluateOptions(
         data=P.data, split=TEST_SPLIT, plans=P.plans, planners=PLANNERS, direction=calibrated,
         residual=P.onnx / "residual", out=P.eval, evaluation=s.evaluation, scene_filter=flt, parallel=par,
         quiet=quiet)),), (data, Output(P.plans), Output(calibrated), Output(P.onnx / "residual")), (Output(P.eval),),
         _first))
+    out.append(_native_modes_step(P, s, calibrated, flt, par, quiet))
+    # DriveVer's other seeds on the same plans: the product path and the ablations the claim rests on (gate,
+    # blank cameras); the sweeps, test-time scaling, INT8 and the residual target stay with the first seed
+    seed_eval = replace(s.evaluation, thresholds=(), alphas=(), max_steps=1, best_of=1)
+    for k in range(1, options.seed_count):
+        direction = P.verifier_onnx("direction", k)
+        out.append(Step(_seeded("evaluate", k), ((evaluate.STAGE, evaluate.EvaluateOptions(
+            data=P.data, split=TEST_SPLIT, plans=P.plans, planners=PLANNERS, direction=direction,
+            out=P.evaluation(k), evaluation=seed_eval, scene_filter=flt, parallel=par, quiet=quiet)),),
+            (data, Output(P.plans), Output(direction)), (Output(P.evaluation(k)),), _first))
 
-    if flt != "all":  # a filtered run's comparison on every navtest scene: original vs + DriveVer (FP32, INT8)
+    if flt != "all":  # a filtered run's comparison on unfiltered navtest scenes: original vs + DriveVer (FP32, INT8)
         from evaluation.evaluate import EvalOptions
 
-        out.append(_plan_step("plan-all", P, P.plans_all, UNFILTERED_PLANNERS, "all", quiet))
+        unfiltered = "all"
+        if s.unfiltered_logs:  # a fixed subset of the navtest logs, every scene of them
+            from stages import scene_filter
+
+            sub = P.data / "scene_filters" / TEST_SPLIT / f"first-{s.unfiltered_logs}-logs.json"
+            out.append(Step("unfiltered-logs", ((scene_filter.STAGE, scene_filter.SceneFilterOptions(
+                data=P.data, split=TEST_SPLIT, first_logs=s.unfiltered_logs, out=sub, quiet=quiet)),),
+                (data,), (Output(sub),)))
+            unfiltered = str(sub)
+        out.append(_plan_step("plan-all", P, P.plans_all, UNFILTERED_PLANNERS, unfiltered, quiet, modes=False))
         ev = EvalOptions(thresholds=(), alphas=(), max_steps=1, best_of=1, threads=s.evaluation.threads,
                          ablations=False)
         out.append(Step("evaluate-all", ((evaluate.STAGE, evaluate.EvaluateOptions(
             data=P.data, split=TEST_SPLIT, plans=P.plans_all, planners=UNFILTERED_PLANNERS, direction=calibrated,
-            residual=P.onnx / "residual", out=P.eval_all, evaluation=ev, scene_filter="all", parallel=par,
+            residual=P.onnx / "residual", out=P.eval_all, evaluation=ev, scene_filter=unfiltered, parallel=par,
             quiet=quiet)),), (data, Output(P.plans_all), Output(calibrated), Output(P.onnx / "residual")),
             (Output(P.eval_all),)))
     return out
 
 
+def _seeded(name: str, k: int) -> str:
+    """A step's name for DriveVer's k-th extra training seed (train-direction-s1, ...; the first keeps its name)."""
+    return name if k == 0 else f"{name}-s{k}"
+
+
 def _plan_step(name: str, P: Paths, plans_dir: Path, planners: tuple[str, ...], scene_filter: str,
-               quiet: bool) -> Step:
+               quiet: bool, modes: bool) -> Step:
     """`drivever plan` of every planner into PLANS_DIR/<planner>.npz: the trained ones from their checkpoints (and
-    BLIND_PLANNERS fed blank cameras), constant velocity and the metric cache's agents built in."""
+    BLIND_PLANNERS fed blank cameras), constant velocity and the metric cache's agents built in; with `modes`, the
+    MODE_PLANNERS' every mode (candidate 0, the top mode, is what the evaluation scores)."""
     from stages import plan
 
+    trained = TRAINED_PLANNERS + MODE_PLANNERS
     runs = []
     for p in planners:
         source = BLIND_PLANNERS.get(p, p)
-        planner = str(P.planner(source)) if source in TRAINED_PLANNERS else source
+        planner = str(P.planner(source)) if source in trained else source
         runs.append((plan.STAGE, plan.PlanOptions(planner=planner, data=P.data, split=TEST_SPLIT,
-                                                  out=plans_dir / f"{p}.npz", scene_filter=scene_filter,
-                                                  blank_cameras=p in BLIND_PLANNERS, quiet=quiet)))
-    checkpoints = sorted({BLIND_PLANNERS.get(p, p) for p in planners} & set(TRAINED_PLANNERS))
+                                                  out=plans_dir / f"{p}.npz", modes=modes and p in MODE_PLANNERS,
+                                                  scene_filter=scene_filter, blank_cameras=p in BLIND_PLANNERS,
+                                                  quiet=quiet)))
+    checkpoints = sorted({BLIND_PLANNERS.get(p, p) for p in planners} & set(trained))
     return Step(name, tuple(runs), (Output(P.data),) + tuple(Output(P.planner(c)) for c in checkpoints),
                 (Output(plans_dir),))
+
+
+# ------------------------------------------------------------------------------------------------ mini-diffusion
+# (issue 37) its anchors, its training on mini-drivor's frozen encoder, its native-mode evaluation; planned with the
+# other planners by _plan_step
+
+
+def _anchors_step(P: Paths, s: Scale, quiet: bool) -> Step:
+    """`drivever anchors`: the scale's K k-means anchors of navtrain's human trajectories (and their picture)."""
+    from stages import anchors
+
+    return Step("anchors", ((anchors.STAGE, anchors.AnchorsOptions(
+        data=P.data, out=P.anchors_file(), split=TRAIN_SPLIT, k=s.n_anchors, seed=s.seed, quiet=quiet)),),
+        (Output(P.data),), (Output(P.anchors),))
+
+
+def _diffusion_step(P: Paths, s: Scale, scene_filter: str, quiet: bool, inputs: tuple[Output, ...]) -> Step:
+    """`drivever train-planner --planner mini-diffusion` on the run's anchors and mini-drivor's frozen encoder, its
+    scene tokens read from the dataset's token cache of that encoder; the scale's epochs and diffusion recipe."""
+    from models.planners.diffusion_config import DIFFUSION_KIND
+    from stages import train_planner
+
+    name = DIFFUSION_KIND
+    opts = train_planner.TrainPlannerOptions(
+        data=P.data, split=TRAIN_SPLIT, planner=name, out=P.planner(name), run_dir=P.work / f"planner-{name}",
+        loop=s.diffusion_recipe.loop(epochs=dict(s.planner_epochs)[name], seed=s.seed),
+        encoder=P.planner("mini-drivor"), anchors=P.anchors_file(), token_cache=P.dataset, scene_filter=scene_filter,
+        device="cpu", quiet=quiet)
+    return Step(f"planner-{name}", ((train_planner.STAGE, opts),), (*inputs, Output(P.anchors)),
+                (Output(P.planner(name)),))
+
+
+def _native_modes_step(P: Paths, s: Scale, direction: Path, scene_filter: str, par: Parallel, quiet: bool) -> Step:
+    """`drivever evaluate-modes` of every MODE_PLANNERS planner's modes (plans/<planner>.npz) with DriveVer (FP32,
+    the calibrated onnx_dir's): eval_modes/<planner>.npz."""
+    from stages import evaluate_modes
+
+    runs = tuple((evaluate_modes.STAGE, evaluate_modes.EvaluateModesOptions(
+        data=P.data, split=TEST_SPLIT, plans=P.plans / f"{p}.npz", direction=direction,
+        out=P.eval_modes / f"{p}.npz", threads=s.evaluation.threads, scene_filter=scene_filter, parallel=par,
+        quiet=quiet)) for p in MODE_PLANNERS)
+    return Step("evaluate-modes", runs, (Output(P.data), Output(P.plans), Output(direction)),
+                (Output(P.eval_modes),), _first)
 
 
 # ------------------------------------------------------------------------------------------------ running them
@@ -258,7 +344,7 @@ def run(options: BenchmarkOptions, log: Callable[[str], None] = print) -> dict:
     stage = QUICKSTART if isinstance(options, QuickstartOptions) else STAGE
     report = build_report(P, scale, run_.records, records["calibrate"].info, records["evaluate"].info,
                           results=options.results, command_line=stage.command_line(options), started=t_start,
-                          log=log)
+                          seeds=options.seed_count, log=log)
     log(f"[report] done in {time.perf_counter() - t_report:.1f} s; total {time.perf_counter() - t_start:.1f} s")
     site = None
     if options.browser:

@@ -1,12 +1,15 @@
 """`drivever cache-tokens`: encode every scene of a verification dataset once with a frozen encoder (a mini-drivor
-planner's): the token cache DriveVer trains on (models/token_encoder.py, dataset/token_cache.py)."""
+planner's, or DrivoR's / DINOv2's pretrained weights): the token cache DriveVer trains on
+(models/token_encoder.py, dataset/token_cache.py)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
+from models.pretrained_options import PretrainedLoad
 from parallel import Parallel
 from parallel.threads import check_threads
+from stages.encoder_flags import WEIGHTS_KINDS, partial_load_hint, pretrained_flags
 from stages.flags import flag
 from stages.parallel_flags import parallel_flags
 from stages.stage import Stage
@@ -20,8 +23,9 @@ class CacheTokensOptions:
     data: Path = flag(help="data root the dataset was built from")
     split: str = flag(help="the dataset's split")
     encoder: Path = flag(help="a mini-drivor planner checkpoint (or an encoder file) whose frozen encoder makes the "
-                              "tokens")
+                              f"tokens; or {WEIGHTS_KINDS}")
     out: Path = flag(help="the verification dataset folder (DS)")
+    pretrained: PretrainedLoad = pretrained_flags()
     device: str = flag("cpu", "torch device", choices=DEVICES)
     threads: int = threads_flag(training=False)
     quiet: bool = flag(False, "no progress bar", result=False)
@@ -35,12 +39,13 @@ class CacheTokensOptions:
 
 def run(options: CacheTokensOptions) -> dict:
     """Encode the scenes not cached yet (per log); the cache summary (folder, scenes, encoded now, seconds,
-    encoder checksum)."""
+    encoder checksum, the pretrained weights' record or None)."""
     from models.token_encoder import cache_tokens
 
     o = options
-    return cache_tokens(data=o.data, split=o.split, encoder=o.encoder, out=o.out, device=o.device, threads=o.threads,
-                        parallel=o.parallel, progress=not o.quiet)
+    with partial_load_hint():
+        return cache_tokens(data=o.data, split=o.split, encoder=o.encoder, out=o.out, pretrained=o.pretrained,
+                            device=o.device, threads=o.threads, parallel=o.parallel, progress=not o.quiet)
 
 
 def main(options: CacheTokensOptions) -> int:

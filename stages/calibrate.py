@@ -9,7 +9,8 @@ from typing import Any, Callable
 
 from calibration.choices import HEAD_CHOICES, METHODS
 from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
-from stages.argtypes import positive_int
+from runtime.engines import ONNXRUNTIME, parse_engine
+from stages.argtypes import engine_specs, positive_int
 from stages.flags import flag
 from stages.stage import Stage
 
@@ -34,6 +35,10 @@ class CalibrateOptions:
                            parse=positive_int)
     heads: str = flag("auto", "quantize the heads: auto = only if INT8 is faster there", choices=HEAD_CHOICES)
     threads: int = flag(2, "intra-op threads for evaluation/timing", parse=positive_int)
+    engines: tuple[str, ...] = flag((ONNXRUNTIME,), "comma-separated engines the INT8 graphs must pass the acceptance "
+                                                    "on (each measured against FP32 on onnxruntime; the report and "
+                                                    "the manifest list each): onnxruntime, openvino, openvino:bf16",
+                                    parse=engine_specs)
     report: Path | None = flag(None, "report path (.json; a .md is written beside it); default "
                                      "OUT_OR_ONNX_DIR/calibration_report.json")
     debug_layers: bool = flag(False, "always run the QDQ layer debugger")
@@ -45,6 +50,11 @@ class CalibrateOptions:
             raise ValueError(f"method {self.method!r} is not one of {METHODS}")
         if self.heads not in HEAD_CHOICES:
             raise ValueError(f"heads {self.heads!r} is not one of {HEAD_CHOICES}")
+        object.__setattr__(self, "engines", tuple(self.engines))
+        if not self.engines or len(set(self.engines)) != len(self.engines):
+            raise ValueError(f"engines must name distinct engines, got {list(self.engines)}")
+        for e in self.engines:
+            parse_engine(e)
         for name in ("samples", "eval_samples", "candidates", "threads"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -59,7 +69,7 @@ def run(options: CalibrateOptions) -> dict[str, Any]:
     return calibrate(o.onnx, o.data, o.split, out=o.out, method=o.method, samples=o.samples,
                      per_channel=o.per_channel, eval_split=o.eval_split, eval_samples=o.eval_samples,
                      candidates=o.candidates, heads=o.heads, threads=o.threads, seed=o.seed, report=o.report,
-                     debug_layers=o.debug_layers, scene_filter=o.scene_filter, log=o.log)
+                     debug_layers=o.debug_layers, scene_filter=o.scene_filter, engines=o.engines, log=o.log)
 
 
 def main(options: CalibrateOptions) -> int:
@@ -73,6 +83,9 @@ def main(options: CalibrateOptions) -> int:
     print(f"int8 accepted ({r['accepted']['configuration']}): gate agreement {100 * x['gate_agreement']:.2f} %, "
           f"direction cosine {x['direction_cosine_mean']:.5f}, confidence MAE {x['confidence_mae']:.4f}, "
           f"refined L2 {x['refined_l2_mean_m']:.4f} m")
+    for e, y in x["engines"].items():
+        print(f"  on {e}: gate agreement {100 * y['gate_agreement']:.2f} %, direction cosine "
+              f"{y['direction_cosine_mean']:.5f}")
     return 0
 
 

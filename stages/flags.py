@@ -272,3 +272,18 @@ def _relative(v: Any, root: Path) -> Any:
         except ValueError:
             return v
     return v
+
+
+def given_flags(options: Any, names: tuple[str, ...]) -> list[str]:
+    """The flags of the fields `names` (a nested dataclass's fields by their own names) whose value in `options`
+    differs from its default: for refusing options that do not apply, e.g. to a planner kind."""
+    out = []
+    for leaf in leaves(type(options)):
+        if leaf.path[-1] not in names:
+            continue
+        v = options
+        for name in leaf.path:
+            v = getattr(v, name)
+        if leaf.default is MISSING or v != leaf.default:
+            out.append(leaf.option)
+    return out

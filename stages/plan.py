@@ -1,5 +1,6 @@
 """`drivever plan`: one planner's plans on every (filtered) scene of a split -> PLANS.npz, the file `drivever score
---trajectories` and `drivever evaluate` read (the planners: models/planners/plan.py)."""
+--trajectories` and `drivever evaluate` read (the planners: models/planners/plan.py); with --modes a multi-mode
+planner's (mini-diffusion's) every mode with its classification score, the plans file's per-scene candidates."""
 from __future__ import annotations
 
 import time
@@ -10,9 +11,11 @@ from models.planners.config import REFERENCE_AGENTS
 from parallel.threads import check_threads
 from scenes.scene_filters import DEFAULT_SPEC, SPEC_HELP
 from stages.argtypes import positive_int
-from stages.flags import flag
+from stages.flags import flag, given_flags
 from stages.stage import Stage
 from stages.torch_flags import DEVICES, threads_flag
+
+DIFFUSION_ONLY = ("modes", "seed")  # the options of a mini-diffusion checkpoint alone
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,11 @@ class PlanOptions:
     data: Path = flag(help="data root")
     split: str = flag(help="split to plan, e.g. navtest")
     out: Path = flag(help="PLANS.npz: tokens (S,), trajectories (S, 1, 8, 3)")
+    modes: bool = flag(False, "mini-diffusion: every mode instead of the top one, ranked by its classification "
+                              "score (trajectories (S, K, 8, 3), candidate 0 = the top mode; `scores` (S, K), and "
+                              "`names` (S, K) the anchor each mode came from)")
+    seed: int = flag(0, "mini-diffusion: seed of the diffusion noise (each scene's own generator: the same seed "
+                        "gives the same plans)")
     batch_size: int = flag(16, "scenes per forward pass", parse=positive_int)
     frame_interval: int = flag(1, "a scene every K frames", parse=positive_int)
     scene_filter: str = flag(DEFAULT_SPEC, SPEC_HELP)
@@ -44,7 +52,8 @@ def run(options: PlanOptions) -> Path:
     """Plan the split's (filtered) scenes; write and return PLANS.npz."""
     import torch
 
-    from models.planners import plan_split
+    from models.planners import plan_candidates
+    from models.planners.diffusion_checkpoint import is_diffusion_checkpoint
     from parallel.threads import fixed_threads
     from scenes.plans import write_plans
     from scenes.scene_filters import resolve_scene_filter
@@ -54,10 +63,13 @@ def run(options: PlanOptions) -> Path:
     scenes = resolve_scene_filter(o.data, o.split, o.scene_filter)
     if not o.quiet:
         print(scenes.describe())
-    tokens, traj = plan_split(o.planner, o.data, o.split, batch_size=o.batch_size, frame_interval=o.frame_interval,
-                              device=o.device, scene_tokens=scenes.tokens, blank_cameras=o.blank_cameras,
-                              progress=not o.quiet)
-    return write_plans(o.out, tokens, traj)
+    if not is_diffusion_checkpoint(o.planner) and given_flags(o, DIFFUSION_ONLY):
+        raise ValueError(f"{', '.join(given_flags(o, DIFFUSION_ONLY))} apply to a mini-diffusion checkpoint; "
+                         f"{o.planner} plans one trajectory per scene without noise")
+    p = plan_candidates(o.planner, o.data, o.split, batch_size=o.batch_size, frame_interval=o.frame_interval,
+                        device=o.device, scene_tokens=scenes.tokens, blank_cameras=o.blank_cameras, seed=o.seed,
+                        modes=o.modes, progress=not o.quiet)
+    return write_plans(o.out, p.tokens, p.trajectories, p.names, p.scores)
 
 
 def main(options: PlanOptions) -> int:
@@ -66,7 +78,9 @@ def main(options: PlanOptions) -> int:
     t0 = time.time()
     out = run(options)
     blank = " with blank cameras" if options.blank_cameras else ""
-    print(f"wrote {out}: {len(read_plans(out).tokens)} scenes of {options.split} planned by {options.planner}{blank} "
+    plans = read_plans(out)
+    modes = f" ({plans.trajectories.shape[1]} modes each)" if options.modes else ""
+    print(f"wrote {out}: {len(plans.tokens)} scenes{modes} of {options.split} planned by {options.planner}{blank} "
           f"in {time.time() - t0:.1f} s")
     return 0
 

@@ -9,6 +9,7 @@ from pathlib import Path
 from parallel import Parallel
 from scenes.scene_filters import RULE_NAMES
 from scoring.challenging_rule import ChallengingRule
+from stages.argtypes import positive_int
 from stages.flags import flag
 from stages.parallel_flags import parallel_flags
 from stages.stage import Stage
@@ -34,6 +35,9 @@ class SceneFilterOptions:
                                           "filter file of the split instead of computing --rule")
     require_all: bool = flag(False, "with --from-navsim: refuse a YAML whose logs or tokens are not all in the data "
                                     "(default: warn with their counts and keep the scenes there are)")
+    first_logs: int | None = flag(None, "instead of a rule: every scene of the split's first N logs by name (a fixed "
+                                        "subset of logs; default file DATA/scene_filters/SPLIT/first-N-logs.json)",
+                                  parse=positive_int)
     parallel: Parallel = parallel_flags()
     quiet: bool = flag(False, "no progress bar", result=False)
 
@@ -68,8 +72,19 @@ def run(options: SceneFilterOptions) -> tuple[Path, int]:
     from scoring.challenging_rule import make_rule
 
     o = options
+    if o.from_navsim is not None and o.first_logs is not None:
+        raise ValueError("give one of --from-navsim and --first-logs")
     if o.from_navsim is not None:
         return write_navsim_filter(o.data, o.split, o.from_navsim, o.require_all, o.out)
+    if o.first_logs is not None:
+        from scenes.scene_filters import first_logs_document, write_scene_filter
+
+        document = first_logs_document(o.data, o.split, o.first_logs)
+        out = write_scene_filter(o.out or Path(o.data) / "scene_filters" / o.split / f"first-{o.first_logs}-logs.json",
+                                 document)
+        print(f"{len(document['tokens'])} of {len(document['scenes'])} scenes of {o.split}: its first "
+              f"{o.first_logs} logs")
+        return out, len(document["tokens"])
     rule = make_rule(o.rule, cv_max=o.cv_max, human_min=o.human_min)
     return write_filter(o.data, o.split, rule, o.parallel, not o.quiet, o.out)
 

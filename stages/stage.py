@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from parallel.threads import reproducible
 from stages.flags import add_arguments, from_args, to_argv
 
 
@@ -45,4 +46,5 @@ class Stage:
         `results_only`: without the flags that do not change what it writes, e.g. progress bars and workers)."""
         if type(options) is not self.options:
             raise TypeError(f"{self.name} takes {self.options.__name__}, got {type(options).__name__}")
-        return ["drivever", self.name, *to_argv(options, relative_to, results_only)]
+        prefix = ["drivever", "--reproducible"] if reproducible() else ["drivever"]  # a pinned run's commands too
+        return [*prefix, self.name, *to_argv(options, relative_to, results_only)]

@@ -41,8 +41,8 @@ class TrainOptions:
     dataset: Path = flag(help="verification dataset folder with a token cache")
     out: Path = flag(help="the DriveVer checkpoint to write (V.pt)")
     config: str = flag("tiny", "DriveVer preset", choices=tuple(sorted(PRESETS)))
-    encoder: Path | None = flag(None, "which token cache: the encoder (P.pt) that made it (default: the dataset's "
-                                      "only cache)")
+    encoder: Path | None = flag(None, "which token cache: the encoder file cache-tokens took (P.pt, or the DrivoR "
+                                      "checkpoint / DINOv2 weights it loaded) (default: the dataset's only cache)")
     target: str = flag("direction", "refinement target: unit direction (cosine loss) or residual (L1)",
                        choices=REFINE_TARGETS)
     loop: VerifierTrainOptions = verifier_loop_flags()

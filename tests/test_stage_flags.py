@@ -78,7 +78,7 @@ def test_help_names_the_defaults():
 
 
 # stages whose options need one of several optional flags (their own check): the fields that complete them
-ONE_OF = {"export": {"checkpoint": Path("V.pt")}}
+ONE_OF = {"export": {"checkpoint": Path("V.pt")}, "profile": {"onnx": Path("o")}}
 
 
 def _required_filled(stage: Stage):

@@ -1,4 +1,5 @@
-"""Base planners for DriveVer to verify: constant-velocity, ego-mlp and mini-drivor (DrivoR-style, cameras).
+"""Base planners for DriveVer to verify: constant-velocity, ego-mlp, mini-drivor (DrivoR-style, cameras) and
+mini-diffusion (DiffusionDrive-style, on mini-drivor's frozen encoder; its modules are models/planners/diffusion_*).
 
 The names below are imported on first use, so the torch-free modules here (config) load without torch."""
 import importlib
@@ -15,7 +16,7 @@ _EXPORTS = {
     "normalise": "models.planners.data", "preprocessing": "models.planners.data", "split_by_log": "models.planners.data",
     "EgoMLP": "models.planners.nets", "MiniDrivor": "models.planners.nets", "build_planner": "models.planners.nets",
     "constant_velocity": "models.planners.nets", "imitation_loss": "models.planners.nets",
-    "plan_split": "models.planners.plan",
+    "SplitPlans": "models.planners.plan", "plan_candidates": "models.planners.plan", "plan_split": "models.planners.plan",
     "evaluate_planner": "models.planners.train", "fit_planner": "models.planners.train",
     "train_planner": "models.planners.train",
 }

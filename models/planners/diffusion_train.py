@@ -32,18 +32,17 @@ from models.planners.mode_metrics import final_pose_coverage, min_final_error
 @dataclass(frozen=True)
 class DiffusionTrainOptions:
     """mini-diffusion's loop: AdamW peak `lr` after a linear warm-up over `warmup` of the steps, cosine to 0;
-    gradients clipped to norm `grad_clip`; epoch e is shuffled with seed + e. Chosen on 8 held-out navtrain logs of
-    the quickstart-size world (163 training, 48 held-out challenging scenes; seeds 0, 1, 2): 100 epochs gave top-mode
-    PDMS 69.2 / 75.5 / 70.8 and ADE 3.6-5.0 m, 30 epochs 76.7 / 71.8 / 74.5 but ADE 11-12.7 m (a tie in PDMS
-    within the seeds' spread, a planner that imitates only with 100); lr 1e-3 was worse (58.7 at 100 epochs)."""
+    gradients clipped to norm `grad_clip` (0: none); epoch e is shuffled with seed + e. No defaults: the stage's
+    loop flags are their home (`drivever train-planner`), the benchmark's recipe is
+    models/planners/diffusion_recipe.DIFFUSION_RECIPE."""
 
-    epochs: int = 100
-    batch_size: int = 32  # scenes per step (global batch)
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    seed: int = 0
-    warmup: float = 0.05
-    grad_clip: float = 1.0
+    epochs: int
+    batch_size: int  # scenes per step (global batch)
+    lr: float
+    weight_decay: float
+    seed: int
+    warmup: float
+    grad_clip: float
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -169,3 +168,32 @@ def train_mini_diffusion(data_root: str | os.PathLike, split: str, encoder: str 
         log(f"wrote {out} ({DIFFUSION_KIND}, {anchor_set.k} anchors, "
             f"{sum(p.numel() for p in params)} trained parameters, {train_seconds:.1f} s training)")
     return TrainResult(written, rows, encode_seconds, train_seconds)
+
+
+def train_diffusion_planner(*, data: str | os.PathLike, split: str, encoder: str | os.PathLike,
+                            anchors: str | os.PathLike, token_cache: str | os.PathLike | None, out: str | os.PathLike,
+                            run_dir: str | os.PathLike, loop: DiffusionTrainOptions, val_fraction: float,
+                            frame_interval: int, scene_filter: str, resume: bool, stop_after: int | None,
+                            device: str | None, threads: int, progress: bool) -> list[dict]:
+    """`drivever train-planner --planner mini-diffusion`: `train_mini_diffusion` on the (filtered) scenes of `split`,
+    alone or under torchrun (models.ddp; rank 0 alone writes and prints), with torch's threads following
+    `threads` (parallel.threads: 0 = the machine's load). Returns the metric rows."""
+    from models.ddp import init_distributed, shutdown
+    from parallel.threads import ThreadGovernor
+    from scenes.scene_filters import resolve_scene_filter
+
+    ctx = init_distributed(device)
+    log = print if ctx.is_main else (lambda *a, **k: None)
+    try:
+        scenes = resolve_scene_filter(data, split, scene_filter)
+        log(scenes.describe())
+        governor = ThreadGovernor(threads, log=log if ctx.is_main else None)
+        res = train_mini_diffusion(data, split, encoder, anchors, out, options=loop, scene_tokens=scenes.tokens,
+                                   frame_interval=frame_interval, val_fraction=val_fraction, run_dir=run_dir,
+                                   token_cache=token_cache, resume=resume, stop_after=stop_after,
+                                   progress=progress, log=log, ctx=ctx, threads=governor)
+        if ctx.is_main and res.checkpoint is None:
+            log(f"stopped after epoch {res.rows[-1]['epoch'] if res.rows else '-'}; continue with --resume")
+        return res.rows
+    finally:
+        shutdown(ctx)

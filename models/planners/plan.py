@@ -1,12 +1,14 @@
 """Plans of one planner on every (filtered) scene of a split -> the `.npz` that `drivever score --trajectories` reads.
 
-A planner is a checkpoint (ego-mlp or mini-drivor, train-planner's P.pt), the built-in constant-velocity, or one of
-the metric cache's reference agents (`REFERENCE_AGENTS`: the human's logged future and the privileged PDM-Closed,
-as the built-in agents of `drivever score` read them).
+A planner is a checkpoint (ego-mlp, mini-drivor or mini-diffusion, train-planner's P.pt), the built-in
+constant-velocity, or one of the metric cache's reference agents (`REFERENCE_AGENTS`: the human's logged future and
+the privileged PDM-Closed, as the built-in agents of `drivever score` read them). `plan_candidates` is what
+`drivever plan` writes: one trajectory per scene, or a multi-mode planner's every mode with its score.
 """
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,46 @@ from models.planners.config import REFERENCE_AGENTS
 from models.planners.data import preprocessing, scene_loader
 from models.planners.nets import constant_velocity
 from runtime.contract import BLANK_RGB
+
+
+@dataclass(frozen=True)
+class SplitPlans:
+    """A plans file's arrays (scenes.plans): tokens (S,), trajectories (S, N, 8, 3) float32, and for a multi-mode
+    planner's modes their names (S, N) and the planner's scores (S, N), else None."""
+
+    tokens: np.ndarray
+    trajectories: np.ndarray
+    names: np.ndarray | None = None
+    scores: np.ndarray | None = None
+
+
+def plan_candidates(planner: str | os.PathLike, data_root: str | os.PathLike, split: str, *, batch_size: int,
+                    frame_interval: int, device: str, scene_tokens: tuple[str, ...] | None, blank_cameras: bool,
+                    seed: int, modes: bool, progress: bool) -> SplitPlans:
+    """What `drivever plan` writes for any planner (see `plan_split`): a mini-diffusion checkpoint plans with its
+    diffusion noise seeded by `seed` (models/planners/diffusion_plan.py) and gives its top mode, or with `modes`
+    all K modes ranked by falling classification score (candidate 0 = the top mode; names "anchor-07" say which
+    anchor each came from) with those scores. Other planners plan one trajectory: `modes` is refused for them."""
+    from models.planners.diffusion_checkpoint import is_diffusion_checkpoint
+
+    if is_diffusion_checkpoint(planner):
+        from models.planners.diffusion_plan import plan_mini_diffusion
+
+        if blank_cameras:
+            raise ValueError(f"blank_cameras is for the single-trajectory camera planners; {planner} is mini-diffusion")
+        p = plan_mini_diffusion(planner, data_root, split, seed=seed, batch_size=batch_size,
+                                frame_interval=frame_interval, device=device, scene_tokens=scene_tokens,
+                                progress=progress)
+        if not modes:
+            return SplitPlans(p.tokens, p.top[:, None])
+        ranked, scores, names = p.ranked()
+        return SplitPlans(p.tokens, ranked, names, scores)
+    if modes:
+        raise ValueError(f"modes writes a multi-mode planner's every mode; {planner} plans one trajectory per scene")
+    tokens, traj = plan_split(planner, data_root, split, batch_size=batch_size, frame_interval=frame_interval,
+                              device=device, scene_tokens=scene_tokens, blank_cameras=blank_cameras,
+                              progress=progress)
+    return SplitPlans(tokens, traj)
 
 
 def plan_split(planner: str | os.PathLike, data_root: str | os.PathLike, split: str, *, batch_size: int,

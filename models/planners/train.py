@@ -14,12 +14,14 @@ import torch
 import torch.nn.functional as F
 
 from models.ddp import DistContext, init_distributed, shutdown, unwrap
+from models.encoder import SceneEncoder
 from models.epoch_loop import EpochTask, run_epochs, to_device
 from models.options import PlannerTrainOptions
 from models.planners.checkpoint import load_planner, save_planner
 from models.planners.config import planner_config
 from models.planners.data import PlannerData, load_planner_data, split_by_log
 from models.planners.nets import build_planner, imitation_loss
+from models.pretrained import load_encoder_weights
 from parallel.threads import ThreadGovernor
 from scenes.scene_filters import resolve_scene_filter
 
@@ -76,15 +78,17 @@ def fit_planner(model: torch.nn.Module, data: PlannerData, out_dir, options: Pla
 
 def train_planner(*, data: str | os.PathLike, split: str, planner: str, config: str, out: str | os.PathLike,
                   run_dir: str | os.PathLike, loop: PlannerTrainOptions, bev_weight: float, head_init_std: float,
-                  ego_prior: str | os.PathLike | None, val_fraction: float, frame_interval: int, scene_filter: str,
-                  resume: bool, stop_after: int | None, device: str | None, threads: int,
-                  progress: bool) -> list[dict]:
+                  ego_prior: str | os.PathLike | None, init_encoder: str | os.PathLike | None, allow_partial: bool,
+                  val_fraction: float, frame_interval: int, scene_filter: str, resume: bool, stop_after: int | None,
+                  device: str | None, threads: int, progress: bool) -> list[dict]:
     """Imitate the human on the (filtered) scenes of `split`: hold out `val_fraction` of the logs, train `planner`
     of size `config` with `loop` (per-epoch checkpoint and metrics.csv in `run_dir`), and write the planner
     checkpoint `out` once the last epoch is done. Returns the metric rows.
 
     mini-drivor only: `bev_weight` (its BEV loss), `ego_prior` (a trained ego-mlp checkpoint, frozen as its
-    ego-status path, its head's last layer starting at std `head_init_std`). Runs alone or under torchrun
+    ego-status path, its head's last layer starting at std `head_init_std`), `init_encoder` (pretrained weights its
+    encoder starts from: a DrivoR checkpoint or DINOv2, models.pretrained; a partial load refused unless
+    `allow_partial`; recorded in the checkpoint as `encoder_weights`). Runs alone or under torchrun
     (models.ddp); rank 0 alone writes and prints. `threads`: parallel.threads (0 = follow the machine's load)."""
     ctx = init_distributed(device)
     log = print if ctx.is_main else (lambda *a, **k: None)
@@ -96,6 +100,10 @@ def train_planner(*, data: str | os.PathLike, split: str, planner: str, config: 
         prior = None if ego_prior is None else load_planner(ego_prior)  # checked before the data loads
         if prior is not None and prior.config.kind != "ego-mlp":
             raise ValueError(f"--ego-prior {ego_prior} is a {prior.config.kind} planner; it must be an ego-mlp")
+        if init_encoder is not None:  # checked before the data loads, on an encoder of the planner's config
+            if pc.kind != "mini-drivor":
+                raise ValueError(f"--init-encoder is for mini-drivor; {pc.kind} has no image encoder")
+            load_encoder_weights(SceneEncoder(pc.model), init_encoder, allow_partial=allow_partial)
         images = pc.kind == "mini-drivor"
         t0 = time.time()
         scenes = resolve_scene_filter(data, split, scene_filter)
@@ -112,12 +120,17 @@ def train_planner(*, data: str | os.PathLike, split: str, planner: str, config: 
         if prior is not None:
             model.load_ego_prior(prior.model)
             log(f"prior: the ego-mlp {ego_prior}, frozen")
+        extra = {}
+        if init_encoder is not None:
+            weights = load_encoder_weights(model.encoder, init_encoder, allow_partial=allow_partial)
+            log(f"encoder starts from {weights.describe()}")
+            extra["encoder_weights"] = weights.to_dict()
         governor = ThreadGovernor(threads, log=log if ctx.is_main else None)
         rows = fit_planner(model, train_data, Path(run_dir), loop, val_data, resume=resume, stop_after=stop_after,
                            log=log, ctx=ctx, threads=governor)
         if ctx.is_main and rows and rows[-1]["epoch"] == loop.epochs - 1:
             save_planner(out, model.cpu(), metrics=rows, options=asdict(loop), val_logs=val_logs, data=str(data),
-                         split=split)
+                         split=split, **extra)
             per_epoch = float(np.mean([r["seconds"] for r in rows]))
             log(f"wrote {out} ({pc.kind}, {sum(p.numel() for p in model.parameters())} parameters, "
                 f"{per_epoch:.1f} s per epoch)")

@@ -47,43 +47,16 @@ def synthetic_samples(camera_order, n: int, size=(640, 360), out_dir=None):
     """SceneSamples over synthetic JPEGs (for calibration readers when no rendered split is at hand)."""
     import tempfile
 
-    import numpy as np
+    from profiling.edge_size import synthetic_samples as samples
 
-    from calibration.data import SceneSample
-    from profiling.synthetic_inputs import candidates, synthetic_jpegs
-
-    out_dir = Path(out_dir or tempfile.mkdtemp(prefix="drivever-jpegs."))
-    out = []
-    for i in range(n):
-        imgs = synthetic_jpegs(out_dir / str(i), size, seed=i)
-        out.append(SceneSample(f"synthetic{i}", "synthetic", {c: imgs[c] for c in camera_order},
-                               np.array([8.0, 0.0, 0.1, 0.0], np.float32), i % 3, candidates(2, seed=i), None))
-    return out
+    return samples(camera_order, n, out_dir or tempfile.mkdtemp(prefix="drivever-jpegs."), size)
 
 
 def quantize_dir(onnx_dir, samples, cfg=None, heads: bool = True, n_candidates: int = 16) -> dict:
     """Static INT8 of the encoder (and heads) with `samples`; lists `int8` in the manifest (no accuracy gate)."""
-    from calibration.calibrate import INT8_FILES
-    from calibration.quantize import QuantConfig, quantize_graph
-    from calibration.reader import EncoderReader, HeadsReader, encode_all
-    from runtime.manifest import add_precision_variant, read_manifest
-    from runtime.preprocess import Preprocessing
+    from profiling.edge_size import int8_for_timing
 
-    onnx_dir = Path(onnx_dir)
-    cfg = cfg or QuantConfig()
-    m = read_manifest(onnx_dir)
-    enc = EncoderReader(samples, Preprocessing.from_manifest(m))
-    info = {"encoder": quantize_graph(m.graph_path("fp32", "encoder"), onnx_dir / INT8_FILES["encoder"], cfg, enc)}
-    files = {"encoder": INT8_FILES["encoder"]}
-    if heads:
-        hr = HeadsReader(samples, encode_all(m.graph_path("fp32", "encoder"), enc, 2), n_candidates)
-        for g in ("confidence", "refinement"):
-            info[g] = quantize_graph(m.graph_path("fp32", g), onnx_dir / INT8_FILES[g], cfg, hr)
-            files[g] = INT8_FILES[g]
-    else:
-        files.update({g: m.graphs["fp32"][g].file for g in ("confidence", "refinement")})
-    add_precision_variant(onnx_dir, "int8", files, {"configuration": cfg.name + " (perf suite, synthetic JPEGs)"})
-    return info
+    return int8_for_timing(onnx_dir, samples, cfg, heads, n_candidates)
 
 
 def code_hash() -> str:

@@ -18,11 +18,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import builders  # noqa: E402
 
+from runtime.engines import installed_engines  # noqa: E402
+
 FULL = os.environ.get("DRIVEVER_PERF_FULL") == "1"
 PROFILES = ("tiny", "edge", "paper") if FULL else ("tiny", "edge-small")
 N_VALUES = (1, 16, 64, 256) if FULL else (1, 64)
 THREADS = (1, 2) if FULL else (2,)
-BACKENDS = ("fp32", "int8", "torch")
+# ONNX Runtime FP32 / INT8, torch eager, and OpenVINO's FP32 / INT8 where the optional extra is installed
+BACKENDS = ("fp32", "int8", "torch") + (("openvino/fp32", "openvino/int8") if "openvino" in installed_engines() else ())
 
 
 def rounds_for(profile: str, stage: str) -> tuple[int, int]:
@@ -60,8 +63,8 @@ _RUNNERS: dict = {}
 
 @pytest.fixture(scope="session")
 def runner(onnx_dirs):
-    """runner(profile, backend, threads) -> an OrtStages / TorchStages (built once per session)."""
-    from profiling.stage_timers import OrtStages, TorchStages
+    """runner(profile, backend, threads) -> a VerifierStages / TorchStages (built once per session)."""
+    from profiling.stage_timers import VerifierStages, TorchStages
     from profiling.synthetic_inputs import synthetic_jpegs
 
     def get(profile: str, backend: str, threads: int):
@@ -78,9 +81,10 @@ def runner(onnx_dirs):
             else:
                 from runtime.manifest import read_manifest
 
-                if backend not in read_manifest(d).graphs:
-                    pytest.skip(f"{d} lists no {backend} graphs")
-                _RUNNERS[key] = OrtStages(d, backend, threads, imgs)
+                engine, _, precision = backend.rpartition("/")
+                if precision not in read_manifest(d).graphs:
+                    pytest.skip(f"{d} lists no {precision} graphs")
+                _RUNNERS[key] = VerifierStages(d, precision, threads, imgs, engine=engine or "onnxruntime")
         return _RUNNERS[key]
 
     return get

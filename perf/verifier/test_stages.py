@@ -1,4 +1,5 @@
-"""Per-stage latency of the verifier: FP32 ORT, INT8 ORT and torch eager of the same weights.
+"""Per-stage latency of the verifier: FP32 ORT, INT8 ORT, torch eager and (where installed) OpenVINO FP32 / INT8 of the
+same weights.
 
     python -m pytest perf/ --benchmark-json=OUT.json                      # quick: tiny + edge-small
     DRIVEVER_PERF_FULL=1 python -m pytest perf/ --benchmark-json=OUT.json  # tiny, edge, paper; N up to 256
@@ -29,7 +30,7 @@ def _run(benchmark, runner, peaks, profile, backend, threads, stage, n=None):
         stats = getattr(benchmark, "stats", None)
         if stats is not None and getattr(stats, "stats", None) is not None and stats.stats.median > 0:
             rate = macs / stats.stats.median / 1e9
-            peak = peaks[("int8" if backend == "int8" else "fp32", threads)]
+            peak = peaks[("int8" if backend.endswith("int8") else "fp32", threads)]
             benchmark.extra_info.update({"gmacs_per_s": rate, "peak_gmacs_per_s": peak, "fraction_of_peak": rate / peak})
     return out
 

@@ -28,11 +28,11 @@ def test_arguments_fill_every_field_by_name():
     o = _parse(["--onnx", "o", "--data", "d", "--split", "s", "--out", "c", "--method", "percentile", "--samples",
                 "3", "--per-channel", "--eval-split", "e", "--eval-samples", "5", "--scene-filter", "all",
                 "--candidates", "4", "--heads", "fp32", "--threads", "1", "--report", "r.json", "--debug-layers",
-                "--seed", "7"])
+                "--seed", "7", "--engines", "onnxruntime,openvino:bf16"])
     assert o == CalibrateOptions(onnx=Path("o"), data=Path("d"), split="s", out=Path("c"), method="percentile",
                                  samples=3, per_channel=True, eval_split="e", eval_samples=5, scene_filter="all",
                                  candidates=4, heads="fp32", threads=1, report=Path("r.json"), debug_layers=True,
-                                 seed=7)
+                                 seed=7, engines=("onnxruntime", "openvino:bf16"))
     assert STAGE.parse(build_parser().parse_args(STAGE.command_line(o)[1:])) == o
 
 
@@ -42,13 +42,15 @@ def test_arguments_fill_every_field_by_name():
     ({"candidates": 0}, "candidates must be"),
     ({"method": "kl"}, "method 'kl' is not one of"),
     ({"heads": "int4"}, "heads 'int4' is not one of"),
+    ({"engines": ()}, "engines must name distinct engines"),
+    ({"engines": ("onnxruntime:bf16",)}, "needs engine 'openvino'"),
 ])
 def test_options_reject_bad_values(kw, match):
     with pytest.raises(ValueError, match=match):
         CalibrateOptions(onnx=Path("o"), data=Path("d"), split="s", **kw)
 
 
-@pytest.mark.parametrize("argv", [["--method", "kl"], ["--samples", "0"], ["--heads", "int4"]])
+@pytest.mark.parametrize("argv", [["--method", "kl"], ["--samples", "0"], ["--heads", "int4"], ["--engines", "x"]])
 def test_bad_arguments_are_argument_errors(argv):
     with pytest.raises(SystemExit):
         _parse(["--onnx", "o", "--data", "d", "--split", "s", *argv])
@@ -166,3 +168,24 @@ def test_the_calibrated_copy_is_a_calibrated_onnx_dir(calibrated, tiny_fp32):
     assert set(json.loads((tiny_fp32 / "manifest.json").read_text())["graphs"]) == {"fp32"}
     assert not any(p.name.endswith(".int8.onnx") or p.name.startswith(".") for p in tiny_fp32.iterdir())
     assert not any(p.name.startswith(".") for p in out.iterdir())
+
+
+def test_int8_is_accepted_per_engine(tiny_fp32, world, tmp_path):
+    """--engines onnxruntime,openvino: every rung is measured on both (the INT8 graphs on the engine, the FP32
+    reference on ONNX Runtime); the accepted one passed on both, and the report and the manifest say so per engine."""
+    pytest.importorskip("openvino", reason="openvino is not installed (pip install \".[openvino]\")")
+    out = tmp_path / "onnx"
+    r = run(CalibrateOptions(onnx=tiny_fp32, out=out, data=world, split="mini", samples=3, eval_samples=3,
+                             candidates=8, heads="fp32", engines=("onnxruntime", "openvino"), log=lambda s: None))
+    assert r["engines"] == ["onnxruntime", "openvino"] and r["accepted"]
+    eng = r["accepted"]["metrics"]["engines"]
+    assert list(eng) == ["onnxruntime", "openvino"] and all(x["accepted"] and x["precision"] == "int8"
+                                                            for x in eng.values())
+    for x in eng.values():
+        assert x["gate_agreement"] >= 0.99 and x["direction_cosine_mean"] >= 0.99
+    for t in r["tried"]:  # accepted means accepted on every engine
+        assert t["metrics"]["accepted"] == all(x["accepted"] for x in t["metrics"]["engines"].values())
+    notes = json.loads((out / "manifest.json").read_text())["precision_notes"]["int8"]
+    assert notes["engines"] == eng
+    md = (out / "calibration_report.md").read_text()
+    assert "precision int8, on `onnxruntime`, `openvino`" in md and "| openvino | int8 |" in md

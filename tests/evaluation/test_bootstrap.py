@@ -69,3 +69,46 @@ def test_bad_arguments():
 
 def test_format_in_points():
     assert Interval(0.0031, 0.0012, 0.005, 10).format() == "+0.31 [+0.12, +0.50]"
+
+
+def test_seed_pooled_interval_on_a_hand_computed_case():
+    """Two seeds whose differences are constant over the scenes, 0 and 1 point: a resample's mean is 0, 0.5 or 1
+    with probabilities 1/4, 1/2, 1/4 (the seed draws; the scene draws change nothing), so the 95% interval is
+    [0, 1] around 0.5, where a bootstrap of the seed-averaged scenes alone would give [0.5, 0.5]."""
+    from evaluation.bootstrap import seed_pooled_bootstrap
+
+    d = np.stack([np.zeros(40), np.ones(40)])
+    iv = seed_pooled_bootstrap(d, n_boot=4000, seed=0)
+    assert (iv.mean, iv.low, iv.high, iv.n) == (0.5, 0.0, 1.0, 40)
+    assert bootstrap_mean(d.mean(axis=0), n_boot=4000).high == 0.5
+
+
+def test_seed_pooled_interval_with_one_seed_is_the_paired_bootstrap():
+    from evaluation.bootstrap import seed_pooled_bootstrap
+
+    rng = np.random.default_rng(5)
+    t, b = rng.normal(0.1, 1, 80), rng.normal(0, 1, 80)
+    assert seed_pooled_bootstrap((t - b)[None], n_boot=700, seed=3) == paired_bootstrap(t, b, n_boot=700, seed=3)
+
+
+def test_seed_pooled_interval_widens_with_the_seed_spread():
+    from evaluation.bootstrap import seed_pooled_bootstrap
+
+    rng = np.random.default_rng(2)
+    scenes = rng.normal(0.0, 1.0, 300)
+    same = np.stack([scenes] * 3)
+    spread = same + np.array([[-0.5], [0.0], [0.5]])  # the seeds disagree by half a point either way
+    a, b = seed_pooled_bootstrap(same, n_boot=2000), seed_pooled_bootstrap(spread, n_boot=2000)
+    assert a.mean == pytest.approx(b.mean) and (b.high - b.low) > (a.high - a.low) + 0.3
+    with pytest.raises(ValueError, match="seeds, scenes"):
+        seed_pooled_bootstrap(np.zeros(5))
+    nan = spread.copy()
+    nan[1, 7] = np.nan
+    assert seed_pooled_bootstrap(nan, n_boot=100).n == 299  # a scene missing for any seed is dropped
+
+
+def test_half_width_of_the_power_statement():
+    from evaluation.bootstrap import half_width_for
+
+    assert half_width_for(9.7, 672) == pytest.approx(1.959964 * 9.7 / np.sqrt(672), rel=1e-6)  # ~0.73
+    assert half_width_for(9.7, 6000) < 0.25

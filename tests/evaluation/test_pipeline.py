@@ -129,7 +129,7 @@ def test_small_benchmark_end_to_end(small_run):
                     "Ablation: direction (cosine) vs. residual (L1) target", "Ablation: threshold and step sweeps",
                     "Ablation: without images", "Test-time scaling", "Latency", "Qualitative examples"):
         assert f"## {heading}" in text
-    for planner in ("constant velocity", "ego-mlp", "mini-drivor", "PDM-Closed", "human"):
+    for planner in ("constant velocity", "ego-mlp", "mini-drivor", "mini-diffusion", "PDM-Closed", "human"):
         assert planner in text
     assert "drivever benchmark --out" in text and "--scale small" in text
     assert "## The stages' commands" in text
@@ -138,15 +138,16 @@ def test_small_benchmark_end_to_end(small_run):
     assert (figs / "qualitative_0.png").stat().st_size > 1000
     report = json.loads((small_run / "run" / "report" / "report.json").read_text())
     ev = report["planners"]["human"]["pdms"]
-    assert set(report["planners"]) == {"constant-velocity", "ego-mlp", "mini-drivor", "pdm-closed", "human",
-                                       "mini-drivor-blank"}
+    assert set(report["planners"]) == {"constant-velocity", "ego-mlp", "mini-drivor", "mini-diffusion", "pdm-closed",
+                                       "human", "mini-drivor-blank"}
     assert report["scene_filter"] == "all" and report["scenes"]["navtest"] > 0
     doc = (small_run / "out" / "results.md").read_text()
     assert "## Planners compared: does the planner see?" in doc and "mini-drivor, blank cameras" in doc
     assert "images - blank: ΔPDMS" in doc
     assert 0 <= ev["original"] <= 1 and "drivever-fp32" in ev and "no-confidence" in ev and "iter-2" in ev
     stages = [s["name"] for s in report["stages"]]
-    assert stages[:2] == ["world", "dataset"] and "calibrate" in stages and stages[-1] == "evaluate"
+    assert stages[:3] == ["world", "anchors", "dataset"] and "calibrate" in stages
+    assert stages[-2:] == ["evaluate", "evaluate-modes"]
     assert all(s["group"] is None for s in report["stages"])  # one worker: the verifiers train one after another
 
 
@@ -231,3 +232,60 @@ def test_each_planner_trains_with_its_scales_recipe(small_run):
     assert MD_RECIPE.loss == "l2" and MD_RECIPE.warmup > 0  # the recipe chosen on held-out navtrain (README)
     with pytest.raises(ValueError, match="loss 'huber' is not one of"):
         PlannerRecipe(loss="huber")
+
+
+def test_mini_diffusion_is_trained_planned_with_its_modes_and_evaluated_on_them(small_run):
+    """mini-diffusion in the small run: anchors of navtrain, trained on mini-drivor's frozen encoder from the
+    dataset's token cache, a row of every table (its top mode), its modes with their scores in the plans folder,
+    and the native-mode tables in the report."""
+    import numpy as np
+
+    from evaluation.native_modes import STRATEGIES, load_native_modes
+    from models.planners.anchors import read_anchors
+    from models.planners.checkpoint import encoder_checksum, load_encoder
+    from models.planners.diffusion_checkpoint import load_diffusion
+    from scenes.plans import read_plans
+
+    run, scale = small_run / "run", SCALES["small"]
+    k = scale.n_anchors
+    anchors = read_anchors(run / "anchors" / "navtrain.npz")
+    assert anchors.k == k and (run / "anchors" / "navtrain.png").stat().st_size > 1000
+    ck = load_diffusion(run / "planners" / "mini-diffusion.pt")
+    np.testing.assert_array_equal(ck.model.anchors.numpy(), anchors.anchors)
+    assert ck.extra["encoder_checksum"] == load_encoder(run / "planners" / "mini-drivor.pt")[1]
+    assert encoder_checksum(ck.model.encoder) == ck.extra["encoder_checksum"]
+    r = scale.diffusion_recipe
+    assert ck.extra["options"] == {"epochs": dict(scale.planner_epochs)["mini-diffusion"], "batch_size": r.batch_size,
+                                   "lr": r.lr, "weight_decay": r.weight_decay, "seed": scale.seed,
+                                   "warmup": r.warmup, "grad_clip": r.grad_clip}
+    (cmd,) = json.loads((run / "stages" / "planner-mini-diffusion.json").read_text())["commands"]
+    for flag, value in (("--encoder", "planners/mini-drivor.pt"), ("--anchors", "anchors/navtrain.npz"),
+                        ("--token-cache", "dataset")):
+        assert cmd[cmd.index(flag) + 1] == value
+    plans = read_plans(run / "plans" / "mini-diffusion.npz")
+    assert plans.trajectories.shape[1] == k and plans.scores.shape == plans.trajectories.shape[:2]
+    assert np.all(np.diff(plans.scores, axis=1) <= 0)  # candidate 0 is the top mode, the one the tables score
+    ev = np.load(run / "eval" / "mini-diffusion.npz")
+    names = list(ev["names"])
+    np.testing.assert_array_equal(ev["trajectories"][:, names.index("original")], plans.trajectories[:, 0])
+    nm = load_native_modes(run / "eval_modes" / "mini-diffusion.npz")
+    assert nm["tokens"] == [str(t) for t in plans.tokens] and nm["meta"]["modes"] == k
+    np.testing.assert_array_equal(nm["trajectories"][:, :k], plans.trajectories)
+    # the classifier's pick is the top mode, scored as the main evaluation scores it; refining it is Table 1's row
+    col = {n: i for i, n in enumerate(nm["names"])}
+    for metric in ("pdms", "epdms"):
+        main = ev[f"scores__{metric}__score"]
+        np.testing.assert_allclose(nm["scores"][f"{metric}/score"][:, col["classifier"]],
+                                   main[:, names.index("original")], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(nm["scores"][f"{metric}/score"][:, col["classifier-refine"]],
+                                   main[:, names.index("drivever-fp32")], rtol=0, atol=1e-12)
+    doc = (small_run / "out" / "results.md").read_text()
+    assert "## Test-time scaling on mini-diffusion's native modes" in doc and "## mini-diffusion's modes" in doc
+    assert f"oracle of the {k} modes (upper bound, not a method)" in doc
+    assert "(results_figures/anchors.png)" in doc
+    assert (small_run / "out" / "results_figures" / "anchors.png").read_bytes() == \
+        (run / "anchors" / "navtrain.png").read_bytes()
+    numbers = json.loads((run / "report" / "report.json").read_text())["native_modes"]["mini-diffusion"]
+    assert set(numbers["pdms"]) == {*STRATEGIES, "mean-mode"} and numbers["modes"] == k
+    assert numbers["pdms"]["oracle"]["mean"] >= numbers["pdms"]["classifier"]["mean"]
+    assert numbers["versus"]["planner"] == "mini-drivor" and numbers["versus"]["pdms"]["n"] == numbers["scenes"]

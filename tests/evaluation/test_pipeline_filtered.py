@@ -15,7 +15,7 @@ def filtered_run(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("bench_filtered")
     rc = main(["benchmark", "--out", str(root / "run"), "--scale", "small", "--scene-filter", "challenging",
-               "--workers", "2", "--results", str(root / "out" / "results.md"), "--no-browser"])
+               "--workers", "2", "--seeds", "2", "--results", str(root / "out" / "results.md"), "--no-browser"])
     assert rc == 0
     return root
 
@@ -105,3 +105,32 @@ def test_the_unfiltered_comparison_scores_what_the_product_path_scores(filtered_
         np.testing.assert_allclose(b, a, atol=1e-5, err_msg=v)  # same graphs and inputs; ORT thread sums may differ
     for k in ("gated_fp32", "gated_int8"):
         np.testing.assert_array_equal(part[k][idx], full[k])
+
+
+def test_seeds_through_the_pipeline(filtered_run):
+    """`--seeds 2`: a second direction model (seed + 1) is trained, exported and evaluated on the same plans; Table 1's
+    FP32 row is the seed mean with the interval over scenes and seeds of evaluation.bootstrap."""
+    from evaluation.bootstrap import seed_pooled_bootstrap
+    from evaluation.evaluate import load_planner_eval
+
+    run = filtered_run / "run"
+    for name in ("train-direction-s1", "export-direction-s1", "evaluate-s1"):
+        assert (run / "stages" / f"{name}.json").is_file(), name
+    (cmd,) = json.loads((run / "stages" / "train-direction-s1.json").read_text())["commands"]
+    assert cmd[cmd.index("--seed") + 1] == "1" and "verifiers/direction-s1.pt" in cmd
+    report = json.loads((run / "report" / "report.json").read_text())
+    scale = report["scale"]
+    for planner, numbers in report["seeds"].items():
+        assert numbers["seeds"] == [0, 1]
+        deltas = []
+        for folder in ("eval", "eval-s1"):
+            ev = load_planner_eval(run / folder / f"{planner}.npz")
+            s = ev["scores"]["pdms/score"]
+            deltas.append(100 * (s[:, ev["names"].index("drivever-fp32")] - s[:, ev["names"].index("original")]))
+        iv = seed_pooled_bootstrap(np.stack(deltas), scale["bootstrap"], scale["seed"])
+        assert numbers["pdms"] == iv.to_dict()
+    doc = (filtered_run / "out" / "results.md").read_text()
+    assert "+ DriveVer (FP32, mean of 2 seeds)" in doc and "+ DriveVer (INT8) (first seed)" in doc
+    for heading in ("DriveVer's 2 training seeds (Table 1, per seed)", "The stated ablations over the seeds", "Power",
+                    "The claim (computed)"):
+        assert f"## {heading}" in doc

@@ -1,4 +1,5 @@
-"""export/to_onnx.py on the tiny model: manifest, dynamic N by name, parity with torch, profiles; paper (slow)."""
+"""export/to_onnx.py on the tiny model: manifest, dynamic N by name, parity with torch, profiles; the paper size with
+its encoder compared against torch."""
 from __future__ import annotations
 
 import json
@@ -15,12 +16,12 @@ import torch
 import drivever_onnx_fixture as fx
 from drivever.cli import main as drivever_main
 from export import onnx_export as ox
-from models.checkpoint import load_checkpoint, save_checkpoint
+from models.checkpoint import load_checkpoint
 from models.config import paper, tiny
 from models.refine import RefineOptions
 from models.refine import refine as torch_refine
 from models.verifier import ConfidenceGraph, DriveVer, EncoderGraph, RefinementGraph
-from runtime import Verifier
+from runtime import UntrainedModelWarning, Verifier
 from runtime.manifest import GRAPH_NAMES, MANIFEST_FORMAT, sha256_file
 
 
@@ -200,26 +201,29 @@ def test_cli_reports_bad_checkpoint(tmp_path, capsys):
     assert drivever_main(["export", "--checkpoint", str(tmp_path / "junk.pt"), "--out", str(tmp_path / "o")]) == 2
 
 
-@pytest.mark.slow
 def test_paper_profile_exports_checks_and_runs(tmp_path):
-    """672x1148, random weights: export, onnx.checker (in the export), heads parity, one run of every graph."""
-    torch.manual_seed(0)
-    ckpt = tmp_path / "paper.pt"
-    save_checkpoint(ckpt, DriveVer(paper()))
+    """672x1148, random weights: `drivever export --random-weights --profile paper` with the encoder compared against
+    torch on one sample (as every export: max abs diff <= PARITY_ATOL), onnx.checker, heads parity, one refine from
+    NAVSIM-size images. About 2-3 minutes on 2 CPU cores: the one check of the paper-size encoder graph."""
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, str(fx.REPO / "export" / "to_onnx.py"), "--checkpoint", str(ckpt),
-                           "--out", str(tmp_path / "onnx"), "--profile", "paper", "--skip-encoder-check"],
-                          capture_output=True, text=True, cwd=fx.REPO)
+    proc = subprocess.run([sys.executable, "-m", "drivever.cli", "export", "--random-weights", "--profile", "paper",
+                           "--seed", "0", "--out", str(tmp_path / "onnx")], capture_output=True, text=True,
+                          cwd=fx.REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
     export_s = time.perf_counter() - t0
     m = json.loads((tmp_path / "onnx" / "manifest.json").read_text())
     assert m["image_size"] == [672, 1148] and m["profile"] == "paper"
     assert abs(m["parameter_counts"]["model"]["total"] - 34_000_000) <= 1_000_000
+    check = m["export_check"]
+    assert check["encoder_checked"] is True and "encoder" in check["max_abs_diff"]
+    assert max(check["max_abs_diff"].values()) <= check["atol"] == ox.PARITY_ATOL
     for g in GRAPH_NAMES:
         onnx.checker.check_model(str(tmp_path / "onnx" / f"{g}.onnx"), full_check=True)
-    v = Verifier(tmp_path / "onnx", threads=2)
+    with pytest.warns(UntrainedModelWarning):
+        v = Verifier(tmp_path / "onnx", threads=2, threshold=0.0)
     imgs = {c: np.full((1080, 1920, 3), 90 + 30 * i, np.uint8) for i, c in enumerate(v.camera_order)}
     traj = np.cumsum(np.tile([[1.5, 0.0, 0.0]], (8, 1)), axis=0)[None].repeat(4, 0).astype(np.float32)
-    r = Verifier(tmp_path / "onnx", threads=2, threshold=0.0).refine(imgs, np.zeros(4), 1, traj)
+    r = v.refine(imgs, np.zeros(4), 1, traj)
     assert r.trajectory.shape == (4, 8, 3) and np.all(np.isfinite(r.trajectory)) and r.refined.all()
-    print(f"\npaper export {export_s:.0f} s, one refine {r.timings}")
+    print(f"\npaper export with encoder parity {export_s:.0f} s (encoder max abs diff "
+          f"{check['max_abs_diff']['encoder']:.2e}), one refine {r.timings}")

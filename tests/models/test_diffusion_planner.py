@@ -291,7 +291,8 @@ def test_training_learns_and_writes_a_checkpoint_that_plans(tiny_world, tmp_path
     md = save_planner(tmp_path / "md.pt", build_planner(PlannerConfig(kind="mini-drivor", model=SMALL, bev_weight=0)))
     humans = load_planner_data(tiny_world, "mini", progress=False).target.numpy()
     anchors = write_anchors(tmp_path / "anchors.npz", kmeans_anchors(humans, 3, seed=0, n_init=2))
-    opts = DiffusionTrainOptions(epochs=40, batch_size=2, lr=3e-3, warmup=0.0)
+    opts = DiffusionTrainOptions(epochs=40, batch_size=2, lr=3e-3, weight_decay=0.01, seed=0, warmup=0.0,
+                                 grad_clip=1.0)
     res = train_mini_diffusion(tiny_world, "mini", md, anchors, tmp_path / "diff.pt", options=opts, scene_tokens=None,
                                frame_interval=1, val_fraction=0.0, config={"dropout": 0.0}, progress=False,
                                log=_quiet)

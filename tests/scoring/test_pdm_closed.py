@@ -105,10 +105,11 @@ def test_objects_out_of_the_corridors_reach_are_dropped_without_changing_the_unr
     cache = _road_cache(objects)
     table = _object_table(forecast_observation(cache, 51), 0.0, 51)
     path = Path(cache.centerline)
-    near, reds = _near_path(path, table, [])
-    assert [len(p) for p, _ in near] == [2] * 51 and reds == []
+    near = _near_path(path, table, [])
+    assert [len(p) for p, _ in near] == [2] * 51
     assert all(np.array_equal(v, full[1][:2]) for (_, v), full in zip(near, table))
+    everything = [(np.asarray(polys, dtype=object), np.asarray(speeds, np.float64)) for polys, speeds in table]
     for target in (3.0, 15.0):
-        a = unroll_proposal(path, cache.ego_state, target, table, [], 50, PDMClosedConfig(), 75.0)
-        b = unroll_proposal(path, cache.ego_state, target, near, reds, 50, PDMClosedConfig(), 75.0)
+        a = unroll_proposal(path, cache.ego_state, target, everything, 50, PDMClosedConfig(), 75.0)
+        b = unroll_proposal(path, cache.ego_state, target, near, 50, PDMClosedConfig(), 75.0)
         assert np.array_equal(a, b)  # the same floating-point operations on the same leader

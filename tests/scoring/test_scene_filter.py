@@ -157,3 +157,20 @@ def test_commands_read_only_the_kept_scenes(world, tmp_path):
 
     assert set(load_dataset(ds)["tokens"].tolist()) == kept
     assert read_manifest(ds)["config"]["scene_filter_file"] == str(path.resolve())
+
+
+def test_a_fixed_subset_of_logs(world, tmp_path):
+    """`drivever scene-filter --first-logs N`: every scene of the split's first N logs by name, nothing scored."""
+    from scenes.dataclasses import SceneFilter
+    from scenes.loader import SceneLoader
+
+    world, _ = world
+    out = tmp_path / "first.json"
+    assert drivever_main(["scene-filter", "--data", str(world), "--split", "mini", "--first-logs", "1", "--out",
+                          str(out)]) == 0
+    doc = read_scene_filter(out)
+    loader = SceneLoader(world, "mini", SceneFilter(frame_interval=1))
+    first = sorted({loader.log_name(t) for t in loader.tokens})[0]
+    assert doc["tokens"] == [t for t in loader.tokens if loader.log_name(t) == first] and doc["tokens"]
+    assert resolve_scene_filter(world, "mini", str(out)).tokens == tuple(doc["tokens"])
+    assert drivever_main(["scene-filter", "--data", str(world), "--split", "mini", "--first-logs", "99"]) == 2

@@ -44,6 +44,12 @@ class EvalOptions:
     threads: int = 1  # ONNX Runtime intra-op threads per graph (latency is per scene on this many threads)
     ablations: bool = True  # False: only the original and + DriveVer FP32 / INT8, from scene tokens encoded once
     # per scene and precision and shared by every planner (the same numbers, no latency: a comparison table's cost)
+    latency_scenes: int = 0  # with ablations: the product path (images in, timed) on the first N scenes of each
+    # planner, the rest refined from the scene tokens encoded once per scene (the same numbers); 0: every scene
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.latency_scenes, int) or self.latency_scenes < 0:
+            raise ValueError(f"latency_scenes must be an integer >= 0 (0: every scene), got {self.latency_scenes!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -86,9 +92,10 @@ class VerifierSet:
                                         self.main.manifest.graphs["fp32"]["encoder"].sha256)
 
 
-def encode_scenes(vs: VerifierSet, loader, tokens, progress: bool = False, ablations: bool = True) -> dict:
+def encode_scenes(vs: VerifierSet, loader, tokens, progress: bool = False, ablations: bool = True,
+                  int8: bool = False) -> dict:
     """Per scene: FP32 scene tokens (direction and residual encoders) and the blank-camera tokens (once); without
-    ablations the direction encoder's FP32 and INT8 tokens only."""
+    ablations the direction encoder's FP32 and INT8 tokens only; `int8`: the INT8 tokens with the ablations too."""
     from tqdm import tqdm
 
     out = {"direction": [], "residual": [], "int8": []}
@@ -96,9 +103,9 @@ def encode_scenes(vs: VerifierSet, loader, tokens, progress: bool = False, ablat
         images, _, _ = scene_inputs(loader, t)
         tok = vs.main.encode(images)
         out["direction"].append(tok)
+        if (int8 or not ablations) and vs.int8 is not None:
+            out["int8"].append(vs.int8.encode(images))
         if not ablations:
-            if vs.int8 is not None:
-                out["int8"].append(vs.int8.encode(images))
             continue
         if vs.residual is not None:
             out["residual"].append(tok if vs.residual_shares_encoder else vs.residual.encode(images))
@@ -126,11 +133,13 @@ def run_variants(vs: VerifierSet, loader, tokens, plans: np.ndarray, options: Ev
         images, ego, cmd = scene_inputs(loader, t)
         tau = plans[i]  # (8, 3)
         traj[i, col["original"]] = tau
-        # the product path: images in, gate, refine (without ablations from the shared scene tokens, no latency)
+        # the product path: images in, gate, refine (timed); without ablations, and after the first
+        # options.latency_scenes scenes, from the shared scene tokens (the same numbers, no latency)
+        timed = options.ablations and (not options.latency_scenes or i < options.latency_scenes)
         for prec, verifier in (("fp32", vs.main), ("int8", vs.int8)):
             if verifier is None:
                 continue
-            if options.ablations:
+            if timed:
                 res = verifier.refine(images, ego, cmd, tau)
                 for k in LATENCY_STAGES:
                     lat[f"{prec}/{k}"][i] = res.timings[k]
@@ -408,7 +417,7 @@ def evaluate(*, data: Path, split: str, plans: Path, planners: tuple[str, ...], 
     vs = VerifierSet(direction, residual if opts.ablations else None, opts)
     t0 = time.perf_counter()
     tokens = list(loader.tokens)
-    encoded = encode_scenes(vs, loader, tokens, progress, opts.ablations)
+    encoded = encode_scenes(vs, loader, tokens, progress, opts.ablations, int8=opts.latency_scenes > 0)
     info = {"planners": list(planners), "scenes": len(tokens), "scene_filter": scene_filter, "int8": vs.int8 is not None,
             "seconds": {"encode": time.perf_counter() - t0}, "threshold": vs.threshold, "alpha": vs.alpha,
             "threads": opts.threads, "residual_shares_encoder": vs.residual_shares_encoder}

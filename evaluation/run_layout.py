@@ -115,7 +115,8 @@ SCALES = {
                   n_candidates=64, n_half=8, state_clusters=8,
                   planner_epochs=(("ego-mlp", 30), ("mini-drivor", 30), (DIFFUSION_KIND, 100)), verifier_epochs=12,
                   verifier_batch=32, calib_samples=32, calib_eval_samples=64, min_train_scenes=2000,
-                  min_test_scenes=6000, scene_filter="challenging", verifier_seeds=3, unfiltered_logs=100),
+                  min_test_scenes=6000, scene_filter="challenging", verifier_seeds=3, unfiltered_logs=100,
+                  evaluation=EvalOptions(latency_scenes=300)),  # latency timed on 300 scenes per planner
 }
 
 

@@ -252,7 +252,8 @@ def sweep_markdown(r: dict[str, Any]) -> str:
              f"on synthetic JPEGs; four {r['source'][0]}x{r['source'][1]} JPEGs ({r['jpegs']}); one candidate; "
              "e2e = `Verifier.refine` from the JPEG paths with the gate open (preprocess + encoder + both heads). "
              "p50 in ms; % of peak = the encoder's analytic MACs over its p50, against the measured peak of its "
-             "dtype (INT8 graphs against the INT8 peak; the better of the before and after measurements).", "",
+             "dtype (INT8 graphs against the INT8 peak; the better of the before and after measurements). With bf16 float "
+             "math (`:bf16`) an FP32 graph is held to the FP32 peak and may exceed it.", "",
              "| size | encoder GMAC | backend | encoder p50 (min) | GMAC/s | % of peak | heads N=1 | e2e p50 / p90 "
              "| preprocess |", "|---|---|---|---|---|---|---|---|---|"]
     for row in r["rows"]:

@@ -40,6 +40,8 @@ class EvaluateOptions:
                      parse=positive_int),
         ablations=Flag("the ablations, sweeps and test-time scaling; --no-ablations: only the original and "
                        "DriveVer FP32 / INT8, from scene tokens encoded once per scene (no latency)"),
+        latency_scenes=Flag("time the product path (images in) on the first N scenes of each planner only, the rest "
+                            "refined from the scene tokens encoded once per scene (the same numbers); 0: every scene"),
     )
     scene_filter: str = flag(DEFAULT_SPEC, SPEC_HELP)
     parallel: Parallel = parallel_flags()

@@ -204,7 +204,7 @@ def drivor_encoder_by_hand(cfg: ModelConfig, state: dict[str, torch.Tensor], see
 
 
 
-RECIPE_DOC = Path(__file__).resolve().parents[1] / "docs" / "real-navsim.md"
+RECIPE_DOC = Path(__file__).resolve().parents[1] / "README.md"  # its "Real NAVSIM data" recipe block
 FILTERS_SUBDIR = "navsim/planning/script/config/common/train_test_split/scene_filter"  # under NAVSIM_DEVKIT_ROOT
 
 

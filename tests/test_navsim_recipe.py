@@ -1,11 +1,11 @@
-"""The recipe of docs/real-navsim.md, end to end, on stand-ins for every real input (tests/navsim_standin.py): the
+"""The README's NAVSIM recipe, end to end, on stand-ins for every real input (tests/navsim_standin.py): the
 fixture's logs under OpenScene's folder names with stand-in camera blobs, its official-format metric caches,
 navtrain.yaml / navtest.yaml in NAVSIM's format, and a checkpoint with DrivoR's key layout (random values).
 
 The block runs as written, at the stand-in scale (`REPLACE`, `SCALE`): CFG=tiny (the DrivoR stand-in has the tiny
-preset's widths), cpu, one worker, 8 calibration scenes, one training thread, no progress bars. It checks that the DrivoR weights
-reached the tokens (the cache equals an encoder loaded by hand from the file), that the filters' tokens are
-exactly the scenes used at every step, and that the weights' provenance reaches the ONNX manifest."""
+preset's widths), cpu, one worker, 8 calibration scenes, one training thread, no progress bars. It checks that the
+DrivoR weights reached the tokens (the cache equals an encoder loaded by hand from the file), that the filters'
+tokens are exactly the scenes used at every step, and that the weights' provenance reaches the ONNX manifest."""
 from __future__ import annotations
 
 import csv

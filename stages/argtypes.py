@@ -15,26 +15,25 @@ def positive_int(text: str) -> int:
     return v
 
 
+def _two_ints(text: str, order: str, example: str, minimum: int) -> tuple[int, int]:
+    """`AxB` -> (A, B), each at least `minimum`; ArgumentTypeError naming the text, the `order` and an example."""
+    try:
+        a, b = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is not {order}, e.g. {example}") from None
+    if a < minimum or b < minimum:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is too small (each side at least {minimum})")
+    return a, b
+
+
 def image_size_wh(text: str) -> tuple[int, int]:
     """argparse type: an image size `WxH` in pixels (each at least 16), e.g. 640x360."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"image size {text!r} is not WxH, e.g. 640x360") from None
-    if w < 16 or h < 16:
-        raise argparse.ArgumentTypeError(f"image size {text!r} is too small (at least 16x16)")
-    return w, h
+    return _two_ints(text, "WxH", "640x360", 16)
 
 
 def image_size_hw(text: str) -> tuple[int, int]:
     """argparse type: a model input size `HxW` in pixels per camera (each at least 1), e.g. 126x224."""
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"image size {text!r} is not HxW, e.g. 126x224") from None
-    if h < 1 or w < 1:
-        raise argparse.ArgumentTypeError(f"image size {text!r} must be positive")
-    return h, w
+    return _two_ints(text, "HxW", "126x224", 1)
 
 
 def image_sizes_hw(text: str) -> tuple[str, ...]:

@@ -14,11 +14,11 @@ import torch
 import torch.nn.functional as F
 
 from models.config import paper, tiny
-from models.const import DRIVOR_CAMERA_ORDER
 from models.encoder import SceneEncoder
 from models.pretrained import (DINOV2_META, DINOV2_TIMM, DRIVOR, detect_layout, load_dinov2, load_drivor_encoder,
                                load_encoder_weights, resample_pos_embed)
 from models.safetensors_io import read_safetensors, write_safetensors
+from navsim_standin import drivor_encoder_by_hand
 
 D, DEPTH, MLP, REG, RANK, SCENE, NECK = 384, 12, 1536, 4, 32, 16, 256  # ViT-S/14-reg4, DrivoR's LoRA and neck
 SRC = 37  # DINOv2's 518 px / 14 position grid
@@ -193,24 +193,6 @@ def test_meta_pth_lands_as_timm_converts_it(tmp_path):
     torch.testing.assert_close(_tokens(enc, _images(cfg)), _tokens(from_timm, _images(cfg)), rtol=0, atol=0)
 
 
-def _drivor_by_hand(cfg, sd: dict) -> SceneEncoder:
-    """Section 5.5 read by hand: the ViT one qkv level up, linear_* -> lora_*, the neck, scene registers reordered."""
-    enc = _fresh(cfg)
-    own = enc.state_dict()
-    vit = PREFIX + "image_backbone.model.lora_vit."
-    with torch.no_grad():
-        for k, v in sd.items():
-            if k.startswith(vit):
-                name = k[len(vit):].replace("attn.qkv.qkv.", "attn.qkv.").replace("attn.qkv.linear_", "attn.qkv.lora_")
-                own["vit." + name].copy_(v)
-        own["neck.weight"].copy_(sd[PREFIX + "image_backbone.neck.weight"])
-        own["neck.bias"].copy_(sd[PREFIX + "image_backbone.neck.bias"])
-        theirs = sd[PREFIX + "scene_embeds"]
-        for j, cam in enumerate(cfg.camera_order):
-            own["scene_embeds"][0, j].copy_(theirs[0, DRIVOR_CAMERA_ORDER.index(cam)])
-    return enc
-
-
 def test_drivor_checkpoint_lands_with_lora_and_registers(tmp_path):
     cfg = _cfg()
     state = _drivor_state()
@@ -222,7 +204,7 @@ def test_drivor_checkpoint_lands_with_lora_and_registers(tmp_path):
     assert w.loaded == 175 + 4 * DEPTH + 2 + 1 == len(enc.state_dict())  # ViT, LoRA, neck, scene registers
     assert w.ignored == len(state) - w.loaded  # the decoders and heads
     assert any("scene_embeds reordered" in n for n in w.notes)
-    direct = _drivor_by_hand(cfg, state)
+    direct = drivor_encoder_by_hand(cfg, state)  # section 5.5 read by hand
     for k, v in direct.state_dict().items():
         assert torch.equal(enc.state_dict()[k], v), k
     assert torch.equal(_tokens(enc, _images(cfg)), _tokens(direct, _images(cfg)))

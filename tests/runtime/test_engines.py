@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import threading
 
 import numpy as np
 import pytest
@@ -14,7 +13,7 @@ import pytest
 from runtime import Verifier
 from runtime.engines import installed_engines
 from runtime.verifier import NONFINITE_CONFIDENCE, NONFINITE_REFINEMENT, PASSED, REFINED
-from test_runtime import STATUS, Spy, candidates
+from test_runtime import STATUS, Spy, candidates, run_in_threads
 
 openvino = pytest.importorskip("openvino", reason="openvino is not installed (pip install \".[openvino]\"): "
                                                   "the OpenVINO engine is not tested here")
@@ -95,21 +94,13 @@ def test_openvino_is_thread_safe(ov, images):
     tok = ov.encode(images)
     trajs = [candidates(1 + i % 3, seed=i) for i in range(8)]
     want = [ov.refine(None, STATUS, 1, t, scene_tokens=tok, threshold=0.0).trajectory for t in trajs]
-    got, errors = {}, []
+    got = {}
 
     def work(i):
-        try:
-            for _ in range(5):
-                got[i] = ov.refine(None, STATUS, 1, trajs[i], scene_tokens=tok, threshold=0.0).trajectory
-        except Exception as e:  # noqa: BLE001 (reported below)
-            errors.append(e)
+        for _ in range(5):
+            got[i] = ov.refine(None, STATUS, 1, trajs[i], scene_tokens=tok, threshold=0.0).trajectory
 
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(8)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors
+    run_in_threads(work, 8)
     for i in range(8):
         np.testing.assert_array_equal(got[i], want[i])
     assert all(g.requests <= 8 for g in ov._sessions.values())

@@ -161,25 +161,37 @@ def test_command_forms_agree(v, tokens):
         np.testing.assert_array_equal(v.refine(None, STATUS, cmd, traj, scene_tokens=tokens).trajectory, a.trajectory)
 
 
-def test_thread_safe_for_concurrent_callers(v, images):
-    trajs = [candidates(8, seed=s) for s in range(4)]
-    want = [v.refine(images, STATUS, s % 4, t) for s, t in enumerate(trajs)]
-    got, errors = {}, []
+def run_in_threads(work, n: int) -> None:
+    """work(0) ... work(n - 1), each in its own thread, all at once; re-raises the first exception one raised."""
+    errors = []
 
-    def work(k):
+    def guarded(i):
         try:
-            for rep in range(3):
-                s = (k + rep) % 4
-                got[(k, rep)] = (s, v.refine(images, STATUS, s % 4, trajs[s]))
-        except Exception as e:  # pragma: no cover - reported below
+            work(i)
+        except Exception as e:  # noqa: BLE001 (re-raised below, in the test's thread)
             errors.append(e)
 
-    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    threads = [threading.Thread(target=guarded, args=(i,)) for i in range(n)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    assert not errors
+    if errors:
+        raise errors[0]
+
+
+def test_thread_safe_for_concurrent_callers(v, images):
+    trajs = [candidates(8, seed=s) for s in range(4)]
+    want = [v.refine(images, STATUS, s % 4, t) for s, t in enumerate(trajs)]
+    got = {}
+
+    def work(k):
+        for rep in range(3):
+            s = (k + rep) % 4
+            got[(k, rep)] = (s, v.refine(images, STATUS, s % 4, trajs[s]))
+
+    run_in_threads(work, 4)
+    assert len(got) == 12
     for s, r in got.values():
         np.testing.assert_array_equal(r.trajectory, want[s].trajectory)
         np.testing.assert_array_equal(r.confidence, want[s].confidence)

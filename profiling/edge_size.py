@@ -110,7 +110,7 @@ def build_edge_dir(out_dir, size: tuple[int, int], seed: int = 0, log: Callable[
 
 
 def time_size(onnx_dir, engines: Sequence[str], threads: int, images: dict, rounds: int, max_seconds: float,
-              warmup: int = 2) -> dict[str, Any]:
+              warmup: int = 2, concurrent_heads: bool = False) -> dict[str, Any]:
     """Interleaved timings of one onnx_dir: preprocess once, then every (engine, precision) x SWEEP_STAGES."""
     import warnings
 
@@ -121,8 +121,8 @@ def time_size(onnx_dir, engines: Sequence[str], threads: int, images: dict, roun
     backends = [backend_label(e, p) for e in engines for p in ("fp32", "int8") if p in m.graphs]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # random weights: the UntrainedModelWarning is expected
-        st = {b: VerifierStages(onnx_dir, split_backend(b)[1], threads, images, engine=split_backend(b)[0])
-              for b in backends}
+        st = {b: VerifierStages(onnx_dir, split_backend(b)[1], threads, images, engine=split_backend(b)[0],
+                                concurrent_heads=concurrent_heads) for b in backends}
     fns = {("preprocess", backends[0]): st[backends[0]].make("preprocess")}
     fns.update({(s, b): st[b].make(s, 1) for s in SWEEP_STAGES for b in backends})
     for f in fns.values():
@@ -145,7 +145,7 @@ def time_size(onnx_dir, engines: Sequence[str], threads: int, images: dict, roun
 
 def edge_size_sweep(out_md, *, sizes: Sequence[str], engines: Sequence[str], threads: int, rounds: int,
                     max_seconds: float, budget_ms: float, data, split: str | None, command: str,
-                    log: Callable[[str], None]) -> dict[str, Any]:
+                    log: Callable[[str], None], concurrent_heads: bool) -> dict[str, Any]:
     """Measure every size of `sizes` ("HxW") with every engine spec; write the report (Markdown + JSON).
 
     The parameters are `drivever profile --edge-sizes`'s (stages/profile.py); `command` is the command line that
@@ -174,7 +174,7 @@ def edge_size_sweep(out_md, *, sizes: Sequence[str], engines: Sequence[str], thr
             from runtime.manifest import read_manifest
 
             m = read_manifest(d)
-            t = time_size(d, engines, threads, images, rounds, max_seconds)
+            t = time_size(d, engines, threads, images, rounds, max_seconds, concurrent_heads=concurrent_heads)
             macs = encoder_macs(m.raw["model_config"], lora=lora_in_graph(m.raw))
             row = {"size": list(hw), "encoder_gmacs": macs / 1e9, **t, "load_average": list(os.getloadavg())}
             row["preprocess_ms"] = t["timings"][f"preprocess|{t['backends'][0]}"]["p50"]
@@ -212,6 +212,7 @@ def edge_size_sweep(out_md, *, sizes: Sequence[str], engines: Sequence[str], thr
     info["load_average_after"] = list(os.getloadavg())
     report = {"command": command, "code_revision": code_revision(ignore=(out_md, out_md.with_suffix(".json"))),
               "date": time.strftime("%Y-%m-%d"), "machine": info, "engines": list(engines), "threads": threads,
+              "concurrent_heads": concurrent_heads,
               "budget_ms": budget_ms, "source": list(E2E_SOURCE), "jpegs": "scene" if data else "synthetic",
               "peaks_before": peaks_before, "peaks_after": peaks_after,
               "rows": rows, "answer": answer and {"size": answer["size"], "backend": answer["best"],
@@ -250,6 +251,8 @@ def sweep_markdown(r: dict[str, Any]) -> str:
              f"**Answer:** {r['answer_text']}.", "",
              f"Random-weight edge model (paper architecture) exported at each size, INT8 by the static QDQ recipe "
              f"on synthetic JPEGs; four {r['source'][0]}x{r['source'][1]} JPEGs ({r['jpegs']}); one candidate; "
+             + ("heads concurrent (`--concurrent-heads`: one thread each, the refinement beside the gate); "
+                if r.get("concurrent_heads") else "heads one after the other; ") +
              "e2e = `Verifier.refine` from the JPEG paths with the gate open (preprocess + encoder + both heads). "
              "p50 in ms; % of peak = the encoder's analytic MACs over its p50, against the measured peak of its "
              "dtype (INT8 graphs against the INT8 peak; the better of the before and after measurements). With bf16 float "

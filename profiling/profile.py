@@ -66,7 +66,7 @@ def percentiles(times_s: list[float]) -> dict[str, float]:
 
 def profile(onnx_dir, out_md, *, n_values: tuple[int, ...], threads: tuple[int, ...], rounds: int,
             checkpoint, data, split: str | None, max_seconds: float, stages: tuple[str, ...], warmup: int | None,
-            engines: tuple[str, ...], log: Callable[[str], None]) -> dict[str, Any]:
+            engines: tuple[str, ...], log: Callable[[str], None], concurrent_heads: bool) -> dict[str, Any]:
     """Measure every stage for every backend: each engine spec of `engines` (runtime.engines.parse_engine) with
     FP32 and, if listed, INT8, then torch eager if `checkpoint`.
 
@@ -97,7 +97,7 @@ def profile(onnx_dir, out_md, *, n_values: tuple[int, ...], threads: tuple[int, 
             for b in backends:
                 engine, precision = split_backend(b)
                 st = TorchStages(checkpoint, onnx_dir, t, images) if b == "torch" else \
-                    VerifierStages(onnx_dir, precision, t, images, engine=engine)
+                    VerifierStages(onnx_dir, precision, t, images, engine=engine, concurrent_heads=concurrent_heads)
                 if b != "torch" and st.verifier.engine_choice is not None:
                     chosen[f"{b}@{t}"] = {k: v for k, v in st.verifier.engine_choice.items()}
                     log(f"  {b}, {t} threads: auto chose {st.verifier.engine} ({st.verifier.engine_choice['reason']})")
@@ -129,6 +129,7 @@ def profile(onnx_dir, out_md, *, n_values: tuple[int, ...], threads: tuple[int, 
     report = {"onnx_dir": str(onnx_dir), "profile": m.raw.get("profile"), "image_size": list(m.image_size),
               "budget_ms": budget, "machine": info, "peaks": peaks, "n_values": list(n_values),
               "threads": list(threads), "backends": backends, "engines": list(engines), "auto_choice": chosen,
+              "concurrent_heads": concurrent_heads,
               "results": results,
               "model_config": m.raw["model_config"], "lora_in_graph": lora_in_graph(m.raw),
               "shared_scene_kv": m.scene_kv_shape is not None}
@@ -307,7 +308,9 @@ def markdown(report, png_name: str) -> str:
              f"Machine: {mi['cpu']}, {mi['logical_cpus']} logical CPUs ({', '.join(mi['isa'])}; class "
              f"{mi.get('cpu_class', mi['isa_class'])}), no GPU; {engine_versions(mi)}, numpy {mi['numpy']}, Python "
              f"{mi['python']}; load average {mi['load_average'][0]:.2f} before, {mi['load_average_after'][0]:.2f} "
-             "after (other jobs share the machine).",
+             "after (other jobs share the machine). Heads: " + (
+                 "concurrent (`--concurrent-heads`: one thread each, one candidate's refinement beside the gate)."
+                 if report.get("concurrent_heads") else "one after the other."),
              "", f"**Verdict:** {report['verdict']['text']}.", ""]
     for key, c in (report.get("auto_choice") or {}).items():
         lines += [f"Engine `auto` ({key}): chose **{c['chosen']}**, {c['reason']}.", ""]

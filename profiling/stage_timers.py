@@ -29,13 +29,13 @@ class VerifierStages:
     """
 
     def __init__(self, onnx_dir, precision: str = "fp32", threads: int = 2, images: dict | None = None,
-                 engine: str = "onnxruntime"):
+                 engine: str = "onnxruntime", concurrent_heads: bool = False):
         from runtime import Verifier
         from runtime.engines import parse_engine
 
         name, inference_precision = parse_engine(engine)
         self.verifier = Verifier(onnx_dir, precision=precision, threads=threads, engine=name,
-                                 inference_precision=inference_precision)
+                                 inference_precision=inference_precision, concurrent_heads=concurrent_heads)
         self.manifest = self.verifier.manifest
         self.images = images
         self._x = self.verifier.preprocess(images) if images is not None else \

@@ -193,12 +193,12 @@ class OpenVinoGraph:
 
 
 def open_graphs(m: Manifest, precision: str, engine: str, *, threads: int | None, inference_precision: str = "f32",
-                providers: Sequence[str] | None = None, spinning: bool = False,
-                memory_arena: bool = True) -> dict[str, Any]:
+                providers: Sequence[str] | None = None, spinning: bool = False, memory_arena: bool = True,
+                head_threads: int | None = None) -> dict[str, Any]:
     """Every graph of `precision` (manifest.graph_names) opened with `engine` and checked against the manifest.
 
-    providers, spinning and memory_arena are ONNX Runtime's (runtime/session.py); OpenVINO takes threads and
-    inference_precision."""
+    head_threads: intra-op threads of the two head graphs (None: `threads`, like the others). providers, spinning
+    and memory_arena are ONNX Runtime's (runtime/session.py); OpenVINO takes threads and inference_precision."""
     if engine not in ENGINES:
         raise ValueError(f"engine {engine!r} is not one of {ENGINES}")
     check_engine(engine, inference_precision)
@@ -207,8 +207,10 @@ def open_graphs(m: Manifest, precision: str, engine: str, *, threads: int | None
         from runtime.session import inference_session, session_options
 
         so = session_options(threads, spinning=spinning, memory_arena=memory_arena)
+        so_heads = so if head_threads is None else session_options(head_threads, spinning=spinning,
+                                                                   memory_arena=memory_arena)
         for g in m.graph_names:
-            sess = inference_session(m.graph_path(precision, g), so, providers)
+            sess = inference_session(m.graph_path(precision, g), so_heads if g in HEAD_GRAPHS else so, providers)
             check_session_signature(m, precision, g, sess)
             out[g] = sess
         return out
@@ -216,7 +218,8 @@ def open_graphs(m: Manifest, precision: str, engine: str, *, threads: int | None
     for g in m.graph_names:
         e = m.graphs[precision][g]
         static = {IMAGES: (1, len(m.camera_order), 3, *m.image_size)} if g == "encoder" else None
-        out[g] = OpenVinoGraph(m.graph_path(precision, g), e.inputs, e.outputs, threads=threads,
+        n_threads = head_threads if head_threads is not None and g in HEAD_GRAPHS else threads
+        out[g] = OpenVinoGraph(m.graph_path(precision, g), e.inputs, e.outputs, threads=n_threads,
                                inference_precision=inference_precision, static_shapes=static,
                                static_n=STATIC_CANDIDATES if g in HEAD_GRAPHS else ())
     return out

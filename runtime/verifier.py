@@ -7,6 +7,7 @@ import os
 import threading
 import time
 import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
@@ -118,7 +119,7 @@ class Verifier:
                  threshold: float | None = None, alpha: float | None = None,
                  providers: str | Sequence[str] | None = None, source_hw: tuple[int, int] | None = None,
                  spinning: bool = False, memory_arena: bool = True, engine: str = ONNXRUNTIME,
-                 inference_precision: str = "f32"):
+                 inference_precision: str = "f32", concurrent_heads: bool = False):
         """Load and check an onnx_dir.
 
         Args:
@@ -144,6 +145,11 @@ class Verifier:
             inference_precision: "f32" (the default) or "bf16": OpenVINO computes the float operations in
                 bfloat16 where the CPU has it (INT8 kernels stay INT8); faster, not bit-equal to f32. ONNX
                 Runtime takes "f32" only.
+            concurrent_heads: run each head graph on one thread and, for a single candidate, the refinement
+                beside the gate on a second thread (its output is used only when the gate opens): one candidate
+                then costs the slower head instead of both. At N = 1 the heads are bound by reading their weights
+                (~23 MB per FP32 paper-size head), which one thread each does as fast as two; more candidates run
+                one head after the other as usual. Off by default: a closed gate still pays the refinement's CPU.
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
@@ -168,8 +174,11 @@ class Verifier:
         self.inference_precision = inference_precision
         verify_files(m, precision)
         self.shared_scene_kv = m.scene_kv_shape is not None
+        if not isinstance(concurrent_heads, bool):
+            raise ValueError(f"concurrent_heads must be True or False, got {concurrent_heads!r}")
+        self.concurrent_heads = concurrent_heads
         opts = dict(threads=threads, inference_precision=inference_precision, providers=self.providers,
-                    spinning=spinning, memory_arena=memory_arena)
+                    spinning=spinning, memory_arena=memory_arena, head_threads=1 if concurrent_heads else None)
         if engine == AUTO:
             engine, self.engine_choice, self._sessions = _fastest(m, precision, opts)
         else:  # engine_choice None: the engine was named, not measured
@@ -177,6 +186,9 @@ class Verifier:
         self.engine = engine
         self._out = {g: [o.name for o in self._sessions[g].get_outputs()] for g in m.graph_names}
         self._kv_last: tuple[bytes, np.ndarray] | None = None  # (scene tokens, their K/V): one scene remembered
+        # concurrent_heads: the refinement of a single candidate runs here while the caller runs the gate
+        self._beside = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="drivever-refinement") \
+            if concurrent_heads else None
 
     def __repr__(self) -> str:
         return (f"Verifier({str(self.manifest.path.parent)!r}, precision={self.precision!r}, engine={self.engine!r}, "
@@ -248,9 +260,14 @@ class Verifier:
 
         t0 = time.perf_counter()
         scene = self._scene(tokens)  # shared K/V: made once here, read by both heads
-        p = self._run_head("confidence", scene, status_vec, cmd, traj)
-        timings["confidence"] = _ms(time.perf_counter() - t0)
         n = traj.shape[0]
+        beside = self._beside.submit(self._timed_head, "refinement", scene, status_vec, cmd, traj) \
+            if self._beside is not None and n == 1 else None
+        try:
+            p = self._run_head("confidence", scene, status_vec, cmd, traj)
+            timings["confidence"] = _ms(time.perf_counter() - t0)
+        finally:
+            ahead = _settle(beside)  # a refinement never outlives its call
         status = np.full(n, PASSED, dtype=object)
         finite_p = np.isfinite(p)
         status[~finite_p] = NONFINITE_CONFIDENCE
@@ -258,9 +275,11 @@ class Verifier:
         out = traj.copy()
         if gate.any():
             idx = np.flatnonzero(gate)
-            t0 = time.perf_counter()
-            step = self._run_head("refinement", scene, status_vec, cmd, np.ascontiguousarray(traj[idx]))
-            timings["refinement"] = _ms(time.perf_counter() - t0)
+            if ahead is not None:  # one candidate, refined beside the gate: traj[idx] is traj
+                step, timings["refinement"] = ahead
+            else:
+                step, timings["refinement"] = self._timed_head("refinement", scene, status_vec, cmd,
+                                                               np.ascontiguousarray(traj[idx]))
             if self.refine_target == "direction":
                 step = alpha * step  # unit u, scaled
             moved = traj[idx] + step  # "residual": metres / radians as is
@@ -295,6 +314,12 @@ class Verifier:
             kv = self._sessions[SCENE_KV_GRAPH].run(self._out[SCENE_KV_GRAPH], {SCENE_TOKENS: tokens[None]})[0]
             last = self._kv_last = (key, kv)
         return {SCENE_KV: last[1]}
+
+    def _timed_head(self, graph: str, scene, status_vec, cmd, traj) -> tuple[np.ndarray, float]:
+        """(`_run_head`'s output, its wall time [ms])."""
+        t0 = time.perf_counter()
+        out = self._run_head(graph, scene, status_vec, cmd, traj)
+        return out, _ms(time.perf_counter() - t0)
 
     def _run_head(self, graph: str, scene, status_vec, cmd, traj) -> np.ndarray:
         """One head graph; `scene` is `_scene(tokens)` or the tokens themselves."""
@@ -413,6 +438,11 @@ def _fastest(m: Manifest, precision: str, opts: dict) -> tuple[str, dict, dict]:
     return chosen, {"chosen": chosen, "ms": ms, "rounds": AUTO_ROUNDS,
                     "reason": "lowest p50 of one gate-open scene (encoder + both heads, one candidate) of "
                               + ", ".join(f"{e} {v:.1f} ms" for e, v in ms.items())}, graphs[chosen]
+
+
+def _settle(future: Future | None):
+    """The result of a head run beside the gate (None for none), after it has finished either way."""
+    return None if future is None else future.result()
 
 
 def _float_array(name: str, value) -> np.ndarray:

@@ -57,6 +57,9 @@ class ProfileOptions:
     checkpoint: Path | None = flag(None, "the same weights as a checkpoint: adds torch eager")
     data: Path | None = flag(None, "take the camera JPEGs from this data root (with --split)")
     split: str | None = flag(None, "the split of --data")
+    concurrent_heads: bool = flag(False, "open the Verifiers with concurrent_heads=True: each head graph on one "
+                                         "thread and, for one candidate, the refinement beside the gate on a "
+                                         "second thread (not with --compare)")
     compare: Path | None = flag(None, "time this onnx_dir (old) against --onnx (new) interleaved in one process and "
                                       "write the ratio table (new / old p50 per stage, from four 1920x1080 JPEGs) to "
                                       "--out instead of the profile", metavar="OLD_DIR")
@@ -83,6 +86,8 @@ class ProfileOptions:
             raise ValueError("give exactly one of --onnx ONNX_DIR (profile it) and --edge-sizes HxW,... (find the "
                              f"largest edge size for this machine), got onnx={self.onnx} and "
                              f"edge_sizes={list(self.edge_sizes)}")
+        if self.compare is not None and self.concurrent_heads:
+            raise ValueError("--concurrent-heads is not taken by --compare (it times two onnx_dirs as they load)")
         if self.compare is not None and self.onnx is None:
             raise ValueError("--compare OLD_DIR needs --onnx NEW_DIR")
         if not self.budget_ms > 0:
@@ -108,7 +113,8 @@ def run(options: ProfileOptions) -> dict[str, Any]:
 
         return edge_size_sweep(out, sizes=o.edge_sizes, engines=o.engine, threads=o.threads[0], rounds=o.rounds,
                                max_seconds=o.max_seconds * 2 * (1 + 3 * len(o.engine)), budget_ms=o.budget_ms,
-                               data=o.data, split=o.split, command=" ".join(STAGE.command_line(o)), log=o.log)
+                               data=o.data, split=o.split, command=" ".join(STAGE.command_line(o)), log=o.log,
+                               concurrent_heads=o.concurrent_heads)
     if o.compare is not None:
         from profiling.compare import compare
 
@@ -118,7 +124,7 @@ def run(options: ProfileOptions) -> dict[str, Any]:
 
     return profile(o.onnx, out, n_values=o.n, threads=o.threads, rounds=o.rounds, checkpoint=o.checkpoint,
                    data=o.data, split=o.split, max_seconds=o.max_seconds, stages=o.stages, warmup=o.warmup,
-                   engines=o.engine, log=o.log)
+                   engines=o.engine, log=o.log, concurrent_heads=o.concurrent_heads)
 
 
 def main(options: ProfileOptions) -> int:

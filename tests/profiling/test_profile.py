@@ -155,6 +155,18 @@ def test_matmul_peak_measures_the_kernel_it_names():
         assert r["runs"] >= 5 and r["gmacs_per_s"] >= r["gmacs_per_s_median"] > 0
 
 
+def test_profile_with_concurrent_heads_says_so(tiny_int8, tmp_path):
+    """--concurrent-heads: the Verifiers timed are opened with it, and the report says which way the heads ran."""
+    o = ProfileOptions(onnx=tiny_int8, out=tmp_path / "r.md", n=(1,), rounds=2, max_seconds=1.0,
+                       stages=("heads",), concurrent_heads=True, log=lambda s: None)
+    r = run(o)
+    assert r["concurrent_heads"] is True and r["results"]["onnxruntime/int8|2|heads|1"]["times_s"]
+    assert "Heads: concurrent (`--concurrent-heads`" in (tmp_path / "r.md").read_text()
+    assert "--concurrent-heads" in STAGE.command_line(o)
+    with pytest.raises(ValueError, match="--concurrent-heads is not taken by --compare"):
+        ProfileOptions(onnx=tiny_int8, out=tmp_path / "c.md", compare=tiny_int8, concurrent_heads=True)
+
+
 def test_profile_times_engines_side_by_side(tiny_int8, tmp_path):
     """--engine onnxruntime,openvino: every (engine, precision) in one run; the verdict names the fastest."""
     pytest.importorskip("openvino", reason="openvino is not installed (pip install \".[openvino]\")")

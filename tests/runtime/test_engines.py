@@ -166,3 +166,14 @@ def test_a_graph_that_differs_from_the_manifest_is_refused(tiny_dir, tmp_path):
 def test_bad_engine_options(tiny_dir, kw, match):
     with pytest.raises(ValueError, match=match):
         Verifier(tiny_dir, **kw)
+
+
+def test_concurrent_heads_on_openvino_give_its_sequential_result(tiny_dir, ov, images):
+    conc = Verifier(tiny_dir, threads=2, engine="openvino", concurrent_heads=True)
+    tok = ov.encode(images)
+    for traj, threshold in ((candidates(1)[0], 0.0), (candidates(1)[0], 1.0), (candidates(3), 0.0)):
+        a = ov.refine(None, STATUS, 1, traj, scene_tokens=tok, threshold=threshold)
+        b = conc.refine(None, STATUS, 1, traj, scene_tokens=tok, threshold=threshold)
+        assert b.status == a.status
+        np.testing.assert_allclose(b.trajectory, a.trajectory, rtol=0, atol=FP32_ATOL)
+        np.testing.assert_allclose(b.confidence, a.confidence, rtol=0, atol=FP32_ATOL)

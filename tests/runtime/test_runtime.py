@@ -39,10 +39,10 @@ def tokens(v, images):
 
 
 class Spy:
-    """Wraps an onnxruntime session and records the trajectory batch of every run."""
+    """Wraps an onnxruntime session and records the trajectory batch and the thread of every run."""
 
     def __init__(self, sess, transform=None):
-        self.sess, self.calls, self.transform = sess, [], transform
+        self.sess, self.calls, self.threads, self.transform = sess, [], [], transform
 
     def get_inputs(self):
         return self.sess.get_inputs()
@@ -52,6 +52,7 @@ class Spy:
 
     def run(self, names, feeds):
         self.calls.append(feeds["trajectory"].copy())
+        self.threads.append(threading.current_thread().name)
         out = self.sess.run(names, feeds)
         return [self.transform(out[0], feeds)] if self.transform else out
 
@@ -444,3 +445,55 @@ def test_providers():
         resolve_providers("NoSuchExecutionProvider")
     with pytest.raises(ValueError, match="not available"):
         resolve_providers([])
+
+
+# ------------------------------------------------------------------------------------------ concurrent heads
+@pytest.mark.parametrize("threshold", [0.0, 1.0, None])
+@pytest.mark.parametrize("n", [1, 5])
+def test_concurrent_heads_give_the_sequential_result(tiny_dir, tokens, threshold, n):
+    """concurrent_heads changes where the heads run, not what refine returns: trajectories, confidences and
+    statuses of the default Verifier (to 1e-6: the heads run on one intra-op thread instead of two)."""
+    seq, conc = Verifier(tiny_dir, threads=2), Verifier(tiny_dir, threads=2, concurrent_heads=True)
+    traj = candidates(n, seed=n)
+    a = seq.refine(None, STATUS, 1, traj, scene_tokens=tokens, threshold=threshold)
+    b = conc.refine(None, STATUS, 1, traj, scene_tokens=tokens, threshold=threshold)
+    np.testing.assert_allclose(b.trajectory, a.trajectory, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.confidence, a.confidence, rtol=0, atol=1e-6)
+    assert b.status == a.status
+
+
+def test_concurrent_heads_refine_one_candidate_beside_the_gate(tiny_dir, tokens):
+    """One candidate: the refinement runs on the Verifier's worker thread, also when the gate then stays closed
+    (its output is dropped); several candidates: only the gated-in ones are refined, in the caller's thread."""
+    w, spy = spied(tiny_dir, concurrent_heads=True)
+    one = candidates(1)[0]
+    assert w.refine(None, STATUS, 1, one, scene_tokens=tokens, threshold=0.0).status == (REFINED,)
+    assert w.refine(None, STATUS, 1, one, scene_tokens=tokens, threshold=1.0).status == (PASSED,)
+    assert len(spy.threads) == 2 and all(t.startswith("drivever-refinement") for t in spy.threads)
+    r = w.refine(None, STATUS, 1, candidates(4), scene_tokens=tokens, threshold=1.0)
+    assert r.status == (PASSED,) * 4 and len(spy.calls) == 2  # gate closed: not run
+    w.refine(None, STATUS, 1, candidates(4), scene_tokens=tokens, threshold=0.0)
+    assert spy.calls[-1].shape[0] == 4 and spy.threads[-1] == threading.current_thread().name
+
+
+def test_concurrent_heads_are_thread_safe(tiny_dir, images):
+    v = Verifier(tiny_dir, threads=2, concurrent_heads=True)
+    trajs = [candidates(1, seed=s)[0] for s in range(4)]
+    tok = v.encode(images)
+    want = [v.refine(None, STATUS, s, t, scene_tokens=tok, threshold=0.0) for s, t in enumerate(trajs)]
+    got = {}
+
+    def work(k):
+        for rep in range(5):
+            s = (k + rep) % 4
+            got[(k, rep)] = (s, v.refine(None, STATUS, s, trajs[s], scene_tokens=tok, threshold=0.0))
+
+    run_in_threads(work, 4)
+    assert len(got) == 20
+    for s, r in got.values():
+        np.testing.assert_array_equal(r.trajectory, want[s].trajectory)
+
+
+def test_concurrent_heads_must_be_a_bool(tiny_dir):
+    with pytest.raises(ValueError, match="concurrent_heads must be True or False, got 'yes'"):
+        Verifier(tiny_dir, concurrent_heads="yes")

@@ -66,8 +66,9 @@ def pick_qualitative(evals: list[PlannerEval], k: int, variant: str = "drivever-
     return chosen[:k]
 
 
-def _findings(evals: list[PlannerEval]) -> str:
-    """Per planner, which changes exclude zero (computed, not written by hand)."""
+def _findings(evals: list[PlannerEval], seeds: int = 1) -> str:
+    """Per planner, which changes exclude zero (computed, not written by hand), for DriveVer's first seed (said so
+    when there are more: their pooled Δ is in the per-seed table and the claim)."""
     lines = []
     for pe in evals:
         bits = []
@@ -80,6 +81,10 @@ def _findings(evals: list[PlannerEval]) -> str:
             bits.append(f"{label}: {verdict}, {iv.format()}")
         lines.append(f"- **{PLANNER_LABEL.get(pe.name, pe.name)}** ({pe.n} scenes"
                      + (f", {pe.failed} unscorable" if pe.failed else "") + "): " + "; ".join(bits) + ".")
+    if seeds > 1:
+        lines.append(f"\nDriveVer's first training seed only, 95% paired bootstrap over scenes; the mean of its "
+                     f"{seeds} seeds, with an interval over scenes and seeds, is in the per-seed table above and in "
+                     "The claim (computed) below.")
     return "\n".join(lines)
 
 
@@ -171,12 +176,12 @@ def _filter_sections(P, evals: list[PlannerEval], scene_filter: str, kept: dict,
     return out
 
 
-def _result_sections(evals: list[PlannerEval], opts, qual_lines: list[str]) -> list[tuple[str, str]]:
+def _result_sections(evals: list[PlannerEval], opts, qual_lines: list[str], seeds: int) -> list[tuple[str, str]]:
     """The findings, the ablations, test-time scaling, latency and the qualitative figures."""
     thr = tables.sweep_table(evals, "thr", opts.thresholds, "p_th")
     alpha = tables.sweep_table(evals, "alpha", opts.alphas, "α")
     return [
-        ("Findings (computed)", _findings(evals)),
+        ("Findings (computed)", _findings(evals, seeds)),
         ("Planners compared: does the planner see?", tables.planner_table(evals) + "\n\nEach planner's own plans "
          "(no verifier) on the same scenes; `mini-drivor, blank cameras` is the same checkpoint fed mean-grey "
          "cameras with the same ego status and command. Δ in points, 95% paired bootstrap interval."),
@@ -281,7 +286,7 @@ def build_report(P, scale, records, calib_info: dict, eval_info: dict, *, result
     unfiltered = _unfiltered(P, scale) if scene_filter != "all" else None
     if scene_filter != "all":
         sections += _filter_sections(P, evals, scene_filter, kept, unfiltered, scale.unfiltered_logs)
-    sections += _result_sections(evals, opts, qual_lines)
+    sections += _result_sections(evals, opts, qual_lines, seeds)
     native_sections, native_numbers, native_figs = _native_modes(P, scale, evals, fig_dir)
     sections += native_sections
     sections.append(("The claim (computed)", claim_section(list(runs.values()), scenario_of)))

@@ -25,6 +25,7 @@ import numpy as np
 from profiling.profile import E2E_SOURCE, backend_label, engine_versions, machine_info, percentiles, split_backend
 from profiling.roofline import encoder_macs, lora_in_graph, matmul_peak
 from profiling.synthetic_inputs import synthetic_jpegs
+from runtime.engines import ONNXRUNTIME
 from scenes.atomic import atomic_write_bytes
 
 SWEEP_STAGES = ("encoder", "heads", "e2e_open")  # per backend; "preprocess" is timed once per size
@@ -122,7 +123,8 @@ def time_size(onnx_dir, engines: Sequence[str], threads: int, images: dict, roun
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # random weights: the UntrainedModelWarning is expected
         st = {b: VerifierStages(onnx_dir, split_backend(b)[1], threads, images, engine=split_backend(b)[0],
-                                concurrent_heads=concurrent_heads) for b in backends}
+                                concurrent_heads=concurrent_heads and split_backend(b)[0] == ONNXRUNTIME)
+              for b in backends}
     fns = {("preprocess", backends[0]): st[backends[0]].make("preprocess")}
     fns.update({(s, b): st[b].make(s, 1) for s in SWEEP_STAGES for b in backends})
     for f in fns.values():
@@ -251,7 +253,8 @@ def sweep_markdown(r: dict[str, Any]) -> str:
              f"**Answer:** {r['answer_text']}.", "",
              f"Random-weight edge model (paper architecture) exported at each size, INT8 by the static QDQ recipe "
              f"on synthetic JPEGs; four {r['source'][0]}x{r['source'][1]} JPEGs ({r['jpegs']}); one candidate; "
-             + ("heads concurrent (`--concurrent-heads`: one thread each, the refinement beside the gate); "
+             + ("heads concurrent on ONNX Runtime (`--concurrent-heads`: one thread each, the refinement beside the "
+                "gate), one after the other on OpenVINO; "
                 if r.get("concurrent_heads") else "heads one after the other; ") +
              "e2e = `Verifier.refine` from the JPEG paths with the gate open (preprocess + encoder + both heads). "
              "p50 in ms; % of peak = the encoder's analytic MACs over its p50, against the measured peak of its "

@@ -21,6 +21,7 @@ from profiling.cpu import cpu_description
 from profiling.roofline import graph_macs, lora_in_graph, matmul_peak
 from profiling.stage_timers import N_STAGES, STAGES, VerifierStages, TorchStages, time_calls
 from profiling.synthetic_inputs import synthetic_jpegs
+from runtime.engines import ONNXRUNTIME
 from scenes.atomic import atomic_savefig, atomic_write_bytes
 
 DEFAULT_BUDGET_MS = 80.0
@@ -97,7 +98,8 @@ def profile(onnx_dir, out_md, *, n_values: tuple[int, ...], threads: tuple[int, 
             for b in backends:
                 engine, precision = split_backend(b)
                 st = TorchStages(checkpoint, onnx_dir, t, images) if b == "torch" else \
-                    VerifierStages(onnx_dir, precision, t, images, engine=engine, concurrent_heads=concurrent_heads)
+                    VerifierStages(onnx_dir, precision, t, images, engine=engine,
+                                   concurrent_heads=concurrent_heads and engine == ONNXRUNTIME)
                 if b != "torch" and st.verifier.engine_choice is not None:
                     chosen[f"{b}@{t}"] = {k: v for k, v in st.verifier.engine_choice.items()}
                     log(f"  {b}, {t} threads: auto chose {st.verifier.engine} ({st.verifier.engine_choice['reason']})")
@@ -309,7 +311,8 @@ def markdown(report, png_name: str) -> str:
              f"{mi.get('cpu_class', mi['isa_class'])}), no GPU; {engine_versions(mi)}, numpy {mi['numpy']}, Python "
              f"{mi['python']}; load average {mi['load_average'][0]:.2f} before, {mi['load_average_after'][0]:.2f} "
              "after (other jobs share the machine). Heads: " + (
-                 "concurrent (`--concurrent-heads`: one thread each, one candidate's refinement beside the gate)."
+                 "concurrent on ONNX Runtime (`--concurrent-heads`: one thread each, one candidate's refinement beside "
+                 "the gate), one after the other on OpenVINO."
                  if report.get("concurrent_heads") else "one after the other."),
              "", f"**Verdict:** {report['verdict']['text']}.", ""]
     for key, c in (report.get("auto_choice") or {}).items():

@@ -145,11 +145,13 @@ class Verifier:
             inference_precision: "f32" (the default) or "bf16": OpenVINO computes the float operations in
                 bfloat16 where the CPU has it (INT8 kernels stay INT8); faster, not bit-equal to f32. ONNX
                 Runtime takes "f32" only.
-            concurrent_heads: run each head graph on one thread and, for a single candidate, the refinement
-                beside the gate on a second thread (its output is used only when the gate opens): one candidate
-                then costs the slower head instead of both. At N = 1 the heads are bound by reading their weights
-                (~23 MB per FP32 paper-size head), which one thread each does as fast as two; more candidates run
-                one head after the other as usual. Off by default: a closed gate still pays the refinement's CPU.
+            concurrent_heads: ONNX Runtime only: run each head graph on one intra-op thread and, for a single
+                candidate, the refinement beside the gate on a second thread (its output is used only when the
+                gate opens): one candidate then costs about the slower head instead of both (`python
+                perf/concurrent_heads.py` on a 2-core Zen 5, edge heads at 126x224: 5.4 -> 2.7 ms INT8, 7.8 -> 4.5
+                ms FP32). More candidates run one head after the other as usual. Off by default: a closed gate still pays the refinement's CPU, which a
+                planner on the other core may need. OpenVINO ran two graphs at once no faster than one after the
+                other, so engine "openvino" (or "auto") refuses it.
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
@@ -176,6 +178,9 @@ class Verifier:
         self.shared_scene_kv = m.scene_kv_shape is not None
         if not isinstance(concurrent_heads, bool):
             raise ValueError(f"concurrent_heads must be True or False, got {concurrent_heads!r}")
+        if concurrent_heads and engine != ONNXRUNTIME:
+            raise ValueError(f"concurrent_heads needs engine 'onnxruntime', got {engine!r} (OpenVINO runs two head "
+                             "graphs at once no faster than one after the other)")
         self.concurrent_heads = concurrent_heads
         opts = dict(threads=threads, inference_precision=inference_precision, providers=self.providers,
                     spinning=spinning, memory_arena=memory_arena, head_threads=1 if concurrent_heads else None)

@@ -57,9 +57,9 @@ class ProfileOptions:
     checkpoint: Path | None = flag(None, "the same weights as a checkpoint: adds torch eager")
     data: Path | None = flag(None, "take the camera JPEGs from this data root (with --split)")
     split: str | None = flag(None, "the split of --data")
-    concurrent_heads: bool = flag(False, "open the Verifiers with concurrent_heads=True: each head graph on one "
-                                         "thread and, for one candidate, the refinement beside the gate on a "
-                                         "second thread (not with --compare)")
+    concurrent_heads: bool = flag(False, "open the ONNX Runtime Verifiers with concurrent_heads=True: each head "
+                                         "graph on one thread and, for one candidate, the refinement beside the "
+                                         "gate on a second thread (OpenVINO backends as usual; not with --compare)")
     compare: Path | None = flag(None, "time this onnx_dir (old) against --onnx (new) interleaved in one process and "
                                       "write the ratio table (new / old p50 per stage, from four 1920x1080 JPEGs) to "
                                       "--out instead of the profile", metavar="OLD_DIR")

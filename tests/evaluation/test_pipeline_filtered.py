@@ -134,3 +134,5 @@ def test_seeds_through_the_pipeline(filtered_run):
     for heading in ("DriveVer's 2 training seeds (Table 1, per seed)", "The stated ablations over the seeds", "Power",
                     "The claim (computed)"):
         assert f"## {heading}" in doc
+    findings = doc.split("## Findings (computed)", 1)[1].split("\n## ", 1)[0]
+    assert "DriveVer's first training seed only" in findings and "the mean of its 2 seeds" in findings

@@ -168,12 +168,8 @@ def test_bad_engine_options(tiny_dir, kw, match):
         Verifier(tiny_dir, **kw)
 
 
-def test_concurrent_heads_on_openvino_give_its_sequential_result(tiny_dir, ov, images):
-    conc = Verifier(tiny_dir, threads=2, engine="openvino", concurrent_heads=True)
-    tok = ov.encode(images)
-    for traj, threshold in ((candidates(1)[0], 0.0), (candidates(1)[0], 1.0), (candidates(3), 0.0)):
-        a = ov.refine(None, STATUS, 1, traj, scene_tokens=tok, threshold=threshold)
-        b = conc.refine(None, STATUS, 1, traj, scene_tokens=tok, threshold=threshold)
-        assert b.status == a.status
-        np.testing.assert_allclose(b.trajectory, a.trajectory, rtol=0, atol=FP32_ATOL)
-        np.testing.assert_allclose(b.confidence, a.confidence, rtol=0, atol=FP32_ATOL)
+def test_concurrent_heads_are_refused_on_openvino(tiny_dir):
+    """OpenVINO ran two head graphs at once no faster than one after the other: the option is ONNX Runtime's."""
+    for engine in ("openvino", "auto"):
+        with pytest.raises(ValueError, match=f"concurrent_heads needs engine 'onnxruntime', got '{engine}'"):
+            Verifier(tiny_dir, engine=engine, concurrent_heads=True)

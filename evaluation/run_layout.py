@@ -138,6 +138,7 @@ class Paths:
         self.eval_modes = r / "eval_modes"  # the native-mode evaluation of each MODE_PLANNERS planner
         self.plans_all = r / "plans_all"  # a filtered run's plans and evaluation on every navtest scene
         self.eval_all = r / "eval_all"
+        self.scene_filters = r / "scene_filters"  # filters a stage after the world writes (never inside data/)
         self.report = r / "report"
 
     def planner(self, name: str) -> Path:

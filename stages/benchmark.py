@@ -208,7 +208,9 @@ def steps(options: BenchmarkOptions, P: Paths) -> list[Step]:
         if s.unfiltered_logs:  # a fixed subset of the navtest logs, every scene of them
             from stages import scene_filter
 
-            sub = P.data / "scene_filters" / TEST_SPLIT / f"first-{s.unfiltered_logs}-logs.json"
+            # outside data/: the world stage's output checksum covers data/, so a file written there would make a
+            # finished run's world (and everything after it) stale on the next invocation
+            sub = P.scene_filters / f"{TEST_SPLIT}-first-{s.unfiltered_logs}-logs.json"
             out.append(Step("unfiltered-logs", ((scene_filter.STAGE, scene_filter.SceneFilterOptions(
                 data=P.data, split=TEST_SPLIT, first_logs=s.unfiltered_logs, out=sub, quiet=quiet)),),
                 (data,), (Output(sub),)))

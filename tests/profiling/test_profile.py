@@ -161,7 +161,7 @@ def test_profile_with_concurrent_heads_says_so(tiny_int8, tmp_path):
                        stages=("heads",), concurrent_heads=True, log=lambda s: None)
     r = run(o)
     assert r["concurrent_heads"] is True and r["results"]["onnxruntime/int8|2|heads|1"]["times_s"]
-    assert "Heads: concurrent (`--concurrent-heads`" in (tmp_path / "r.md").read_text()
+    assert "Heads: concurrent on ONNX Runtime (`--concurrent-heads`" in (tmp_path / "r.md").read_text()
     assert "--concurrent-heads" in STAGE.command_line(o)
     with pytest.raises(ValueError, match="--concurrent-heads is not taken by --compare"):
         ProfileOptions(onnx=tiny_int8, out=tmp_path / "c.md", compare=tiny_int8, concurrent_heads=True)

@@ -25,7 +25,6 @@ import numpy as np
 from profiling.profile import E2E_SOURCE, backend_label, engine_versions, machine_info, percentiles, split_backend
 from profiling.roofline import encoder_macs, lora_in_graph, matmul_peak
 from profiling.synthetic_inputs import synthetic_jpegs
-from runtime.engines import ONNXRUNTIME
 from scenes.atomic import atomic_write_bytes
 
 SWEEP_STAGES = ("encoder", "heads", "e2e_open")  # per backend; "preprocess" is timed once per size
@@ -123,8 +122,7 @@ def time_size(onnx_dir, engines: Sequence[str], threads: int, images: dict, roun
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # random weights: the UntrainedModelWarning is expected
         st = {b: VerifierStages(onnx_dir, split_backend(b)[1], threads, images, engine=split_backend(b)[0],
-                                concurrent_heads=concurrent_heads and split_backend(b)[0] == ONNXRUNTIME)
-              for b in backends}
+                                concurrent_heads=concurrent_heads) for b in backends}
     fns = {("preprocess", backends[0]): st[backends[0]].make("preprocess")}
     fns.update({(s, b): st[b].make(s, 1) for s in SWEEP_STAGES for b in backends})
     for f in fns.values():

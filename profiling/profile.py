@@ -21,7 +21,6 @@ from profiling.cpu import cpu_description
 from profiling.roofline import graph_macs, lora_in_graph, matmul_peak
 from profiling.stage_timers import N_STAGES, STAGES, VerifierStages, TorchStages, time_calls
 from profiling.synthetic_inputs import synthetic_jpegs
-from runtime.engines import ONNXRUNTIME
 from scenes.atomic import atomic_savefig, atomic_write_bytes
 
 DEFAULT_BUDGET_MS = 80.0
@@ -98,8 +97,7 @@ def profile(onnx_dir, out_md, *, n_values: tuple[int, ...], threads: tuple[int, 
             for b in backends:
                 engine, precision = split_backend(b)
                 st = TorchStages(checkpoint, onnx_dir, t, images) if b == "torch" else \
-                    VerifierStages(onnx_dir, precision, t, images, engine=engine,
-                                   concurrent_heads=concurrent_heads and engine == ONNXRUNTIME)
+                    VerifierStages(onnx_dir, precision, t, images, engine=engine, concurrent_heads=concurrent_heads)
                 if b != "torch" and st.verifier.engine_choice is not None:
                     chosen[f"{b}@{t}"] = {k: v for k, v in st.verifier.engine_choice.items()}
                     log(f"  {b}, {t} threads: auto chose {st.verifier.engine} ({st.verifier.engine_choice['reason']})")

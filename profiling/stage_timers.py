@@ -25,17 +25,19 @@ class VerifierStages:
     """Callables over one `Verifier` (a precision, a thread count, an engine) for given JPEG paths.
 
     Only the Verifier's public API is used: the gate is opened (threshold 0) or closed (threshold 1) per call.
-    `engine` is an engine spec (runtime.engines.parse_engine: "onnxruntime", "openvino", "openvino:bf16", "auto").
+    `engine` is an engine spec (runtime.engines.parse_engine: "onnxruntime", "openvino", "openvino:bf16", "auto");
+    `concurrent_heads` is the Verifier's, taken by ONNX Runtime only (other engines run their heads as usual).
     """
 
     def __init__(self, onnx_dir, precision: str = "fp32", threads: int = 2, images: dict | None = None,
                  engine: str = "onnxruntime", concurrent_heads: bool = False):
         from runtime import Verifier
-        from runtime.engines import parse_engine
+        from runtime.engines import ONNXRUNTIME, parse_engine
 
         name, inference_precision = parse_engine(engine)
         self.verifier = Verifier(onnx_dir, precision=precision, threads=threads, engine=name,
-                                 inference_precision=inference_precision, concurrent_heads=concurrent_heads)
+                                 inference_precision=inference_precision,
+                                 concurrent_heads=concurrent_heads and name == ONNXRUNTIME)
         self.manifest = self.verifier.manifest
         self.images = images
         self._x = self.verifier.preprocess(images) if images is not None else \

@@ -7,7 +7,7 @@ import os
 import threading
 import time
 import warnings
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
@@ -149,8 +149,8 @@ class Verifier:
                 candidate, the refinement beside the gate on a second thread (its output is used only when the
                 gate opens): one candidate then costs about the slower head instead of both (`python
                 perf/concurrent_heads.py` on a 2-core Zen 5, edge heads at 126x224: 5.4 -> 2.7 ms INT8, 7.8 -> 4.5
-                ms FP32). More candidates run one head after the other as usual. Off by default: a closed gate still pays the refinement's CPU, which a
-                planner on the other core may need. OpenVINO ran two graphs at once no faster than one after the
+                ms FP32). More candidates run one head after the other as usual. Off by default: a closed gate
+                still pays the refinement's CPU, which a planner on the other core may need. OpenVINO ran two graphs at once no faster than one after the
                 other, so engine "openvino" (or "auto") refuses it.
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
@@ -272,7 +272,7 @@ class Verifier:
             p = self._run_head("confidence", scene, status_vec, cmd, traj)
             timings["confidence"] = _ms(time.perf_counter() - t0)
         finally:
-            ahead = _settle(beside)  # a refinement never outlives its call
+            ahead = beside.result() if beside is not None else None  # a refinement never outlives its call
         status = np.full(n, PASSED, dtype=object)
         finite_p = np.isfinite(p)
         status[~finite_p] = NONFINITE_CONFIDENCE
@@ -443,11 +443,6 @@ def _fastest(m: Manifest, precision: str, opts: dict) -> tuple[str, dict, dict]:
     return chosen, {"chosen": chosen, "ms": ms, "rounds": AUTO_ROUNDS,
                     "reason": "lowest p50 of one gate-open scene (encoder + both heads, one candidate) of "
                               + ", ".join(f"{e} {v:.1f} ms" for e, v in ms.items())}, graphs[chosen]
-
-
-def _settle(future: Future | None):
-    """The result of a head run beside the gate (None for none), after it has finished either way."""
-    return None if future is None else future.result()
 
 
 def _float_array(name: str, value) -> np.ndarray:

@@ -1,14 +1,15 @@
-"""`calibrate(onnx_dir, data_root, split)`: static INT8 of the encoder (and of the heads where it pays), checked
+"""`calibrate(onnx_dir, data_root, split)`: static INT8 of the encoder (and INT8 heads where they pay), checked
 against FP32 on held-out scenes, with a fallback ladder until a configuration passes.
 
-Ladder (first that passes is kept): the requested static config for encoder + heads (heads only when INT8 is
-faster there), the requested config with FP32 heads, per-channel weights, the layers the QDQ debugger flags as
-worst kept in float, and dynamic quantization. A rung passes when it meets the acceptance on every engine of
-`engines` (runtime/engines.py: the INT8 graphs run on each, the FP32 reference on ONNX Runtime). Every rung's
-metrics, per engine, go to the report, and the accepted rung's per-engine acceptance to the manifest's
-precision_notes.int8.engines. When the first rung fails,
-the report lists the layers that hurt (`onnxruntime.quantization.qdq_loss_debug`: per-tensor SQNR of the INT8
-model against FP32, and per-weight SQNR).
+Ladder (first that passes is kept): the requested static config for the encoder with INT8 heads of each kind
+in HEAD_KINDS (static as the encoder, dynamic per-channel, blockwise 8-bit weights: calibration/quantize.py), each
+only where it is faster than FP32 there and the fastest first, then the requested config with FP32 heads,
+per-channel weights, the layers the QDQ debugger flags as worst kept in float, and dynamic quantization. A rung
+passes when it meets the acceptance on every engine of `engines` (runtime/engines.py: the INT8 graphs run on each,
+the FP32 reference on ONNX Runtime). Every rung's metrics, per engine, go to the report, and the accepted rung's
+per-engine acceptance to the manifest's precision_notes.int8.engines. When the first rung fails, the report lists
+the layers that hurt (`onnxruntime.quantization.qdq_loss_debug`: per-tensor SQNR of the INT8 model against FP32,
+and per-weight SQNR).
 """
 from __future__ import annotations
 
@@ -37,6 +38,9 @@ INT8_FILES = {g: f"{g}.int8.onnx" for g in GRAPH_NAMES}
 HEADS = HEAD_GRAPHS
 DEBUG_WORST_FRACTION = 0.25  # share of quantized MatMul/Gemm inputs (lowest SQNR) the debugger rung keeps in float
 DEBUG_SAMPLES = 2  # scenes the QDQ layer debugger runs
+DYNAMIC_HEADS = QuantConfig(name="dynamic-per-channel", mode="dynamic", per_channel=True)
+BLOCKWISE_HEADS = QuantConfig(name="blockwise-8bit", mode="blockwise")
+HEAD_KINDS = ("static", "dynamic", "blockwise")  # the INT8 head rungs, in this order when not timed (`heads` int8)
 # ORT's QDQ debugger holds every float tensor of both graphs for every sample at once: above this it is skipped
 # (the paper encoder would hold tens of GB: four 1.5 GB attention tensors per layer per sample), the ladder goes on
 DEBUG_MAX_BYTES = 2 * 1024 ** 3
@@ -56,13 +60,16 @@ class Rung:
 def calibrate(onnx_dir, data_root, split: str, *, out: str | os.PathLike | None, method: str, samples: int,
               per_channel: bool, eval_split: str | None, eval_samples: int, candidates: int, heads: str,
               threads: int, seed: int, report: str | os.PathLike | None, debug_layers: bool,
-              scene_filter: str | None, engines: tuple[str, ...], log: Callable[[str], None]) -> dict[str, Any]:
+              scene_filter: str | None, engines: tuple[str, ...], log: Callable[[str], None],
+              command: str | None) -> dict[str, Any]:
     """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown).
 
     `out` None: the INT8 graphs go into `onnx_dir`; else into a copy of it written to `out`, which appears whole
     or not at all (calibration/staged_copy.py). `report` None: OUT_OR_ONNX_DIR/calibration_report.json. The
-    parameters are `drivever calibrate`'s (stages/calibrate.py, where their defaults are).
+    parameters are `drivever calibrate`'s (stages/calibrate.py, where their defaults are); `command`, the command
+    line that ran, heads the report with the code revision and the date.
     """
+    from evaluation.results_writer import code_revision
     from runtime.engines import parse_engine
     from runtime.manifest import read_manifest
 
@@ -83,6 +90,8 @@ def calibrate(onnx_dir, data_root, split: str, *, out: str | os.PathLike | None,
                                     candidates=candidates, heads=heads, threads=threads, seed=seed,
                                     debug_layers=debug_layers, scene_filter=scene_filter, engines=tuple(engines),
                                     log=log)
+        result.update(command=command, code_revision=code_revision(ignore=(report, report.with_suffix(".md"))),
+                      date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
         if inside is not None:
             write_report(result, folder / inside)
     if inside is None:
@@ -130,11 +139,11 @@ def quantize_and_check(onnx_dir: Path, shown: Path, data_root, split: str, *, me
         heads_reader = HeadsReader(calib, tokens_fp32, candidates, seed, scene_kv=kv)
         q = Quantizer(m, work, enc_reader, heads_reader, log)
         head_timing = None
-        use_int8_heads = heads == "int8"
+        kinds = HEAD_KINDS if heads == "int8" else ()
         if heads == "auto":
             head_timing = heads_pay(m, q, base, threads, log)
-            use_int8_heads = all(t["pays"] for t in head_timing.values())
-        rungs = fallback_ladder(base, use_int8_heads)
+            kinds = paying_kinds(head_timing)
+        rungs = fallback_ladder(base, kinds)
         tried, chosen, debug = climb(rungs, base, q, held, onnx_dir, m, candidates, threads, work, engines, log)
         if debug_layers and debug is None:
             debug = q.debug(base)
@@ -216,21 +225,36 @@ class Quantizer:
                                    DEBUG_SAMPLES)
 
 
+def head_config(kind: str, base: QuantConfig) -> QuantConfig:
+    """The heads' QuantConfig of an INT8 head kind (HEAD_KINDS): static heads follow the encoder's `base`."""
+    return {"static": base, "dynamic": DYNAMIC_HEADS, "blockwise": BLOCKWISE_HEADS}[kind]
+
+
 def heads_pay(m, q: Quantizer, base: QuantConfig, threads, log: Callable[[str], None]) -> dict[str, dict]:
-    """Per head: FP32 vs INT8 (static, `base`) p50 at N = 1 and N = 64, and whether INT8 pays (`_time_head`)."""
-    timing = {g: _time_head(m.graph_path("fp32", g), q.path(g, base), q.heads_reader.feeds[0], threads)
-              for g in HEADS}
-    pays = all(t["pays"] for t in timing.values())
-    log(f"  INT8 heads {'pay' if pays else 'do not pay'}: " + "; ".join(
-        f"{g} N=1 {t['fp32_ms'][0]:.2f}/{t['int8_ms'][0]:.2f} ms, N=64 {t['fp32_ms'][1]:.2f}/{t['int8_ms'][1]:.2f} ms"
-        for g, t in timing.items()))
+    """Per head: FP32 and every INT8 head kind, p50 [ms] at N = 1 and N = 64 (`_time_head`), and which kinds pay."""
+    timing = {}
+    for g in HEADS:
+        paths = {"fp32": m.graph_path("fp32", g), **{k: q.path(g, head_config(k, base)) for k in HEAD_KINDS}}
+        timing[g] = _time_head(paths, q.heads_reader.feeds[0], threads)
+    for kind in HEAD_KINDS:
+        pays = all(t["pays"][kind] for t in timing.values())
+        log(f"  {kind} INT8 heads {'pay' if pays else 'do not pay'}: " + "; ".join(
+            f"{g} N=1 {t['fp32_ms'][0]:.2f}/{t[kind + '_ms'][0]:.2f} ms, N=64 {t['fp32_ms'][1]:.2f}/"
+            f"{t[kind + '_ms'][1]:.2f} ms" for g, t in timing.items()))
     return timing
 
 
-def fallback_ladder(base: QuantConfig, int8_heads: bool) -> list[Rung]:
-    """The rungs in order: requested config with INT8 heads (when they pay), with FP32 heads, per-channel weights,
-    the debugger's worst layers kept in float, dynamic quantization."""
-    rungs = [Rung(f"{base.name}, INT8 heads", base, base)] if int8_heads else []
+def paying_kinds(timing: dict[str, dict]) -> tuple[str, ...]:
+    """The INT8 head kinds that pay for every head, the fastest at N = 1 (summed over the heads) first."""
+    kinds = [k for k in HEAD_KINDS if all(t["pays"][k] for t in timing.values())]
+    return tuple(sorted(kinds, key=lambda k: sum(t[k + "_ms"][0] for t in timing.values())))
+
+
+def fallback_ladder(base: QuantConfig, head_kinds: tuple[str, ...] = ()) -> list[Rung]:
+    """The rungs in order: `base` with INT8 heads of each of `head_kinds`, in that order, then with FP32 heads,
+    per-channel weights, the debugger's worst layers kept in float, dynamic quantization."""
+    rungs = [Rung(f"{base.name}, {'' if k == 'static' else k + ' '}INT8 heads", base, head_config(k, base))
+             for k in head_kinds]
     rungs.append(Rung(f"{base.name}, FP32 heads", base, None))
     if not base.per_channel:
         pc = replace(base, name=base.name + "-per-channel", per_channel=True)
@@ -304,13 +328,14 @@ def register(onnx_dir: Path, m, chosen, metrics: dict, split: str, n_scenes: int
     return {"configuration": rung.label, "files": listed, "metrics": metrics}
 
 
-def _time_head(fp32: Path, int8: Path, feed: dict, threads, rounds: int = 30) -> dict[str, Any]:
-    """Interleaved p50 of FP32 vs INT8 at N = 1 and N = 64; INT8 pays if faster at 64 and not slower at 1."""
+def _time_head(paths: dict[str, Path], feed: dict, threads, rounds: int = 30) -> dict[str, Any]:
+    """Interleaved p50 [ms] of each graph in `paths` ("fp32" and INT8 kinds) at N = 1 and N = 64, as
+    "<kind>_ms" [N = 1, N = 64], and "pays" {kind: `int8_heads_pay`} for every kind but fp32."""
     from calibration.data import fixed_candidates
     from runtime.session import inference_session, session_options
 
-    sess = {k: inference_session(path, session_options(threads)) for k, path in (("fp32", fp32), ("int8", int8))}
-    res = {"fp32_ms": [], "int8_ms": []}
+    sess = {k: inference_session(path, session_options(threads)) for k, path in paths.items()}
+    res: dict[str, Any] = {f"{k}_ms": [] for k in sess}
     for n in (1, 64):
         f = {**feed, TRAJECTORY: fixed_candidates(feed[TRAJECTORY], n)}
         times = {k: [] for k in sess}
@@ -324,8 +349,16 @@ def _time_head(fp32: Path, int8: Path, feed: dict, threads, rounds: int = 30) ->
                 times[k].append(time.perf_counter() - t0)
         for k in sess:
             res[f"{k}_ms"].append(1e3 * float(np.median(times[k])))
-    res["pays"] = bool(res["int8_ms"][1] < 0.9 * res["fp32_ms"][1] and res["int8_ms"][0] < 1.1 * res["fp32_ms"][0])
+    res["pays"] = {k: int8_heads_pay(res["fp32_ms"], res[f"{k}_ms"]) for k in sess if k != "fp32"}
     return res
+
+
+def int8_heads_pay(fp32_ms: list[float], int8_ms: list[float]) -> bool:
+    """(N = 1, N = 64) p50s: INT8 heads pay when >= 10 % faster than FP32 at one N and at most 10 % slower at the
+    other (one planner trajectory per scene is the common call, a candidate set the batch one)."""
+    faster = [i < 0.9 * f for f, i in zip(fp32_ms, int8_ms)]
+    not_slower = [i < 1.1 * f for f, i in zip(fp32_ms, int8_ms)]
+    return bool(any(faster) and all(not_slower))
 
 
 ENGINE_SUMMARY = ("gate_agreement", "direction_cosine_mean", "direction_cosine_min", "scene_token_cosine_mean",
@@ -450,11 +483,13 @@ def _json_default(o):
 
 
 def report_markdown(r: dict[str, Any]) -> str:
-    lines = [f"# INT8 calibration report: {r['onnx_dir']}", "",
-             f"Profile `{r['profile']}`; calibrated on {r['calibration_scenes']} scenes of `{r['calibration_split']}` "
-             f"({r['method']}, per-channel {r['per_channel']}, {r['n_candidates_calibration']} candidates per scene "
-             f"for the heads); evaluated on {r['evaluation_scenes']} held-out scenes of `{r['evaluation_split']}`; "
-             f"{r['threads']} threads; {r['seconds']} s.", ""]
+    lines = [f"# INT8 calibration report: {r['onnx_dir']}", ""]
+    if r.get("command"):
+        lines += [f"Written by `{r['command']}` at code revision {r['code_revision']} on {r['date']}.", ""]
+    lines += [f"Profile `{r['profile']}`; calibrated on {r['calibration_scenes']} scenes of `{r['calibration_split']}` "
+              f"({r['method']}, per-channel {r['per_channel']}, {r['n_candidates_calibration']} candidates per scene "
+              f"for the heads); evaluated on {r['evaluation_scenes']} held-out scenes of `{r['evaluation_split']}`; "
+              f"{r['threads']} threads; {r['seconds']} s.", ""]
     acc = r["accepted"]
     if acc:
         eng = acc["metrics"].get("engines", {})
@@ -475,10 +510,13 @@ def report_markdown(r: dict[str, Any]) -> str:
         lines += ["**No INT8 configuration passed** (gate agreement >= 99 % and direction cosine >= 0.99); the "
                   "manifest lists no int8 precision.", ""]
     if r.get("heads_timing"):
-        lines += ["## Do INT8 heads pay? (p50, FP32 / INT8)", "", "| graph | N = 1 | N = 64 | INT8 pays |", "|---|---|---|---|"]
+        kinds = [k for k in HEAD_KINDS if all(k in t["pays"] for t in r["heads_timing"].values())]
+        lines += [f"## Do INT8 heads pay? (p50 [ms], FP32 / {' / '.join(kinds)} INT8)", "",
+                  "| graph | N = 1 | N = 64 | " + " | ".join(f"{k} pays" for k in kinds) + " |",
+                  "|---|---|---|" + "---|" * len(kinds)]
         for g, t in r["heads_timing"].items():
-            lines.append(f"| {g} | {t['fp32_ms'][0]:.2f} / {t['int8_ms'][0]:.2f} ms | {t['fp32_ms'][1]:.2f} / "
-                         f"{t['int8_ms'][1]:.2f} ms | {t['pays']} |")
+            cells = [" / ".join(f"{t[k + '_ms'][i]:.2f}" for k in ("fp32",) + tuple(kinds)) for i in (0, 1)]
+            lines.append(f"| {g} | {cells[0]} | {cells[1]} | " + " | ".join(str(t["pays"][k]) for k in kinds) + " |")
         lines.append("")
     lines += ["## Configurations tried", "", "| configuration | gate agreement | direction cosine | token cosine | "
               "conf. MAE | refined L2 [m] | accepted |", "|---|---|---|---|---|---|---|"]

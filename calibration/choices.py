@@ -2,4 +2,4 @@
 from __future__ import annotations
 
 METHODS = ("minmax", "percentile", "entropy")  # activation-range calibration of the static configurations
-HEAD_CHOICES = ("auto", "int8", "fp32")  # INT8 heads: only where INT8 is faster there, always, never
+HEAD_CHOICES = ("auto", "int8", "fp32")  # INT8 heads (static, dynamic, blockwise): each kind where faster, all, none

@@ -4,8 +4,14 @@ Static QDQ, activations uint8 / weights int8 (U8S8, `reduce_range=False`: the CP
 quantized, their outputs left in float (`OpTypesToExcludeOutputQuantization`, so ORT fuses each into one integer
 kernel with float output), the activation x activation attention MatMuls (Q K^T, P V) and the first/last layers
 kept in float via `nodes_to_exclude`. The graph is pre-processed (`quant_pre_process`: symbolic shape inference +
-ORT optimisation) first and node names are read from the pre-processed graph. `mode="dynamic"` is the fallback
-(`quantize_dynamic`, weights int8, activation scales at run time).
+ORT optimisation) first and node names are read from the pre-processed graph. `mode="dynamic"` (`quantize_dynamic`,
+weights int8, activation scales at run time) is the encoder's last fallback and one kind of INT8 heads.
+
+`mode="blockwise"` is for the heads: every weight MatMul not excluded becomes ORT's `MatMulNBits` with 8-bit
+weights, one symmetric scale per `block_size` input features of each output column, computed in int8 with each
+activation block quantized at run time (`accuracy_level` 4). Nothing is calibrated and no activation is clipped, so
+it keeps the direction where static QDQ heads lose it on candidates outside the calibrated ranges
+(docs/calibration/full-scale-direction.md); Gemm nodes (2-D inputs) stay in float.
 """
 from __future__ import annotations
 
@@ -24,6 +30,8 @@ from calibration.choices import METHODS
 from calibration.streaming import STREAMING_METHODS, stream_ranges, write_cache
 
 QUANT_OPS = ("MatMul", "Gemm")
+MODES = ("static", "dynamic", "blockwise")
+BLOCKWISE_OP = "MatMulNBits"  # com.microsoft: the blockwise graphs need ONNX Runtime's (or OpenVINO's) contrib op
 SMALL_K = 32  # weight MatMuls with at most this many input features are "first layers" (embeddings of 3..24 numbers, LoRA-B)
 
 
@@ -32,7 +40,7 @@ class QuantConfig:
     """How one graph is quantized; `name` identifies the configuration in reports."""
 
     name: str = "static"
-    mode: str = "static"  # "static" (QDQ, calibrated) or "dynamic"
+    mode: str = "static"  # "static" (QDQ, calibrated), "dynamic" or "blockwise" (weight-only blocks, see above)
     method: str = "minmax"  # static only: minmax | percentile | entropy
     per_channel: bool = False
     exclude_attention: bool = True  # keep activation x activation MatMuls in float
@@ -41,10 +49,14 @@ class QuantConfig:
     percentile: float = 99.999
     extra_exclude: tuple[str, ...] = ()  # more node names to keep in float (e.g. from the QDQ debugger)
     streaming: bool = True  # minmax / percentile ranges folded in per sample (calibration/streaming.py), bounded memory
+    block_size: int = 32  # blockwise only: input features per weight scale (a power of 2, >= 16)
 
     def __post_init__(self) -> None:
-        if self.mode not in ("static", "dynamic"):
-            raise ValueError(f"mode {self.mode!r} is not 'static' or 'dynamic'")
+        if self.mode not in MODES:
+            raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
+        b = self.block_size
+        if not (isinstance(b, int) and not isinstance(b, bool) and b >= 16 and b & (b - 1) == 0):
+            raise ValueError(f"block_size must be a power of 2 >= 16, got {self.block_size!r}")
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r} is not one of {METHODS}")
 
@@ -141,7 +153,9 @@ def quantize_graph(fp32_path: str | os.PathLike, out_path: str | os.PathLike, cf
         logging.getLogger().setLevel(logging.WARNING)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            if cfg.mode == "dynamic":
+            if cfg.mode == "blockwise":
+                quantize_blockwise(pre, tmp_out, exclude, cfg.block_size)
+            elif cfg.mode == "dynamic":
                 quantize_dynamic(str(pre), str(tmp_out), op_types_to_quantize=list(QUANT_OPS), per_channel=cfg.per_channel,
                                  reduce_range=False, weight_type=QuantType.QInt8, nodes_to_exclude=exclude,
                                  extra_options={"MatMulConstBOnly": True})
@@ -171,13 +185,23 @@ def quantize_graph(fp32_path: str | os.PathLike, out_path: str | os.PathLike, cf
         os.replace(tmp_out, out_path)
     ops = collections.Counter(n.op_type for n in q.graph.node)
     n_matmul = sum(1 for n in model.graph.node if n.op_type in QUANT_OPS)
+    quantized = ops[BLOCKWISE_OP] if cfg.mode == "blockwise" else n_matmul - len(exclude)
     return {"config": cfg.to_dict(), "file": out_path.name, "excluded": excl,
             "streaming_calibration": streamed,
-            "matmul_gemm_total": n_matmul, "matmul_gemm_quantized": n_matmul - len(exclude),
+            "matmul_gemm_total": n_matmul, "matmul_gemm_quantized": quantized,
             "ops": {k: ops[k] for k in ("QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear",
-                                        "MatMulInteger", "ConvInteger") if ops.get(k)},
+                                        "MatMulInteger", "ConvInteger", BLOCKWISE_OP) if ops.get(k)},
             "bytes": {"fp32": fp32_path.stat().st_size, "int8": out_path.stat().st_size}}
 
 
-def dynamic_config(base: QuantConfig, name: str = "dynamic") -> QuantConfig:
-    return replace(base, name=name, mode="dynamic")
+def quantize_blockwise(src: Path, dst: Path, exclude: list[str], block_size: int) -> None:
+    """8-bit blockwise weights on every weight MatMul of `src` but `exclude` (MatMulNBits, int8 compute)."""
+    from onnxruntime.quantization.matmul_nbits_quantizer import DefaultWeightOnlyQuantConfig, MatMulNBitsQuantizer
+
+    algo = DefaultWeightOnlyQuantConfig(block_size=block_size, is_symmetric=True, accuracy_level=4, bits=8,
+                                        op_types_to_quantize=("MatMul",))
+    q = MatMulNBitsQuantizer(onnx.load(str(src)), bits=8, block_size=block_size, is_symmetric=True,
+                             accuracy_level=4, nodes_to_exclude=list(exclude), op_types_to_quantize=("MatMul",),
+                             algo_config=algo)
+    q.process()
+    onnx.save(q.model.model, str(dst))

@@ -66,8 +66,8 @@ def int8_for_timing(onnx_dir, samples, cfg=None, heads: bool = True, n_candidate
     accuracy check: graphs to time, not to drive with (calibration/calibrate.py is the checked path)."""
     from calibration.calibrate import INT8_FILES
     from calibration.quantize import QuantConfig, quantize_graph
-    from calibration.reader import EncoderReader, HeadsReader, encode_all
-    from runtime.contract import HEAD_GRAPHS
+    from calibration.reader import EncoderReader, HeadsReader, encode_all, scene_kv_all
+    from runtime.contract import HEAD_GRAPHS, SCENE_KV_GRAPH
     from runtime.manifest import add_precision_variant, read_manifest
     from runtime.preprocess import Preprocessing
 
@@ -78,19 +78,22 @@ def int8_for_timing(onnx_dir, samples, cfg=None, heads: bool = True, n_candidate
     info = {"encoder": quantize_graph(m.graph_path("fp32", "encoder"), onnx_dir / INT8_FILES["encoder"], cfg, enc)}
     files = {"encoder": INT8_FILES["encoder"]}
     if heads:
-        hr = HeadsReader(samples, encode_all(m.graph_path("fp32", "encoder"), enc, 2), n_candidates)
+        tokens = encode_all(m.graph_path("fp32", "encoder"), enc, 2)
+        kv = scene_kv_all(m.graph_path("fp32", SCENE_KV_GRAPH), tokens, 2) if m.scene_kv_shape else None
+        hr = HeadsReader(samples, tokens, n_candidates, scene_kv=kv)
         for g in HEAD_GRAPHS:
             info[g] = quantize_graph(m.graph_path("fp32", g), onnx_dir / INT8_FILES[g], cfg, hr)
             files[g] = INT8_FILES[g]
-    else:
-        files.update({g: m.graphs["fp32"][g].file for g in HEAD_GRAPHS})
+    files.update({g: m.graphs["fp32"][g].file for g in m.graph_names if g not in files})  # FP32 heads, scene_kv
     add_precision_variant(onnx_dir, "int8", files, {"configuration": cfg.name + " (for timing, synthetic JPEGs, "
                                                     "no accuracy check)"})
     return info
 
 
-def build_edge_dir(out_dir, size: tuple[int, int], seed: int = 0, log: Callable[[str], None] = lambda s: None) -> Path:
-    """A random-weight edge onnx_dir at `size` (H, W) with FP32 and timing INT8 graphs."""
+def build_edge_dir(out_dir, size: tuple[int, int], seed: int = 0, log: Callable[[str], None] = lambda s: None,
+                   shared_kv: bool = False) -> Path:
+    """A random-weight edge onnx_dir at `size` (H, W) with FP32 and timing INT8 graphs (`shared_kv`: the heads
+    read scene_kv.onnx's keys/values, export.kv_graphs)."""
     from export.onnx_export import export_random
     from runtime.manifest import read_manifest
 
@@ -101,7 +104,8 @@ def build_edge_dir(out_dir, size: tuple[int, int], seed: int = 0, log: Callable[
     out_dir = Path(out_dir)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UntrainedModelWarning)  # random weights on purpose
-        export_random(out_dir, "edge", seed, check_encoder=False, image_size=size, log=lambda s: None)
+        export_random(out_dir, "edge", seed, check_encoder=False, image_size=size, shared_kv=shared_kv,
+                      log=lambda s: None)
     samples = synthetic_samples(read_manifest(out_dir).camera_order, CALIBRATION_SAMPLES, out_dir / "calibration")
     int8_for_timing(out_dir, samples)
     shutil.rmtree(out_dir / "calibration", ignore_errors=True)

@@ -33,7 +33,9 @@ class CalibrateOptions:
     scene_filter: str = flag(DEFAULT_SPEC, SPEC_HELP + " (calibration and held-out splits)")
     candidates: int = flag(16, "fixed candidate count per scene for the heads' calibration and the report",
                            parse=positive_int)
-    heads: str = flag("auto", "quantize the heads: auto = only if INT8 is faster there", choices=HEAD_CHOICES)
+    heads: str = flag("auto", "INT8 heads, tried before FP32 heads: static QDQ, dynamic per-channel, "
+                                        "blockwise 8-bit weights; auto = each kind only where it is faster than FP32 "
+                                        "there, fastest first; int8 = all three in that order", choices=HEAD_CHOICES)
     threads: int = flag(2, "intra-op threads for evaluation/timing", parse=positive_int)
     engines: tuple[str, ...] = flag((ONNXRUNTIME,), "comma-separated engines the INT8 graphs must pass the acceptance "
                                                     "on (each measured against FP32 on onnxruntime; the report and "
@@ -69,7 +71,8 @@ def run(options: CalibrateOptions) -> dict[str, Any]:
     return calibrate(o.onnx, o.data, o.split, out=o.out, method=o.method, samples=o.samples,
                      per_channel=o.per_channel, eval_split=o.eval_split, eval_samples=o.eval_samples,
                      candidates=o.candidates, heads=o.heads, threads=o.threads, seed=o.seed, report=o.report,
-                     debug_layers=o.debug_layers, scene_filter=o.scene_filter, engines=o.engines, log=o.log)
+                     debug_layers=o.debug_layers, scene_filter=o.scene_filter, engines=o.engines, log=o.log,
+                     command=" ".join(STAGE.command_line(o)))
 
 
 def main(options: CalibrateOptions) -> int:

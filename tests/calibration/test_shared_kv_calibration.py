@@ -34,3 +34,31 @@ def test_calibrate_a_shared_kv_dir(world, tmp_path):
         r = v8.refine(None, np.zeros(4), 1, np.zeros((3, 8, 3), np.float32),
                       scene_tokens=np.zeros((v8.manifest.n_scene_tokens, v8.manifest.token_dim), np.float32))
         assert np.isfinite(r.trajectory).all()
+
+
+def test_timing_int8_of_a_shared_kv_dir(tmp_path):
+    """profiling.edge_size.int8_for_timing (the profile's and perf/concurrent_heads.py's timing graphs) calibrates
+    shared-K/V heads on the scene K/V they read and lists the FP32 scene_kv graph under int8."""
+    import onnx
+
+    from export.onnx_export import export_onnx
+    from models.checkpoint import save_checkpoint
+    from profiling.edge_size import int8_for_timing, synthetic_samples
+    from runtime import Verifier
+    from runtime.contract import SCENE_KV_GRAPH
+    from runtime.manifest import read_manifest
+
+    save_checkpoint(tmp_path / "V.pt", lively_tiny())
+    out = tmp_path / "onnx"
+    export_onnx(tmp_path / "V.pt", out, "tiny", shared_kv=True, log=lambda s: None)
+    info = int8_for_timing(out, synthetic_samples(read_manifest(out).camera_order, 2, tmp_path / "jpegs"),
+                           n_candidates=3)
+    assert info["confidence"]["matmul_gemm_quantized"] > 0
+    m = read_manifest(out)
+    assert m.graphs["int8"][SCENE_KV_GRAPH].file == m.graphs["fp32"][SCENE_KV_GRAPH].file
+    q = onnx.load(str(m.graph_path("int8", "refinement")))
+    assert any(n.op_type == "QuantizeLinear" for n in q.graph.node)
+    v8 = Verifier(out, precision="int8", threads=1)
+    r = v8.refine(None, np.zeros(4), 1, np.zeros((2, 8, 3), np.float32),
+                  scene_tokens=np.zeros((m.n_scene_tokens, m.token_dim), np.float32))
+    assert np.isfinite(r.trajectory).all()

@@ -518,13 +518,17 @@ def report_markdown(r: dict[str, Any]) -> str:
             cells = [" / ".join(f"{t[k + '_ms'][i]:.2f}" for k in ("fp32",) + tuple(kinds)) for i in (0, 1)]
             lines.append(f"| {g} | {cells[0]} | {cells[1]} | " + " | ".join(str(t["pays"][k]) for k in kinds) + " |")
         lines.append("")
-    lines += ["## Configurations tried", "", "| configuration | gate agreement | direction cosine | token cosine | "
-              "conf. MAE | refined L2 [m] | accepted |", "|---|---|---|---|---|---|---|"]
+    lines += ["## Configurations tried", "", "Columns 2-6 on the first engine; the last two per engine (gate "
+              "agreement, direction cosine).", "",
+              "| configuration | gate agreement | direction cosine | token cosine | conf. MAE | refined L2 [m] | "
+              "per engine | accepted |", "|---|---|---|---|---|---|---|---|"]
     for t in r["tried"]:
         x = t["metrics"]
+        per = ", ".join(f"{e} {100 * y['gate_agreement']:.2f} % / {y['direction_cosine_mean']:.5f}"
+                        for e, y in x.get("engines", {}).items())
         lines.append(f"| {t['label']} | {100 * x['gate_agreement']:.2f} % | {x['direction_cosine_mean']:.5f} | "
                      f"{x['scene_token_cosine_mean']:.5f} | {x['confidence_mae']:.4f} | {x['refined_l2_mean_m']:.4f} | "
-                     f"{x['accepted']} |")
+                     f"{per} | {x['accepted']} |")
     d = r.get("layer_debug")
     if d and d.get("skipped"):
         lines += ["", f"Layer debugger skipped ({d['skipped']}): it would hold ~{d['estimated_bytes'] / 2 ** 30:.1f} "

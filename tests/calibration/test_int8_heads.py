@@ -153,5 +153,8 @@ def test_calibrate_falls_back_through_the_int8_head_kinds(onnx_dir, world, monke
     assert np.isfinite(r.trajectory).all()
     md = (onnx_dir / "calibration_report.md").read_text()
     assert "blockwise INT8 heads" in md
+    for t in report["tried"]:  # each rung's row names every engine's gate agreement and direction cosine
+        y = t["metrics"]["engines"]["onnxruntime"]
+        assert f"onnxruntime {100 * y['gate_agreement']:.2f} % / {y['direction_cosine_mean']:.5f}" in md
     assert f"Written by `drivever calibrate --onnx {onnx_dir} " in md and "--heads int8" in md
     assert f"at code revision {report['code_revision']} on " in md and report["code_revision"]

@@ -4,13 +4,15 @@ dynamic per-channel, blockwise: calibration/calibrate.py HEAD_KINDS), one after 
 p50 (p10) per cell.
 
     python perf/concurrent_heads.py [--onnx ONNX_DIR | --size 126x224 [--shared-kv]] [--rounds 40] [--threads 2]
+                                    [--no-e2e]
 
 Without --onnx it exports the random-weight edge architecture at --size (with --shared-kv: heads that read
 scene_kv.onnx's keys/values) with timing INT8 graphs, as `drivever profile --edge-sizes` does, into a temp folder,
 and adds the other head kinds as precisions `int8-dynamic` and `int8-blockwise` (the `int8` encoder with those
 heads). With --onnx it times the precisions that onnx_dir lists.
 Stages: `heads` (scene known: a shared-K/V Verifier reuses its K/V), `heads_new_scene` (shared K/V only: the K/V
-remade every call) and `e2e_open` (four 1920x1080 JPEGs to the refined trajectory, gate open).
+remade every call) and `e2e_open` (four 1920x1080 JPEGs to the refined trajectory, gate open; its encoder runs
+evict the heads' weights from the caches between head calls, as in a real scene loop; `--no-e2e` leaves it out).
 """
 from __future__ import annotations
 
@@ -54,6 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--shared-kv", action="store_true", help="the random-weight export shares the scene K/V")
     ap.add_argument("--rounds", type=int, default=40)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-e2e", action="store_true", help="time the heads only (their weights stay in the caches)")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")  # random weights: the UntrainedModelWarning is expected
     with tempfile.TemporaryDirectory() as tmp:
@@ -63,7 +66,7 @@ def main(argv=None) -> int:
             add_head_kinds(onnx)
         m = read_manifest(onnx)
         images = synthetic_jpegs(Path(tmp) / "jpegs", E2E_SOURCE)
-        stages = ("heads",) + ((NEW_SCENE_HEADS,) if m.scene_kv_shape else ()) + ("e2e_open",)
+        stages = ("heads",) + ((NEW_SCENE_HEADS,) if m.scene_kv_shape else ()) + (() if a.no_e2e else ("e2e_open",))
         cells = {}
         for precision in m.graphs:
             for concurrent in (False, True):

@@ -518,8 +518,8 @@ def report_markdown(r: dict[str, Any]) -> str:
             cells = [" / ".join(f"{t[k + '_ms'][i]:.2f}" for k in ("fp32",) + tuple(kinds)) for i in (0, 1)]
             lines.append(f"| {g} | {cells[0]} | {cells[1]} | " + " | ".join(str(t["pays"][k]) for k in kinds) + " |")
         lines.append("")
-    lines += ["## Configurations tried", "", "Columns 2-6 on the first engine; the last two per engine (gate "
-              "agreement, direction cosine).", "",
+    lines += ["## Configurations tried", "", "Gate agreement to refined L2: the first engine's; per engine: each "
+              "engine's gate agreement / direction cosine; accepted: on every engine.", "",
               "| configuration | gate agreement | direction cosine | token cosine | conf. MAE | refined L2 [m] | "
               "per engine | accepted |", "|---|---|---|---|---|---|---|---|"]
     for t in r["tried"]:

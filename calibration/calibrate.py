@@ -61,15 +61,14 @@ def calibrate(onnx_dir, data_root, split: str, *, out: str | os.PathLike | None,
               per_channel: bool, eval_split: str | None, eval_samples: int, candidates: int, heads: str,
               threads: int, seed: int, report: str | os.PathLike | None, debug_layers: bool,
               scene_filter: str | None, engines: tuple[str, ...], log: Callable[[str], None],
-              command: str | None) -> dict[str, Any]:
+              command: str | None, code_revision: str | None) -> dict[str, Any]:
     """Quantize, check, register `int8` in the manifest; returns the report (also written as JSON + Markdown).
 
     `out` None: the INT8 graphs go into `onnx_dir`; else into a copy of it written to `out`, which appears whole
     or not at all (calibration/staged_copy.py). `report` None: OUT_OR_ONNX_DIR/calibration_report.json. The
-    parameters are `drivever calibrate`'s (stages/calibrate.py, where their defaults are); `command`, the command
-    line that ran, heads the report with the code revision and the date.
+    parameters are `drivever calibrate`'s (stages/calibrate.py, where their defaults are); `command` (the command
+    line that ran) and `code_revision` head the report with the date.
     """
-    from evaluation.results_writer import code_revision
     from runtime.engines import parse_engine
     from runtime.manifest import read_manifest
 
@@ -90,7 +89,7 @@ def calibrate(onnx_dir, data_root, split: str, *, out: str | os.PathLike | None,
                                     candidates=candidates, heads=heads, threads=threads, seed=seed,
                                     debug_layers=debug_layers, scene_filter=scene_filter, engines=tuple(engines),
                                     log=log)
-        result.update(command=command, code_revision=code_revision(ignore=(report, report.with_suffix(".md"))),
+        result.update(command=command, code_revision=code_revision,
                       date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
         if inside is not None:
             write_report(result, folder / inside)

@@ -66,13 +66,15 @@ class CalibrateOptions:
 def run(options: CalibrateOptions) -> dict[str, Any]:
     """Quantize, check, register `int8` (in --onnx, or in the copy at --out); returns the report."""
     from calibration.calibrate import calibrate
+    from evaluation.results_writer import code_revision
 
     o = options
+    report = () if o.report is None else (o.report, o.report.with_suffix(".md"))  # rewritten: not a local change
     return calibrate(o.onnx, o.data, o.split, out=o.out, method=o.method, samples=o.samples,
                      per_channel=o.per_channel, eval_split=o.eval_split, eval_samples=o.eval_samples,
                      candidates=o.candidates, heads=o.heads, threads=o.threads, seed=o.seed, report=o.report,
                      debug_layers=o.debug_layers, scene_filter=o.scene_filter, engines=o.engines, log=o.log,
-                     command=" ".join(STAGE.command_line(o)))
+                     command=" ".join(STAGE.command_line(o)), code_revision=code_revision(ignore=report))
 
 
 def main(options: CalibrateOptions) -> int:

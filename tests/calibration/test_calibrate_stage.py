@@ -12,6 +12,7 @@ import pytest
 
 import calibration.calibrate as cal
 from drivever.cli import build_parser
+from evaluation.results_writer import code_revision
 from stages.calibrate import STAGE, CalibrateOptions, main, run
 
 
@@ -75,9 +76,11 @@ def test_the_library_takes_every_option_and_repeats_no_default(monkeypatch, tmp_
     o = CalibrateOptions(onnx=tmp_path, data=tmp_path / "d", split="s", samples=3, candidates=5, seed=2)
     assert run(o) == {"accepted": None}
     assert seen.pop("command") == " ".join(STAGE.command_line(o))  # the report's "Written by" line
+    assert seen.pop("code_revision") == code_revision()
     fields = {f.name for f in dataclasses.fields(CalibrateOptions)}
     renamed = {"onnx_dir": "onnx", "data_root": "data"}
-    assert {renamed.get(k, k) for k in seen} == fields == {renamed.get(k, k) for k in params} - {"command"}
+    assert {renamed.get(k, k) for k in seen} == fields == {renamed.get(k, k) for k in params} - {"command",
+                                                                                                 "code_revision"}
     assert all(seen[k] == getattr(o, renamed.get(k, k)) for k in seen)
     assert main(o) == 1  # nothing accepted: exit status 1
 

@@ -11,7 +11,7 @@ weights int8, activation scales at run time) is the encoder's last fallback and 
 weights, one symmetric scale per `block_size` input features of each output column, computed in int8 with each
 activation block quantized at run time (`accuracy_level` 4). Nothing is calibrated and no activation is clipped, so
 it keeps the direction where static QDQ heads lose it on candidates outside the calibrated ranges
-(docs/calibration/full-scale-direction.md); Gemm nodes (2-D inputs) stay in float.
+(docs/calibration/full-scale-direction-int8-heads.md); Gemm nodes (2-D inputs) stay in float.
 """
 from __future__ import annotations
 
@@ -198,8 +198,7 @@ def quantize_blockwise(src: Path, dst: Path, exclude: list[str], block_size: int
     """8-bit blockwise weights on every weight MatMul of `src` but `exclude` (MatMulNBits, int8 compute)."""
     from onnxruntime.quantization.matmul_nbits_quantizer import DefaultWeightOnlyQuantConfig, MatMulNBitsQuantizer
 
-    algo = DefaultWeightOnlyQuantConfig(block_size=block_size, is_symmetric=True, accuracy_level=4, bits=8,
-                                        op_types_to_quantize=("MatMul",))
+    algo = DefaultWeightOnlyQuantConfig(block_size=block_size, is_symmetric=True, accuracy_level=4, bits=8)
     q = MatMulNBitsQuantizer(onnx.load(str(src)), bits=8, block_size=block_size, is_symmetric=True,
                              accuracy_level=4, nodes_to_exclude=list(exclude), op_types_to_quantize=("MatMul",),
                              algo_config=algo)

@@ -24,7 +24,6 @@ import warnings
 from pathlib import Path
 
 
-
 def add_head_kinds(onnx_dir: Path) -> None:
     """List the `int8` encoder with dynamic and with blockwise INT8 heads as precisions `int8-<kind>` (neither
     needs calibration data)."""

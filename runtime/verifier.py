@@ -150,8 +150,8 @@ class Verifier:
                 gate opens): one candidate then costs about the slower head instead of both (`python
                 perf/concurrent_heads.py` on a 2-core Zen 5, edge heads at 126x224: 5.4 -> 2.7 ms INT8, 7.8 -> 4.5
                 ms FP32). More candidates run one head after the other as usual. Off by default: a closed gate
-                still pays the refinement's CPU, which a planner on the other core may need. OpenVINO ran two graphs at once no faster than one after the
-                other, so engine "openvino" (or "auto") refuses it.
+                still pays the refinement's CPU, which a planner on the other core may need. OpenVINO ran two
+                graphs at once no faster than one after the other, so engine "openvino" (or "auto") refuses it.
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest

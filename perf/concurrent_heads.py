@@ -57,6 +57,14 @@ def _positive(text: str) -> int:
     return value
 
 
+def _peaks(threads: int) -> dict[str, float]:
+    """{fp32, int8: GMAC/s} of one ORT matmul (the profile's measure of how busy the machine is)."""
+    from profiling.edge_size import PEAK_SECONDS
+    from profiling.roofline import matmul_peak
+
+    return {d: matmul_peak(d, threads, seconds=PEAK_SECONDS)["gmacs_per_s"] for d in ("fp32", "int8")}
+
+
 def time_cells(onnx: Path, precisions: list[str], stages: tuple[str, ...], threads: int, rounds: int,
                images: dict) -> dict[tuple[str, str, bool], dict[str, float]]:
     """{(precision, stage, concurrent): {p10, p50, p90} [ms]}, every cell timed once per round, in alternating
@@ -101,7 +109,10 @@ def markdown(r: dict[str, Any]) -> str:
              f"Written by `{r['command']}` at code revision {r['code_revision']} on {r['date']}.", "",
              f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs (class {m['cpu_class']}); onnxruntime "
              f"{m['onnxruntime']}, numpy {m['numpy']}, Python {m['python']}; {r['threads']} threads; load average "
-             f"{m['load_average'][0]:.2f} before, {r['load_average_after'][0]:.2f} after.", "",
+             f"{m['load_average'][0]:.2f} before, {r['load_average_after'][0]:.2f} after; measured matmul peak "
+             "(one ONNX Runtime MatMul / MatMulInteger 1024^3, best run, as `drivever profile`) [GMAC/s]: "
+             + ", ".join(f"FP32 {p['fp32']:.0f}, INT8 {p['int8']:.0f} {when}" for when, p in r["matmul_peaks"].items())
+             + " (a lower peak than the machine class's means a busy machine).", "",
              f"Graphs: {r['onnx']}. `Verifier.refine` of one candidate on ONNX Runtime, gate open; `heads`: scene "
              "tokens given (a shared-K/V Verifier reuses the scene's K/V), `heads_new_scene`: new tokens every call "
              "(the K/V graph runs too), `e2e_open`: four 1920x1080 JPEGs to the refined trajectory. Concurrent: "
@@ -140,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.onnx is not None and not (a.onnx / "manifest.json").is_file():
         ap.error(f"--onnx {a.onnx} is not an onnx_dir (no manifest.json there)")
     info = machine_info()
+    peaks = {"before": _peaks(a.threads)}
     warnings.simplefilter("ignore")  # random weights: the UntrainedModelWarning is expected
     with tempfile.TemporaryDirectory() as tmp:
         onnx = a.onnx
@@ -154,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         images = synthetic_jpegs(Path(tmp) / "jpegs", E2E_SOURCE)
         stages = ("heads",) + ((NEW_SCENE_HEADS,) if m.scene_kv_shape else ()) + (() if a.no_e2e else ("e2e_open",))
         cells = time_cells(onnx, precisions, stages, a.threads, a.rounds, images)
+    peaks["after"] = _peaks(a.threads)
     kv = " (shared scene K/V)" if m.scene_kv_shape else ""
     rows = report_rows(cells)
     print(f"{onnx}{kv}: p50 (p10 / p90) [ms] over {a.rounds} interleaved rounds, ONNX Runtime, {a.threads} threads, "
@@ -174,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         report = {"command": "python perf/concurrent_heads.py " + shlex.join(argv),
                   "code_revision": code_revision(ignore=(out_md, out_md.with_suffix(".json"))),
                   "date": time.strftime("%Y-%m-%d"), "machine": info, "load_average_after": list(os.getloadavg()),
-                  "onnx": where, "threads": a.threads, "rounds": a.rounds, "rows": rows, "fastest_heads": fastest}
+                  "onnx": where, "threads": a.threads, "rounds": a.rounds, "matmul_peaks": peaks, "rows": rows, "fastest_heads": fastest}
         a.out.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(out_md.with_suffix(".json"), json.dumps(report, indent=1).encode())
         atomic_write_bytes(out_md, markdown(report).encode())

@@ -41,6 +41,8 @@ def test_report_of_a_real_dir(script, tiny_int8, tmp_path, capsys):
     report = json.loads(md.with_suffix(".json").read_text())
     assert report["command"].startswith("python perf/concurrent_heads.py --onnx ")
     assert report["rounds"] == 3 and report["machine"]["cpu_class"] in md.name
+    assert sorted(report["matmul_peaks"]) == ["after", "before"]
+    assert all(v > 0 for p in report["matmul_peaks"].values() for v in p.values())
     (row,) = report["rows"]
     assert (row["precision"], row["stage"]) == ("int8", "heads")
     for mode in ("sequential", "concurrent"):

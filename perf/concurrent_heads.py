@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=_positive, default=2)
     ap.add_argument("--precisions", help="comma-separated precisions to time (default: every one the dir lists)")
     ap.add_argument("--no-e2e", action="store_true", help="time the heads only (their weights stay in the caches)")
-    ap.add_argument("--out", type=Path, help="a folder: write heads-<cpu class>[-shared-kv].md and .json there")
+    ap.add_argument("--out", type=Path, help="a folder: write heads-<cpu class>[-shared-kv][-no-e2e].md and .json there")
     a = ap.parse_args(argv)
     if a.onnx is not None and not (a.onnx / "manifest.json").is_file():
         ap.error(f"--onnx {a.onnx} is not an onnx_dir (no manifest.json there)")
@@ -180,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"fastest heads: {fastest['precision']} {fastest['mode']} {fastest['p50_ms']:.2f} ms p50 "
           f"({'meets' if fastest['meets_goal'] else 'misses'} {HEADS_GOAL_MS:g} ms)")
     if a.out is not None:
-        out_md = a.out / f"heads-{info['cpu_class']}{'-shared-kv' if m.scene_kv_shape else ''}.md"
+        out_md = a.out / (f"heads-{info['cpu_class']}{'-shared-kv' if m.scene_kv_shape else ''}"
+                          f"{'-no-e2e' if a.no_e2e else ''}.md")
         where = (f"`{a.onnx}`" if a.onnx is not None else
                  f"random-weight edge export at {a.size}{kv}, timing INT8 graphs (static QDQ encoder) with the "
                  "head kinds `int8` (static), `int8-dynamic` and `int8-blockwise`")

@@ -38,6 +38,7 @@ def test_report_of_a_real_dir(script, tiny_int8, tmp_path, capsys):
     assert script.main(["--onnx", str(tiny_int8), "--rounds", "3", "--precisions", "int8", "--no-e2e",
                         "--out", str(out)]) == 0
     (md,) = out.glob("heads-*.md")
+    assert md.name.endswith("-no-e2e.md")  # heads alone: not the report of a run between end-to-end calls
     report = json.loads(md.with_suffix(".json").read_text())
     assert report["command"].startswith("python perf/concurrent_heads.py --onnx ")
     assert report["rounds"] == 3 and report["machine"]["cpu_class"] in md.name

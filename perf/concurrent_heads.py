@@ -1,6 +1,7 @@
 """Both heads at N = 1, as the Verifier runs them: FP32 and the calibration ladder's INT8 head kinds (static,
 dynamic per-channel, blockwise: calibration/calibrate.py HEAD_KINDS), one after the other and with
-`concurrent_heads=True`, timed interleaved in one process on ONNX Runtime (a drift hits every cell alike); prints
+`concurrent_heads=True`, in one process on ONNX Runtime: one Verifier per (precision, mode) timed in a block of
+its own, so that the caches hold what a deployment's would, in passes that spread a drift over every block; prints
 p50 (p10 / p90) per cell, and with --out writes a report (markdown + json) that names its command and revision.
 
     python perf/concurrent_heads.py [--onnx ONNX_DIR | --size 126x224 [--shared-kv]] [--rounds 200] [--threads 2]
@@ -65,26 +66,34 @@ def _peaks(threads: int) -> dict[str, float]:
     return {d: matmul_peak(d, threads, seconds=PEAK_SECONDS)["gmacs_per_s"] for d in ("fp32", "int8")}
 
 
+PASSES = 4  # the rounds are split into this many passes over the (precision, mode) blocks
+
+
 def time_cells(onnx: Path, precisions: list[str], stages: tuple[str, ...], threads: int, rounds: int,
                images: dict) -> dict[tuple[str, str, bool], dict[str, float]]:
-    """{(precision, stage, concurrent): {p10, p50, p90} [ms]}, every cell timed once per round, in alternating
-    order."""
+    """{(precision, stage, concurrent): {p10, p50, p90} [ms]} over `rounds` calls per cell.
+
+    One Verifier per (precision, concurrent) block, as a deployment holds one: a block's cells run back to back
+    (its stages alternating), after two warm-up calls each, so another block's weights never evict its own from
+    the caches. Drift is spread by PASSES passes over the blocks, in alternating order."""
     from profiling.stage_timers import VerifierStages
 
-    cells = {}
+    blocks = {}
     for precision in precisions:
         for concurrent in (False, True):
             st = VerifierStages(onnx, precision, threads, images, concurrent_heads=concurrent)
-            for stage in stages:
-                cells[(precision, stage, concurrent)] = st.make(stage, 1)
-    for f in cells.values():
-        f(), f()
-    times = {k: [] for k in cells}
-    for r in range(rounds):
-        for k in (list(cells) if r % 2 == 0 else list(cells)[::-1]):
-            t0 = time.perf_counter()
-            cells[k]()
-            times[k].append(1e3 * (time.perf_counter() - t0))
+            blocks[(precision, concurrent)] = {stage: st.make(stage, 1) for stage in stages}
+    times = {(p, s, c): [] for (p, c), fns in blocks.items() for s in fns}
+    passes = min(PASSES, rounds)
+    for i in range(passes):
+        for (precision, concurrent), fns in (list(blocks.items()) if i % 2 == 0 else list(blocks.items())[::-1]):
+            for f in fns.values():
+                f(), f()
+            for r in range(rounds // passes + (i < rounds % passes)):
+                for stage in (list(fns) if r % 2 == 0 else list(fns)[::-1]):
+                    t0 = time.perf_counter()
+                    fns[stage]()
+                    times[(precision, stage, concurrent)].append(1e3 * (time.perf_counter() - t0))
     return {k: {"p10": float(sorted(t)[len(t) // 10]), "p50": float(statistics.median(t)),
                 "p90": float(sorted(t)[(9 * len(t)) // 10])} for k, t in times.items()}
 
@@ -117,7 +126,8 @@ def markdown(r: dict[str, Any]) -> str:
              "tokens given (a shared-K/V Verifier reuses the scene's K/V), `heads_new_scene`: new tokens every call "
              "(the K/V graph runs too), `e2e_open`: four 1920x1080 JPEGs to the refined trajectory. Concurrent: "
              "`concurrent_heads=True` (each head on one intra-op thread, the refinement beside the gate). "
-             f"{r['rounds']} interleaved rounds; p50 (p10 / p90) in ms.", "",
+             f"{r['rounds']} calls per cell, one Verifier per (precision, mode) timed in blocks of its own (no other block "
+             f"evicts its weights) over {PASSES} passes; p50 (p10 / p90) in ms.", "",
              "| precision | stage | one after the other | concurrent | speed-up |", "|---|---|---|---|---|"]
     for row in r["rows"]:
         s, c = row["sequential"], row["concurrent"]
@@ -142,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--onnx", type=Path, help="an onnx_dir (default: a random-weight edge export at --size)")
     ap.add_argument("--size", default="126x224", help="HxW of the random-weight edge export (default 126x224)")
     ap.add_argument("--shared-kv", action="store_true", help="the random-weight export shares the scene K/V")
-    ap.add_argument("--rounds", type=_positive, default=200, help="interleaved rounds per cell (default 200)")
+    ap.add_argument("--rounds", type=_positive, default=200, help="timed calls per cell (default 200)")
     ap.add_argument("--threads", type=_positive, default=2)
     ap.add_argument("--precisions", help="comma-separated precisions to time (default: every one the dir lists)")
     ap.add_argument("--no-e2e", action="store_true", help="time the heads only (their weights stay in the caches)")
@@ -169,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     peaks["after"] = _peaks(a.threads)
     kv = " (shared scene K/V)" if m.scene_kv_shape else ""
     rows = report_rows(cells)
-    print(f"{onnx}{kv}: p50 (p10 / p90) [ms] over {a.rounds} interleaved rounds, ONNX Runtime, {a.threads} threads, "
+    print(f"{onnx}{kv}: p50 (p10 / p90) [ms] over {a.rounds} calls per cell, ONNX Runtime, {a.threads} threads, "
           "one candidate")
     for row in rows:
         s, c = row["sequential"], row["concurrent"]

@@ -58,3 +58,34 @@ def test_unknown_precision_is_refused_by_name(script, tiny_int8, capsys):
     with pytest.raises(SystemExit):
         script.main(["--onnx", str(tiny_int8), "--precisions", "int4", "--no-e2e"])
     assert "--precisions int4: not in" in capsys.readouterr().err
+
+
+def test_each_block_runs_alone_and_every_cell_gets_its_rounds(script, monkeypatch):
+    """A (precision, mode) block's calls never interleave with another block's, and every cell is called `rounds`
+    times besides two warm-up calls per pass."""
+    import profiling.stage_timers as st
+
+    calls = []
+
+    class FakeStages:
+        def __init__(self, onnx, precision, threads, images, concurrent_heads):
+            self.block = (precision, concurrent_heads)
+
+        def make(self, stage, n):
+            return lambda: calls.append((self.block, stage))
+
+    monkeypatch.setattr(st, "VerifierStages", FakeStages)
+    rounds, stages = 7, ("heads", "e2e_open")
+    cells = script.time_cells(Path("unused"), ["fp32", "int8"], stages, 2, rounds, {})
+    assert sorted(cells) == sorted((p, s, c) for p in ("fp32", "int8") for s in stages for c in (False, True))
+    visits = []  # runs of consecutive calls of one block
+    for block, stage in calls:
+        if not visits or visits[-1][0] != block:
+            visits.append((block, []))
+        visits[-1][1].append(stage)
+    # every block once per pass; the alternating order makes a pass end with the block the next one starts with
+    assert len(visits) == 4 * script.PASSES - (script.PASSES - 1)
+    assert visits[0][1][:4] == ["heads", "heads", "e2e_open", "e2e_open"]  # warm-ups first
+    for block in {b for b, _ in visits}:
+        done = [s for b, r in visits if b == block for s in r]
+        assert done.count("heads") == done.count("e2e_open") == 2 * script.PASSES + rounds  # warm-ups + rounds

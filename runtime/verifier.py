@@ -147,9 +147,9 @@ class Verifier:
                 Runtime takes "f32" only.
             concurrent_heads: ONNX Runtime only: run each head graph on one intra-op thread and, for a single
                 candidate, the refinement beside the gate on a second thread (its output is used only when the
-                gate opens): one candidate then costs about the slower head instead of both (`python
-                perf/concurrent_heads.py` on a 2-core Zen 5, edge heads at 126x224: 5.4 -> 2.7 ms INT8, 7.8 -> 4.5
-                ms FP32). More candidates run one head after the other as usual. Off by default: a closed gate
+                gate opens): one candidate then costs about the slower head instead of both (measured per CPU
+                class by `python perf/concurrent_heads.py`, docs/perf/heads-*.md). More candidates run one head
+                after the other as usual. Off by default: a closed gate
                 still pays the refinement's CPU, which a planner on the other core may need. OpenVINO ran two
                 graphs at once no faster than one after the other, so engine "openvino" (or "auto") refuses it.
         """

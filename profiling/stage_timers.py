@@ -27,6 +27,8 @@ class VerifierStages:
     Only the Verifier's public API is used: the gate is opened (threshold 0) or closed (threshold 1) per call.
     `engine` is an engine spec (runtime.engines.parse_engine: "onnxruntime", "openvino", "openvino:bf16", "auto");
     `concurrent_heads` is the Verifier's, taken by ONNX Runtime only (other engines run their heads as usual).
+    A shared-K/V Verifier keeps the last scene's K/V, so NEW_SCENE_HEADS runs on a second Verifier of the same
+    settings: its new scenes would otherwise make every `heads` call that follows remake the K/V too.
     """
 
     def __init__(self, onnx_dir, precision: str = "fp32", threads: int = 2, images: dict | None = None,
@@ -35,9 +37,11 @@ class VerifierStages:
         from runtime.engines import ONNXRUNTIME, parse_engine
 
         name, inference_precision = parse_engine(engine)
-        self.verifier = Verifier(onnx_dir, precision=precision, threads=threads, engine=name,
-                                 inference_precision=inference_precision,
-                                 concurrent_heads=concurrent_heads and name == ONNXRUNTIME)
+        self._open = lambda: Verifier(onnx_dir, precision=precision, threads=threads, engine=name,
+                                      inference_precision=inference_precision,
+                                      concurrent_heads=concurrent_heads and name == ONNXRUNTIME)
+        self.verifier = self._open()
+        self._new_scene_verifier = None
         self.manifest = self.verifier.manifest
         self.images = images
         self._x = self.verifier.preprocess(images) if images is not None else \
@@ -59,6 +63,10 @@ class VerifierStages:
             return lambda: v.refine(None, EGO, COMMAND, traj, scene_tokens=tok, threshold=GATE_OPEN)
         if stage == NEW_SCENE_HEADS:  # a different scene every call (a shared-K/V Verifier remakes the K/V)
             scenes = itertools.cycle((tok, tok + np.float32(1e-3)))
+            if self.manifest.scene_kv_shape is not None:
+                if self._new_scene_verifier is None:
+                    self._new_scene_verifier = self._open()
+                v = self._new_scene_verifier
             return lambda: v.refine(None, EGO, COMMAND, traj, scene_tokens=next(scenes), threshold=GATE_OPEN)
         if stage == "e2e_closed":
             return lambda: v.refine(self.images, EGO, COMMAND, traj, threshold=GATE_CLOSED)

@@ -114,27 +114,28 @@ def fastest_heads(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def markdown(r: dict[str, Any]) -> str:
     m, f = r["machine"], r["fastest_heads"]
+    peaks = ", ".join(f"FP32 {p['fp32']:.0f}, INT8 {p['int8']:.0f} {when}" for when, p in r["matmul_peaks"].items())
+    machine = (f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs (class {m['cpu_class']}); onnxruntime "
+               f"{m['onnxruntime']}, numpy {m['numpy']}, Python {m['python']}; {r['threads']} threads; load average "
+               f"{m['load_average'][0]:.2f} before, {r['load_average_after'][0]:.2f} after; measured matmul peak "
+               f"(one ONNX Runtime MatMul / MatMulInteger 1024^3, best run, as `drivever profile`) [GMAC/s]: {peaks} "
+               "(a lower peak than the machine class's means a busy machine).")
+    graphs = (f"Graphs: {r['onnx']}. `Verifier.refine` of one candidate on ONNX Runtime, gate open; `heads`: scene "
+              "tokens given (a shared-K/V Verifier reuses the scene's K/V), `heads_new_scene`: new tokens every call "
+              "(the K/V graph runs too), `e2e_open`: four 1920x1080 JPEGs to the refined trajectory. Concurrent: "
+              "`concurrent_heads=True` (each head on one intra-op thread, the refinement beside the gate). "
+              f"{r['rounds']} calls per cell, one Verifier per (precision, mode) timed in blocks of its own (no other "
+              f"block evicts its weights) over {PASSES} passes; p50 (p10 / p90) in ms.")
     lines = [f"# Both heads at N = 1 on {m['cpu_class']} ({m['cpu']})", "",
-             f"Written by `{r['command']}` at code revision {r['code_revision']} on {r['date']}.", "",
-             f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs (class {m['cpu_class']}); onnxruntime "
-             f"{m['onnxruntime']}, numpy {m['numpy']}, Python {m['python']}; {r['threads']} threads; load average "
-             f"{m['load_average'][0]:.2f} before, {r['load_average_after'][0]:.2f} after; measured matmul peak "
-             "(one ONNX Runtime MatMul / MatMulInteger 1024^3, best run, as `drivever profile`) [GMAC/s]: "
-             + ", ".join(f"FP32 {p['fp32']:.0f}, INT8 {p['int8']:.0f} {when}" for when, p in r["matmul_peaks"].items())
-             + " (a lower peak than the machine class's means a busy machine).", "",
-             f"Graphs: {r['onnx']}. `Verifier.refine` of one candidate on ONNX Runtime, gate open; `heads`: scene "
-             "tokens given (a shared-K/V Verifier reuses the scene's K/V), `heads_new_scene`: new tokens every call "
-             "(the K/V graph runs too), `e2e_open`: four 1920x1080 JPEGs to the refined trajectory. Concurrent: "
-             "`concurrent_heads=True` (each head on one intra-op thread, the refinement beside the gate). "
-             f"{r['rounds']} calls per cell, one Verifier per (precision, mode) timed in blocks of its own (no other block "
-             f"evicts its weights) over {PASSES} passes; p50 (p10 / p90) in ms.", "",
-             "| precision | stage | one after the other | concurrent | speed-up |", "|---|---|---|---|---|"]
+             f"Written by `{r['command']}` at code revision {r['code_revision']} on {r['date']}.", "", machine, "",
+             graphs, "", "| precision | stage | one after the other | concurrent | speed-up |", "|---|---|---|---|---|"]
     for row in r["rows"]:
         s, c = row["sequential"], row["concurrent"]
         lines.append(f"| {row['precision']} | {row['stage']} | {s['p50']:.2f} ({s['p10']:.2f} / {s['p90']:.2f}) | "
                      f"{c['p50']:.2f} ({c['p10']:.2f} / {c['p90']:.2f}) | {s['p50'] / c['p50']:.2f}x |")
-    lines += ["", f"**Fastest heads:** {f['precision']}, {f['mode']}, {f['p50_ms']:.2f} ms p50: "
-              f"{'meets' if f['meets_goal'] else 'misses'} the {f['goal_ms']:g} ms goal.", ""]
+    verdict = (f"**Fastest heads:** {f['precision']}, {f['mode']}, {f['p50_ms']:.2f} ms p50: "
+               f"{'meets' if f['meets_goal'] else 'misses'} the {f['goal_ms']:g} ms goal.")
+    lines += ["", verdict, ""]
     return "\n".join(lines)
 
 
@@ -156,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=_positive, default=2)
     ap.add_argument("--precisions", help="comma-separated precisions to time (default: every one the dir lists)")
     ap.add_argument("--no-e2e", action="store_true", help="time the heads only (their weights stay in the caches)")
-    ap.add_argument("--out", type=Path, help="a folder: write heads-<cpu class>[-shared-kv][-no-e2e].md and .json there")
+    ap.add_argument("--out", type=Path,
+                    help="a folder: write heads-<cpu class>[-shared-kv][-no-e2e].md and .json there")
     a = ap.parse_args(argv)
     if a.onnx is not None and not (a.onnx / "manifest.json").is_file():
         ap.error(f"--onnx {a.onnx} is not an onnx_dir (no manifest.json there)")
@@ -198,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         report = {"command": "python perf/concurrent_heads.py " + shlex.join(argv),
                   "code_revision": code_revision(ignore=(out_md, out_md.with_suffix(".json"))),
                   "date": time.strftime("%Y-%m-%d"), "machine": info, "load_average_after": list(os.getloadavg()),
-                  "onnx": where, "threads": a.threads, "rounds": a.rounds, "matmul_peaks": peaks, "rows": rows, "fastest_heads": fastest}
+                  "onnx": where, "threads": a.threads, "rounds": a.rounds, "matmul_peaks": peaks, "rows": rows,
+                  "fastest_heads": fastest}
         a.out.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(out_md.with_suffix(".json"), json.dumps(report, indent=1).encode())
         atomic_write_bytes(out_md, markdown(report).encode())

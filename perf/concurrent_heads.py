@@ -51,13 +51,6 @@ def add_head_kinds(onnx_dir: Path) -> None:
         add_precision_variant(onnx_dir, f"int8-{kind}", files, {"configuration": f"{cfg.name} heads (for timing)"})
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
-    return value
-
-
 def _peaks(threads: int) -> dict[str, float]:
     """{fp32, int8: GMAC/s} of one ORT matmul (the profile's measure of how busy the machine is)."""
     from profiling.edge_size import PEAK_SECONDS
@@ -147,14 +140,15 @@ def main(argv: list[str] | None = None) -> int:
     from profiling.synthetic_inputs import synthetic_jpegs
     from runtime.manifest import read_manifest
     from scenes.atomic import atomic_write_bytes
+    from stages.argtypes import positive_int
 
     argv = sys.argv[1:] if argv is None else list(argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--onnx", type=Path, help="an onnx_dir (default: a random-weight edge export at --size)")
     ap.add_argument("--size", default="126x224", help="HxW of the random-weight edge export (default 126x224)")
     ap.add_argument("--shared-kv", action="store_true", help="the random-weight export shares the scene K/V")
-    ap.add_argument("--rounds", type=_positive, default=200, help="timed calls per cell (default 200)")
-    ap.add_argument("--threads", type=_positive, default=2)
+    ap.add_argument("--rounds", type=positive_int, default=200, help="timed calls per cell (default 200)")
+    ap.add_argument("--threads", type=positive_int, default=2)
     ap.add_argument("--precisions", help="comma-separated precisions to time (default: every one the dir lists)")
     ap.add_argument("--no-e2e", action="store_true", help="time the heads only (their weights stay in the caches)")
     ap.add_argument("--out", type=Path,

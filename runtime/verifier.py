@@ -149,9 +149,9 @@ class Verifier:
                 candidate, the refinement beside the gate on a second thread (its output is used only when the
                 gate opens): one candidate then costs about the slower head instead of both (measured per CPU
                 class by `python perf/concurrent_heads.py`, docs/perf/heads-*.md). More candidates run one head
-                after the other as usual. Off by default: a closed gate
-                still pays the refinement's CPU, which a planner on the other core may need. OpenVINO ran two
-                graphs at once no faster than one after the other, so engine "openvino" (or "auto") refuses it.
+                after the other as usual. Off by default: a closed gate still pays the refinement's CPU, which a
+                planner on the other core may need. OpenVINO ran two graphs at once no faster than one after the
+                other, so engine "openvino" (or "auto") refuses it.
         """
         self.manifest: Manifest = read_manifest(onnx_dir)
         m = self.manifest
